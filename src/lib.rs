@@ -1,0 +1,7 @@
+//! smgraph's data-pipeline core: pure Rust, with an optional pyo3 binding
+//! (`--features python`, turned on by maturin) exposed as `smgraph._native`.
+
+pub mod windows;
+
+#[cfg(feature = "python")]
+mod python;
