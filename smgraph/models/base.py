@@ -1,0 +1,230 @@
+"""The interface shared by every dynamics model: inputs, outputs, config, base class.
+
+All tensors are float32 in *normalised* units (see :mod:`smgraph.data`).
+Frame convention: ``actions[:, t]`` is the command at frame ``t``, the command
+that *produces* the state of frame ``t``. A model predicting frame ``t + 1``
+from the state of frame ``t`` reads ``actions[:, t + 1]`` (and, with
+``action_frames=2``, also ``actions[:, t]``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+__all__ = [
+    "EDGE_SOURCES",
+    "MODEL_NAMES",
+    "DynamicsModel",
+    "ModelConfig",
+    "ModelInput",
+    "ModelOutput",
+]
+
+MODEL_NAMES: tuple[str, ...] = ("last", "linear", "mlp", "lstm", "nri-mlp", "nri-rnn")
+EDGE_SOURCES: tuple[str, ...] = ("inferred", "true")
+
+
+@dataclass
+class ModelInput:
+    """One batch of windows.
+
+    positions: [B, N, L, D] node states, L = burn_in + steps (frames t0-burn_in .. t0+steps-1);
+        frames from ``burn_in`` on are targets and are never read by a model.
+    actions: [B, L, F] actuation of all fingers on the same frames.
+    context_positions: [B, N, Lc, D] the encoder's observation window (NRI only).
+    context_actions: [B, Lc, F] actions of the observation window (NRI only).
+    edges: [B, N, N] int64 true edge labels, ``edges[b, i, j]`` = type of edge i -> j.
+    """
+
+    positions: Tensor
+    actions: Tensor
+    context_positions: Tensor | None = None
+    context_actions: Tensor | None = None
+    edges: Tensor | None = None
+
+    def to(self, device: torch.device | str) -> ModelInput:
+        """Copy of the batch with every tensor on ``device``."""
+        return ModelInput(
+            *(
+                None if t is None else t.to(device)
+                for t in (
+                    self.positions,
+                    self.actions,
+                    self.context_positions,
+                    self.context_actions,
+                    self.edges,
+                )
+            )
+        )
+
+
+@dataclass
+class ModelOutput:
+    """Predictions of one batch.
+
+    predictions: [B, N, steps, D] predicted frames t0 .. t0+steps-1 (= positions[:, :, burn_in:]).
+    edge_logits: [B, E, K] over the directed pairs of ``graph.fully_connected(N)`` (NRI only).
+    edge_prob: [B, E, K] softmax(edge_logits) (NRI only).
+    """
+
+    predictions: Tensor
+    edge_logits: Tensor | None = None
+    edge_prob: Tensor | None = None
+
+
+@dataclass
+class ModelConfig:
+    """Typed, JSON-serialisable (``dataclasses.asdict``) model configuration.
+
+    name: one of ``MODEL_NAMES``.
+    n_nodes: number of nodes; required by the fixed-size baselines (``mlp``, ``lstm``),
+        ignored by the graph models (any N works) and by ``last``/``linear``.
+    n_dims: D, coordinates per node. n_actions: F, actuation signals (fingers).
+    edge_types: K, edge types of the NRI. skip_first: NRI decoders send no message
+        along edge type 0 ("no edge").
+    encoder_hidden / decoder_hidden: hidden widths of the NRI encoder / decoders.
+    tau: Gumbel-softmax temperature. dropout: dropout probability (off in eval mode).
+    use_velocity: append finite-difference velocity x_t - x_{t-1} (zero at the first
+        frame of a window) to the node state fed to the networks.
+    burn_in: ground-truth frames consumed before predicting (all models but ``lstm``).
+    encoder_frames: Lc, length of the encoder's context window (flattened into features,
+        so it is fixed at construction).
+    encoder_batchnorm: batch normalisation in the encoder MLPs (as NRI).
+    hard_eval: hard (one-hot) inferred edges in eval mode; soft Gumbel samples in training.
+    action_frames: 1 = the step t -> t+1 reads actions[:, t+1]; 2 = actions[:, t] and [:, t+1].
+    history: frames of recent history fed to ``linear`` and ``mlp`` (<= burn_in).
+    baseline_hidden: hidden width of the ``mlp`` and ``lstm`` baselines.
+    lstm_layers: stacked LSTM layers. lstm_burn_in: burn-in of the ``lstm`` baseline.
+    """
+
+    name: str
+    n_nodes: int | None = None
+    n_dims: int = 3
+    n_actions: int = 4
+    edge_types: int = 2
+    skip_first: bool = False
+    encoder_hidden: int = 256
+    decoder_hidden: int = 400
+    tau: float = 0.5
+    dropout: float = 0.0
+    use_velocity: bool = False
+    burn_in: int = 5
+    encoder_frames: int = 50
+    encoder_batchnorm: bool = True
+    hard_eval: bool = True
+    action_frames: int = 1
+    history: int = 5
+    baseline_hidden: int = 256
+    lstm_layers: int = 1
+    lstm_burn_in: int = 50
+
+    def __post_init__(self) -> None:
+        if self.name not in MODEL_NAMES:
+            raise ValueError(f"ModelConfig.name must be one of {MODEL_NAMES}, got {self.name!r}")
+        if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or self.n_nodes < 2):
+            raise ValueError(f"ModelConfig.n_nodes must be None or an int >= 2, got {self.n_nodes}")
+        if self.name in ("mlp", "lstm") and self.n_nodes is None:
+            raise ValueError(f"ModelConfig.n_nodes is required (int >= 2) for {self.name!r}")
+        for field, lo in (
+            ("n_dims", 1),
+            ("n_actions", 0),
+            ("edge_types", 1),
+            ("encoder_hidden", 1),
+            ("decoder_hidden", 1),
+            ("burn_in", 1),
+            ("encoder_frames", 1),
+            ("history", 1),
+            ("baseline_hidden", 1),
+            ("lstm_layers", 1),
+            ("lstm_burn_in", 1),
+        ):
+            value = getattr(self, field)
+            if not isinstance(value, int) or isinstance(value, bool) or value < lo:
+                raise ValueError(f"ModelConfig.{field} must be an int >= {lo}, got {value!r}")
+        if self.skip_first and self.edge_types < 2:
+            raise ValueError("ModelConfig.skip_first needs edge_types >= 2")
+        if not self.tau > 0:
+            raise ValueError(f"ModelConfig.tau must be > 0, got {self.tau}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout}")
+        if self.action_frames not in (1, 2):
+            raise ValueError(f"ModelConfig.action_frames must be 1 or 2, got {self.action_frames}")
+        if self.name in ("linear", "mlp") and self.history > self.burn_in:
+            raise ValueError(
+                f"ModelConfig.history must be in [1, burn_in={self.burn_in}], got {self.history}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-serialisable)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise a ValueError."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields: {sorted(unknown)}")
+        return cls(**data)
+
+
+class DynamicsModel(nn.Module):
+    """Base class: predicts ``steps`` future frames after ``burn_in`` ground-truth frames.
+
+    Subclasses set ``name`` and ``burn_in`` and implement :meth:`forward`.
+    ``uses_encoder`` is True for models that read the context window and infer edges.
+    """
+
+    name: str = ""
+    burn_in: int = 1
+    uses_encoder: bool = False
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+
+    def forward(
+        self, inp: ModelInput, steps: int, edge_source: str = "inferred"
+    ) -> ModelOutput:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def check_input(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> None:
+        """Validate shapes against the config; raises ValueError / TypeError."""
+        if not isinstance(inp, ModelInput):
+            raise TypeError(f"inp must be a ModelInput, got {type(inp).__name__}")
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+            raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+        if edge_source not in EDGE_SOURCES:
+            raise ValueError(f"edge_source must be one of {EDGE_SOURCES}, got {edge_source!r}")
+        pos, act = inp.positions, inp.actions
+        if pos.ndim != 4:
+            raise ValueError(f"positions must be [B, N, L, D], got shape {tuple(pos.shape)}")
+        b, n, length, d = pos.shape
+        if d != self.cfg.n_dims:
+            raise ValueError(f"positions last dim must be n_dims={self.cfg.n_dims}, got {d}")
+        if n < 2:
+            raise ValueError(f"positions must hold >= 2 nodes, got N={n}")
+        if length < self.burn_in:
+            raise ValueError(
+                f"positions must hold >= burn_in={self.burn_in} frames, got L={length}"
+            )
+        if act.ndim != 3 or act.shape[0] != b or act.shape[2] != self.cfg.n_actions:
+            raise ValueError(
+                f"actions must be [B={b}, L, F={self.cfg.n_actions}], got {tuple(act.shape)}"
+            )
+        if act.shape[1] < self.burn_in + steps:
+            raise ValueError(
+                f"actions must cover burn_in + steps = {self.burn_in + steps} frames, "
+                f"got {act.shape[1]}"
+            )
+        if edge_source == "true" or inp.edges is not None:
+            e = inp.edges
+            if e is None:
+                raise ValueError("edge_source='true' needs inp.edges [B, N, N]")
+            if e.shape != (b, n, n):
+                raise ValueError(f"edges must be [B={b}, N={n}, N={n}], got {tuple(e.shape)}")
