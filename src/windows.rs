@@ -14,7 +14,12 @@ pub enum WindowError {
     ZeroLength,
     ZeroStride,
     /// `start_min..=start_max` is empty or a window from `start_max` runs past the end.
-    OutOfRange { start_min: usize, start_max: usize, length: usize, frames: usize },
+    OutOfRange {
+        start_min: usize,
+        start_max: usize,
+        length: usize,
+        frames: usize,
+    },
 }
 
 impl std::fmt::Display for WindowError {
@@ -51,13 +56,21 @@ pub fn windows(
         return Err(WindowError::ZeroStride);
     }
     if start_min > start_max || start_max + length > frames {
-        return Err(WindowError::OutOfRange { start_min, start_max, length, frames });
+        return Err(WindowError::OutOfRange {
+            start_min,
+            start_max,
+            length,
+            frames,
+        });
     }
     let per_sample = (start_max - start_min) / stride + 1;
     let mut out = Vec::with_capacity(samples * per_sample);
     for s in 0..samples {
         for k in 0..per_sample {
-            out.push(Window { sample: s as u32, start: (start_min + k * stride) as u32 });
+            out.push(Window {
+                sample: s as u32,
+                start: (start_min + k * stride) as u32,
+            });
         }
     }
     Ok(out)
@@ -76,7 +89,10 @@ mod tests {
 
     #[test]
     fn rejects_windows_past_the_end() {
-        assert!(matches!(windows(1, 10, 5, 1, 0, 6), Err(WindowError::OutOfRange { .. })));
+        assert!(matches!(
+            windows(1, 10, 5, 1, 0, 6),
+            Err(WindowError::OutOfRange { .. })
+        ));
         assert_eq!(windows(1, 10, 0, 1, 0, 0), Err(WindowError::ZeroLength));
         assert_eq!(windows(1, 10, 1, 0, 0, 0), Err(WindowError::ZeroStride));
     }
