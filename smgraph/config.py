@@ -1,0 +1,264 @@
+"""The training configuration: one typed, validated dataclass with a JSON round trip.
+
+Every run writes its :class:`TrainConfig` as ``config.json`` beside its checkpoints;
+:func:`smgraph.train.train` and :func:`smgraph.evaluate.evaluate` read it back.
+The defaults follow the authors' setup (NRI: batch 32, Adam at 5e-4 halved every
+200 of 500 epochs, 256 encoder / 400 decoder hidden units, Gumbel temperature 0.5,
+output variance 5e-5), with the step decay scaled to our default of 100 epochs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: Model names :func:`smgraph.models.build_model` knows.
+MODEL_NAMES = ("last", "linear", "mlp", "lstm", "nri-mlp", "nri-rnn")
+#: Models with an edge encoder (and so edge losses and edge metrics).
+NRI_MODELS = ("nri-mlp", "nri-rnn")
+#: Burn-in (frames of ground truth before the first prediction) when not given.
+DEFAULT_BURN_IN = {"lstm": 50}
+EDGE_MODES = ("supervised", "unsupervised")
+NORMALISATIONS = ("minmax", "standard")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run needs; validated on construction.
+
+    Attributes:
+        data: directory holding one zarr store per split (``train.zarr``, ``valid.zarr``, ...).
+        out: run directory; receives ``config.json``, ``checkpoint.pt``, ``last.pt``,
+            ``metrics.jsonl`` and ``normaliser.json``.
+        model: one of :data:`MODEL_NAMES`.
+        edges: ``"supervised"`` (edge cross-entropy on the true edges, decoder on the
+            true edges) or ``"unsupervised"`` (ELBO); NRI models only, ignored otherwise.
+        edge_types: 2 (no edge / edge) or 3 (none / proximal-to-distal / distal-to-proximal).
+        skip_first: the decoder skips edge type 0 ("no edge") in its messages.
+        prior: prior over edge types for the KL term (sums to 1, ``edge_types`` entries);
+            ``None`` is uniform. Unsupervised NRI only.
+        prediction_steps: predicted frames per training window.
+        burn_in: ground-truth frames before the first prediction; ``None`` takes the
+            model's default (50 for the LSTM, 5 otherwise).
+        epochs: maximum number of epochs.
+        batch_size, lr: Adam's batch size and learning rate.
+        lr_decay_every, lr_gamma: step decay, the rate is multiplied by ``lr_gamma``
+            every ``lr_decay_every`` epochs.
+        encoder_hidden, decoder_hidden, tau, dropout: model sizes and settings.
+        use_velocity: the models also see finite-difference velocities.
+        variance: the Gaussian output variance of the NLL.
+        encoder_frames: frames ``0 .. encoder_frames-1`` are the encoder's observation.
+        decoder_start: first frame of the decoder's part of a trajectory; training
+            windows start in ``[decoder_start, T - window]``.
+        eval_t0: first predicted frame of the deterministic validation/evaluation
+            windows (the same target frames for every model).
+        valid_stride: validation uses first predicted frames ``eval_t0, eval_t0 +
+            valid_stride, ...`` that leave ``prediction_steps`` frames.
+        patience: stop after this many epochs without a better validation loss
+            (``None``: never stop early). The best epoch is kept either way.
+        normalisation: ``"minmax"`` (per coordinate to [-1, 1], as NRI) or
+            ``"standard"`` (per coordinate zero mean, unit standard deviation).
+        permute_nodes: shuffle the node order of every training sample (augmentation;
+            edges are permuted to match).
+        seed: seeds the model initialisation, the loader shuffles and the Gumbel noise.
+        device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
+        max_train_batches, max_valid_batches: cap the batches per epoch (``None``: all).
+        num_workers: threads the native loader may use (0: its default).
+        extra: further :class:`~smgraph.models.base.ModelConfig` options passed to the
+            model as they are (e.g. ``{"baseline_hidden": 64, "action_frames": 2}``); see
+            :func:`extra_model_fields`.
+    """
+
+    data: str = "data"
+    out: str = "runs/run"
+    model: str = "nri-rnn"
+    edges: str = "supervised"
+    edge_types: int = 2
+    skip_first: bool = False
+    prior: list[float] | None = None
+    prediction_steps: int = 10
+    burn_in: int | None = None
+    epochs: int = 100
+    batch_size: int = 32
+    lr: float = 5e-4
+    lr_decay_every: int = 40
+    lr_gamma: float = 0.5
+    encoder_hidden: int = 256
+    decoder_hidden: int = 400
+    tau: float = 0.5
+    dropout: float = 0.0
+    use_velocity: bool = False
+    variance: float = 5e-5
+    encoder_frames: int = 50
+    decoder_start: int = 50
+    eval_t0: int = 55
+    valid_stride: int = 5
+    patience: int | None = 20
+    normalisation: str = "minmax"
+    permute_nodes: bool = False
+    seed: int = 0
+    device: str = "auto"
+    max_train_batches: int | None = None
+    max_valid_batches: int | None = None
+    num_workers: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.data = str(self.data)
+        self.out = str(self.out)
+        if self.prior is not None:
+            self.prior = [float(p) for p in self.prior]
+        self.validate()
+
+    # -- derived values -------------------------------------------------------------
+
+    @property
+    def is_nri(self) -> bool:
+        """Whether the model has an edge encoder."""
+        return self.model in NRI_MODELS
+
+    @property
+    def resolved_burn_in(self) -> int:
+        """The burn-in actually used: ``burn_in`` or the model's default."""
+        if self.burn_in is not None:
+            return self.burn_in
+        return DEFAULT_BURN_IN.get(self.model, 5)
+
+    @property
+    def window(self) -> int:
+        """Frames per training window: burn-in + prediction steps."""
+        return self.resolved_burn_in + self.prediction_steps
+
+    # -- validation -----------------------------------------------------------------
+
+    def validate(self) -> None:
+        """Raise ``ValueError``/``TypeError`` naming the first bad field."""
+        _check_choice("model", self.model, MODEL_NAMES)
+        _check_choice("edges", self.edges, EDGE_MODES)
+        _check_choice("normalisation", self.normalisation, NORMALISATIONS)
+        _check_choice("device", self.device, DEVICES)
+        for name in ("skip_first", "use_velocity", "permute_nodes"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if self.edge_types not in (2, 3) or isinstance(self.edge_types, bool):
+            raise ValueError(f"edge_types must be 2 or 3, got {self.edge_types!r}")
+        if self.skip_first and not self.is_nri:
+            raise ValueError(f"skip_first applies to NRI models only, model is {self.model!r}")
+        for name, low in (
+            ("prediction_steps", 1),
+            ("epochs", 0),
+            ("batch_size", 1),
+            ("lr_decay_every", 1),
+            ("encoder_hidden", 1),
+            ("decoder_hidden", 1),
+            ("encoder_frames", 1),
+            ("decoder_start", 0),
+            ("eval_t0", 1),
+            ("valid_stride", 1),
+            ("seed", 0),
+            ("num_workers", 0),
+        ):
+            _check_int(name, getattr(self, name), low)
+        for name in ("burn_in", "patience", "max_train_batches", "max_valid_batches"):
+            if getattr(self, name) is not None:
+                _check_int(name, getattr(self, name), 1)
+        for name in ("lr", "tau", "variance"):
+            value = getattr(self, name)
+            if not _is_real(value) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not _is_real(self.lr_gamma) or not 0 < self.lr_gamma <= 1:
+            raise ValueError(f"lr_gamma must be in (0, 1], got {self.lr_gamma!r}")
+        if not _is_real(self.dropout) or not 0 <= self.dropout < 1:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout!r}")
+        if self.prior is not None:
+            if not self.is_nri or self.edges != "unsupervised":
+                raise ValueError(
+                    "prior applies to unsupervised NRI only (model nri-*, edges 'unsupervised')"
+                )
+            if len(self.prior) != self.edge_types:
+                raise ValueError(
+                    f"prior must have edge_types={self.edge_types} entries, got {len(self.prior)}"
+                )
+            if any(p <= 0 or not math.isfinite(p) for p in self.prior):
+                raise ValueError(f"prior entries must be finite and > 0, got {self.prior}")
+            if abs(sum(self.prior) - 1.0) > 1e-6:
+                raise ValueError(f"prior must sum to 1, got sum {sum(self.prior):.6g}")
+        if self.eval_t0 < self.resolved_burn_in:
+            raise ValueError(
+                f"eval_t0={self.eval_t0} must be >= burn_in={self.resolved_burn_in} "
+                "(the burn-in frames precede the first predicted frame)"
+            )
+        if not isinstance(self.extra, dict):
+            raise TypeError(f"extra must be a dict, got {type(self.extra).__name__}")
+        allowed = extra_model_fields()
+        bad = sorted(set(self.extra) - set(allowed))
+        if bad:
+            raise ValueError(f"extra keys {bad} are not model options; allowed: {list(allowed)}")
+
+    # -- JSON -----------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain JSON-serialisable dict of every field."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
+        """Build from a dict; unknown keys are an error (they are typos or another version)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig field(s) {unknown}; known: {sorted(names)}")
+        return cls(**values)
+
+    def to_json(self, path: str | Path | None = None) -> str:
+        """The config as indented JSON; also written to ``path`` when given."""
+        text = json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n"
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+    @classmethod
+    def from_json(cls, source: str | Path) -> TrainConfig:
+        """Read from a JSON file path or from a JSON string."""
+        text = str(source)
+        if not text.lstrip().startswith("{"):
+            path = Path(source)
+            if not path.is_file():
+                raise FileNotFoundError(f"no config file at {path}")
+            text = path.read_text()
+        return cls.from_dict(json.loads(text))
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+
+def extra_model_fields() -> tuple[str, ...]:
+    """:class:`~smgraph.models.base.ModelConfig` fields ``extra`` may set (those that
+    no TrainConfig field or the training data determines)."""
+    from smgraph.models.base import ModelConfig
+
+    fixed = {"name", "n_nodes", "n_dims", "n_actions", "burn_in", "lstm_burn_in"}
+    own = {f.name for f in dataclasses.fields(TrainConfig)}
+    return tuple(f.name for f in dataclasses.fields(ModelConfig) if f.name not in fixed | own)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
+    if value < low:
+        raise ValueError(f"{name} must be >= {low}, got {value}")
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
