@@ -1,0 +1,1246 @@
+"""Reproduce the paper's experiments in one command, with a generated report.
+
+    python -m smgraph.experiments paper --data data/ --out results/ [--quick] [--seeds 3]
+    python -m smgraph.experiments plan            # list every run and evaluation, run nothing
+    python -m smgraph.experiments report --out results/   # rebuild REPORT.md from results.json
+
+The *plan* (:func:`paper_plan`) is a typed description of every table: each cell
+names the trained configuration (:class:`Variant`: model, edges, edge types,
+prediction steps, ...), the test split, the evaluation length and the metric.
+Every distinct variant is trained once per seed and every distinct (variant,
+split, steps) evaluated once, so one trained model serves every table whose
+settings coincide (the supervised NRI-rnn of Table 1 is also Table 2's NRI,
+Table 3's supervised row, Table 4's d = 2 row and Table 5's PS 10 column).
+
+Runs are cached under ``OUT/runs/<variant>/seed<k>/``: a run with a
+``done.json`` is not retrained, an evaluation with its JSON is not recomputed,
+so rerunning the command after an interruption resumes where it stopped.
+The report (``OUT/REPORT.md``), the figures (PNG) and every number
+(``OUT/results.json``) are regenerated from the cache at the end of each run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from smgraph import paper_numbers as P
+from smgraph.report import aggregate, write_report
+
+__all__ = [
+    "BASELINES",
+    "MODELS",
+    "SPLITS",
+    "TEST_SPLITS",
+    "CellSpec",
+    "ColumnSpec",
+    "ExperimentSettings",
+    "RowSpec",
+    "TableSpec",
+    "Variant",
+    "build_curves",
+    "build_tables",
+    "ensure_datasets",
+    "main",
+    "paper_plan",
+    "plan_evaluations",
+    "plan_variants",
+    "run_paper",
+    "train_config",
+]
+
+MODELS = ("last", "linear", "mlp", "lstm", "nri-mlp", "nri-rnn")
+BASELINES = ("last", "linear", "mlp", "lstm")
+NRI = ("nri-mlp", "nri-rnn")
+EDGE_MODES = ("supervised", "unsupervised")
+TEST_SPLITS = P.ABLATION_SPLITS
+SPLITS = ("train", "valid", *TEST_SPLITS)
+METRICS = ("mse", "msen", "edge_accuracy", "edge_f1")
+#: Sparsity prior of the edge-recovery experiment: P(no edge), P(edge). The true hand
+#: graph has 16 directed edges of 132 pairs (0.12), NRI's own sparsity prior used 0.91.
+SPARSITY_PRIOR = (0.9, 0.1)
+#: The F1 the unsupervised edge recovery aims at (the paper reached 0.176).
+TARGET_F1 = 0.9
+
+
+# ----------------------------------------------------------------------------- the plan
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One trained configuration (everything but the seed).
+
+    model: one of :data:`MODELS`. edges: ``"supervised"``/``"unsupervised"`` for the NRI
+    models, ``None`` for the baselines. edge_types: 2 or 3. prediction_steps: predicted
+    frames per training window. skip_first: the decoder skips edge type 0. prior: KL prior
+    over edge types (unsupervised NRI only), ``None`` = uniform.
+    """
+
+    model: str
+    edges: str | None = None
+    edge_types: int = 2
+    prediction_steps: int = 10
+    skip_first: bool = False
+    prior: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise ValueError(f"Variant.model must be one of {MODELS}, got {self.model!r}")
+        if self.model in NRI:
+            if self.edges not in EDGE_MODES:
+                raise ValueError(
+                    f"Variant.edges must be one of {EDGE_MODES} for {self.model}, "
+                    f"got {self.edges!r}"
+                )
+        elif self.edges is not None or self.skip_first or self.prior is not None:
+            raise ValueError(
+                f"Variant.edges, skip_first and prior apply to NRI models only, not {self.model!r}"
+            )
+        if self.edge_types not in (2, 3):
+            raise ValueError(f"Variant.edge_types must be 2 or 3, got {self.edge_types!r}")
+        if not isinstance(self.prediction_steps, int) or not 1 <= self.prediction_steps <= 45:
+            raise ValueError(
+                f"Variant.prediction_steps must be an int in [1, 45], got {self.prediction_steps!r}"
+            )
+        if self.prior is not None:
+            if self.edges != "unsupervised" or len(self.prior) != self.edge_types:
+                raise ValueError(
+                    "Variant.prior needs edges='unsupervised' and edge_types entries, got "
+                    f"{self.prior!r} with edges={self.edges!r}, edge_types={self.edge_types}"
+                )
+
+    @property
+    def key(self) -> str:
+        """A stable, filesystem-safe name, e.g. ``nri-rnn_sup_d2_ps10``."""
+        parts = [self.model]
+        if self.edges is not None:
+            parts.append(self.edges[:3] + (f"_d{self.edge_types}"))
+        parts.append(f"ps{self.prediction_steps}")
+        if self.skip_first:
+            parts.append("skip")
+        if self.prior is not None:
+            parts.append("prior" + "-".join(f"{p:g}" for p in self.prior))
+        return "_".join(parts)
+
+    @property
+    def row(self) -> str:
+        """The paper's row key (``paper_numbers.ROW_LABELS``), e.g. ``nri-rnn-supervised``."""
+        return self.model if self.edges is None else f"{self.model}-{self.edges}"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["prior"] = None if self.prior is None else list(self.prior)
+        return d
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """One number of a table: ``metric`` of ``variant`` on ``split``, evaluated for
+    ``steps`` predicted frames; ``k`` picks MSE_k / MSEn_k (``k <= steps``)."""
+
+    variant: Variant
+    split: str
+    steps: int
+    metric: str
+    k: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.split not in TEST_SPLITS:
+            raise ValueError(f"CellSpec.split must be one of {TEST_SPLITS}, got {self.split!r}")
+        if self.metric not in METRICS:
+            raise ValueError(f"CellSpec.metric must be one of {METRICS}, got {self.metric!r}")
+        if self.metric in ("mse", "msen") and (self.k is None or not 1 <= self.k <= self.steps):
+            raise ValueError(f"CellSpec.k must be in [1, steps={self.steps}], got {self.k!r}")
+
+
+@dataclass(frozen=True)
+class ColumnSpec:
+    """A table column: key, printed label and printing scale (values shown / scale)."""
+
+    key: str
+    label: str
+    scale: float | None = None
+    digits: int = 3
+
+
+@dataclass(frozen=True)
+class RowSpec:
+    """A table row: its cells (``None`` = not measured) and the paper's values."""
+
+    key: str
+    label: str
+    cells: tuple[CellSpec | None, ...]
+    paper: tuple[float | None, ...]
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """A table of the report."""
+
+    key: str
+    title: str
+    paper_table: str | None
+    caption: str
+    row_header: str
+    columns: tuple[ColumnSpec, ...]
+    rows: tuple[RowSpec, ...]
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for r in self.rows:
+            if len(r.cells) != len(self.columns) or len(r.paper) != len(self.columns):
+                raise ValueError(f"table {self.key}: row {r.key} does not match the columns")
+
+
+def _nri(edges: str, model: str = "nri-rnn", **kw: Any) -> Variant:
+    return Variant(model, edges, **kw)
+
+
+def paper_plan(
+    prediction_steps: Sequence[int] = (5, 10, 15, 20, 25), long_steps: int = 25
+) -> tuple[TableSpec, ...]:
+    """Every table of the report, in order (the paper's six, then two beyond it).
+
+    ``prediction_steps`` are Table 5's training lengths; ``long_steps`` is the test length
+    of Table 2, Table 5 and the long-horizon table (the paper: 25).
+    """
+    if long_steps < max(prediction_steps) or long_steps < 10:
+        raise ValueError(
+            f"long_steps must be >= 10 and >= max(prediction_steps)={max(prediction_steps)}, "
+            f"got {long_steps}"
+        )
+    base = "test_base"
+    tables: list[TableSpec] = []
+
+    # Table 1 (paper II): every model on test_base, 10 steps.
+    rows = []
+    mc = P.MODEL_COMPARISON
+    for row_key in P.ROW_LABELS:
+        if row_key in BASELINES:
+            v = Variant(row_key)
+        else:
+            model, edges = row_key.rsplit("-", 1)
+            v = _nri(edges, model)
+        cells = (
+            CellSpec(v, base, 10, "mse", 5),
+            CellSpec(v, base, 10, "mse", 10),
+            CellSpec(v, base, 10, "msen", 10),
+        )
+        paper = tuple(mc[row_key][c] for c in ("mse_5", "mse_10", "msen_10"))
+        rows.append(RowSpec(row_key, P.ROW_LABELS[row_key], cells, paper))
+    tables.append(
+        TableSpec(
+            "model_comparison",
+            "Table 1: model comparison on test_base",
+            P.PAPER_TABLE["model_comparison"],
+            "All models trained for 10 predicted steps, tested for 10 on test_base.",
+            "model",
+            (
+                ColumnSpec("mse_5", "MSE_5", P.MODEL_COMPARISON_SCALE["mse_5"]),
+                ColumnSpec("mse_10", "MSE_10", P.MODEL_COMPARISON_SCALE["mse_10"]),
+                ColumnSpec("msen_10", "MSEn_10", P.MODEL_COMPARISON_SCALE["msen_10"]),
+            ),
+            tuple(rows),
+        )
+    )
+
+    # Table 2 (paper III): ablation, trained 10, tested long_steps on every test split.
+    rows = []
+    for row_key, v in (
+        ("mlp", Variant("mlp")),
+        ("lstm", Variant("lstm")),
+        ("nri-rnn-supervised", _nri("supervised")),
+    ):
+        cells = tuple(CellSpec(v, s, long_steps, "mse", long_steps) for s in TEST_SPLITS)
+        paper = tuple(P.ABLATION[row_key][s] for s in TEST_SPLITS)
+        label = "NRI-rnn (sup.)" if row_key.startswith("nri") else P.ROW_LABELS[row_key]
+        rows.append(RowSpec(row_key, label, cells, paper))
+    tables.append(
+        TableSpec(
+            "ablation",
+            f"Table 2: ablation, MSE_{long_steps} on every test set",
+            P.PAPER_TABLE["ablation"],
+            f"Models trained for 10 predicted steps, tested for {long_steps}. '-': the model "
+            "cannot take the split (a fixed-size model and 9 nodes).",
+            "model",
+            tuple(ColumnSpec(s, s, P.ABLATION_SCALE) for s in TEST_SPLITS),
+            tuple(rows),
+        )
+    )
+
+    # Table 3 (paper IV): connectivity.
+    rows = []
+    for edges in EDGE_MODES:
+        v = _nri(edges)
+        cells = (
+            CellSpec(v, base, 10, "mse", 10),
+            CellSpec(v, base, 10, "edge_accuracy"),
+            CellSpec(v, base, 10, "edge_f1"),
+        )
+        paper = tuple(P.CONNECTIVITY[edges][c] for c in ("mse_10", "edge_accuracy", "edge_f1"))
+        rows.append(RowSpec(edges, edges, cells, paper))
+    tables.append(
+        TableSpec(
+            "connectivity",
+            "Table 3: connectivity inference (NRI-rnn)",
+            P.PAPER_TABLE["connectivity"],
+            "Edge accuracy and F1 over directed pairs on test_base; for unsupervised models "
+            "the best relabelling of edge types is scored.",
+            "training",
+            (
+                ColumnSpec("mse_10", "MSE_10", P.CONNECTIVITY_MSE_SCALE),
+                ColumnSpec("edge_accuracy", "accuracy", None),
+                ColumnSpec("edge_f1", "F1", None),
+            ),
+            tuple(rows),
+        )
+    )
+
+    # Table 4 (paper V): edge types.
+    rows = []
+    for d in (2, 3):
+        for edges in EDGE_MODES:
+            v = _nri(edges, edge_types=d)
+            rows.append(
+                RowSpec(
+                    f"{edges}-{d}",
+                    f"d = {d}, {edges}",
+                    (CellSpec(v, base, 10, "mse", 10),),
+                    (P.EDGE_TYPES[d][edges],),
+                )
+            )
+    tables.append(
+        TableSpec(
+            "edge_types",
+            "Table 4: number of edge types (NRI-rnn)",
+            P.PAPER_TABLE["edge_types"],
+            "MSE_10 on test_base with 2 (none/edge) or 3 (none/proximal-to-distal/"
+            "distal-to-proximal) edge types.",
+            "edge types, training",
+            (ColumnSpec("mse_10", "MSE_10", P.EDGE_TYPES_SCALE),),
+            tuple(rows),
+        )
+    )
+
+    # Table 5 (paper VI): prediction steps in training; rows MSE_k, columns PS.
+    ks = tuple(k for k in (5, 10, 15, 20, 25) if k <= long_steps)
+    rows = []
+    for k in ks:
+        cells = tuple(
+            CellSpec(_nri("supervised", prediction_steps=ps), base, long_steps, "mse", k)
+            for ps in prediction_steps
+        )
+        paper = tuple(P.PREDICTION_STEPS.get(ps, {}).get(k) for ps in prediction_steps)
+        rows.append(RowSpec(f"mse_{k}", f"MSE_{k}", cells, paper))
+    tables.append(
+        TableSpec(
+            "prediction_steps",
+            "Table 5: predicted steps in training (sup. NRI-rnn)",
+            P.PAPER_TABLE["prediction_steps"],
+            f"Trained with PS predicted steps, tested for {long_steps} on test_base.",
+            "test metric",
+            tuple(
+                ColumnSpec(str(ps), f"PS {ps}", P.PREDICTION_STEPS_SCALE) for ps in prediction_steps
+            ),
+            tuple(rows),
+        )
+    )
+
+    # Beyond the paper: unsupervised edge recovery with a sparsity prior and skip-first.
+    rows = []
+    for key, label, v, paper in (
+        ("supervised", "supervised (reference)", _nri("supervised"), P.CONNECTIVITY["supervised"]),
+        (
+            "unsupervised",
+            "unsupervised, uniform prior (paper's setting)",
+            _nri("unsupervised"),
+            P.CONNECTIVITY["unsupervised"],
+        ),
+        (
+            "unsupervised-sparse",
+            f"unsupervised, prior {list(SPARSITY_PRIOR)} + skip-first",
+            _nri("unsupervised", skip_first=True, prior=SPARSITY_PRIOR),
+            None,
+        ),
+    ):
+        cells = (
+            CellSpec(v, base, 10, "mse", 10),
+            CellSpec(v, base, 10, "edge_accuracy"),
+            CellSpec(v, base, 10, "edge_f1"),
+        )
+        pv = (
+            (None, None, None)
+            if paper is None
+            else tuple(paper[c] for c in ("mse_10", "edge_accuracy", "edge_f1"))
+        )
+        rows.append(RowSpec(key, label, cells, pv))
+    tables.append(
+        TableSpec(
+            "edge_recovery",
+            "Beyond the paper: unsupervised edge recovery",
+            None,
+            "NRI-rnn on test_base. A sparsity prior in the KL term and a decoder that sends "
+            "no message along edge type 0 give the 'no edge' type its meaning; scoring takes "
+            f"the best relabelling of edge types. Target: F1 >= {TARGET_F1}.",
+            "training",
+            (
+                ColumnSpec("mse_10", "MSE_10", P.CONNECTIVITY_MSE_SCALE),
+                ColumnSpec("edge_accuracy", "accuracy", None),
+                ColumnSpec("edge_f1", "F1", None),
+            ),
+            tuple(rows),
+            {"target_f1": TARGET_F1},
+        )
+    )
+
+    # Beyond the paper: long horizon, does the NRI beat the MLP at 25 steps with
+    # longer training rollouts?
+    rows = []
+    for key, label, v, p25 in (
+        ("mlp-ps10", "MLP, trained 10 steps", Variant("mlp"), P.ABLATION["mlp"][base]),
+        (
+            "mlp-ps25",
+            f"MLP, trained {long_steps} steps",
+            Variant("mlp", prediction_steps=long_steps),
+            None,
+        ),
+        (
+            "nri-rnn-ps10",
+            "sup. NRI-rnn, trained 10 steps",
+            _nri("supervised"),
+            P.ABLATION["nri-rnn-supervised"][base],
+        ),
+        (
+            "nri-rnn-ps25",
+            f"sup. NRI-rnn, trained {long_steps} steps",
+            _nri("supervised", prediction_steps=long_steps),
+            None,
+        ),
+    ):
+        cells = (
+            CellSpec(v, base, long_steps, "mse", 10),
+            CellSpec(v, base, long_steps, "mse", long_steps),
+        )
+        rows.append(RowSpec(key, label, cells, (None, p25)))
+    tables.append(
+        TableSpec(
+            "long_horizon",
+            f"Beyond the paper: long horizon ({long_steps} steps on test_base)",
+            None,
+            "The paper's NRI loses to the MLP at 25 steps on test_base (3.303 vs 2.250 "
+            "x1e-3). Here both are also trained on longer rollouts.",
+            "model",
+            (
+                ColumnSpec("mse_10", "MSE_10", P.ABLATION_SCALE),
+                ColumnSpec("mse_25", f"MSE_{long_steps}", P.ABLATION_SCALE),
+            ),
+            tuple(rows),
+        )
+    )
+    return tuple(tables)
+
+
+def _all_cells(tables: Iterable[TableSpec]) -> Iterable[CellSpec]:
+    for t in tables:
+        for r in t.rows:
+            for c in r.cells:
+                if c is not None:
+                    yield c
+
+
+def plan_variants(tables: Iterable[TableSpec]) -> list[Variant]:
+    """The distinct trained configurations of the plan, in first-use order."""
+    return list(dict.fromkeys(c.variant for c in _all_cells(tables)))
+
+
+def plan_evaluations(tables: Iterable[TableSpec]) -> dict[Variant, list[tuple[str, int]]]:
+    """For each variant, its distinct evaluations ``(split, steps)``."""
+    out: dict[Variant, list[tuple[str, int]]] = {}
+    for c in _all_cells(tables):
+        evals = out.setdefault(c.variant, [])
+        if (c.split, c.steps) not in evals:
+            evals.append((c.split, c.steps))
+    return out
+
+
+# ----------------------------------------------------------------------------- settings
+
+
+@dataclass
+class ExperimentSettings:
+    """How to run the plan.
+
+    data: directory of the zarr stores (generated there when missing). out: results
+    directory. quick: tiny data, tiny models, few epochs (a few-minute look).
+    seeds: seeds 0..seeds-1 (mean and std over them). device: ``auto``/``cpu``/``cuda``.
+    The remaining fields override the mode's defaults (``None`` keeps them): epochs,
+    max_train_batches, hidden (every hidden width), batch_size, patience, configs /
+    elasticities / draws (dataset sizes for generation), prediction_steps (Table 5),
+    long_steps (the long test length), bench (time the models with ``smgraph.bench``).
+    """
+
+    data: Path = Path("data")
+    out: Path = Path("results")
+    quick: bool = False
+    seeds: int | None = None
+    device: str = "auto"
+    epochs: int | None = None
+    max_train_batches: int | None = None
+    hidden: int | None = None
+    batch_size: int | None = None
+    patience: int | None = None
+    configs: int | None = None
+    elasticities: int | None = None
+    draws: int | None = None
+    prediction_steps: tuple[int, ...] = (5, 10, 15, 20, 25)
+    long_steps: int = 25
+    bench: bool = True
+    generate: bool = True
+
+    def __post_init__(self) -> None:
+        self.data = Path(self.data)
+        self.out = Path(self.out)
+        if self.seeds is None:
+            self.seeds = 1 if self.quick else 3
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"device must be one of auto, cpu, cuda; got {self.device!r}")
+        for name in (
+            "seeds",
+            "epochs",
+            "max_train_batches",
+            "hidden",
+            "batch_size",
+            "patience",
+            "configs",
+            "elasticities",
+            "draws",
+        ):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+                raise ValueError(f"{name} must be an int >= 1 (or None), got {v!r}")
+        self.prediction_steps = tuple(int(p) for p in self.prediction_steps)
+        if not self.prediction_steps or min(self.prediction_steps) < 1:
+            raise ValueError(
+                f"prediction_steps must be non-empty ints >= 1, got {self.prediction_steps}"
+            )
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(int(self.seeds or 1)))
+
+    def mode(self) -> str:
+        return "quick" if self.quick else "paper"
+
+
+#: Defaults of the quick mode (a few minutes on a laptop CPU).
+QUICK = {"epochs": 3, "max_train_batches": 20, "hidden": 32, "batch_size": 16}
+
+
+def train_config(variant: Variant, seed: int, settings: ExperimentSettings, out: Path) -> Any:
+    """The :class:`smgraph.config.TrainConfig` of one run."""
+    from smgraph.config import TrainConfig
+
+    kw: dict[str, Any] = {
+        "data": str(settings.data),
+        "out": str(out),
+        "model": variant.model,
+        "edge_types": variant.edge_types,
+        "prediction_steps": variant.prediction_steps,
+        "seed": int(seed),
+        "device": settings.device,
+    }
+    if variant.edges is not None:
+        kw["edges"] = variant.edges
+        kw["skip_first"] = variant.skip_first
+        kw["prior"] = None if variant.prior is None else list(variant.prior)
+    quick = QUICK if settings.quick else {}
+    for name in ("epochs", "max_train_batches", "batch_size", "patience"):
+        value = getattr(settings, name)
+        value = quick.get(name) if value is None else value
+        if value is not None:
+            kw[name] = value
+    hidden = settings.hidden if settings.hidden is not None else quick.get("hidden")
+    if hidden is not None:
+        kw["encoder_hidden"] = hidden
+        kw["decoder_hidden"] = hidden
+        kw["extra"] = {"model": {"baseline_hidden": hidden}}
+    return TrainConfig(**kw)
+
+
+# ----------------------------------------------------------------------------- datasets
+
+
+def _store_path(data: Path, split: str) -> Path:
+    return Path(data) / f"{split}.zarr"
+
+
+def dataset_sizes(data: Path) -> dict[str, int]:
+    """Samples per split store present under ``data``."""
+    import zarr
+
+    out = {}
+    for split in SPLITS:
+        path = _store_path(data, split)
+        if path.is_dir():
+            out[split] = int(zarr.open_group(str(path), mode="r")["positions"].shape[0])
+    return out
+
+
+def generate_command(settings: ExperimentSettings) -> list[str]:
+    """The ``python -m softsim.generate`` command line that writes the missing stores."""
+    cmd = [sys.executable, "-m", "softsim.generate", "--out", str(settings.data)]
+    sizes = {
+        "configs": settings.configs,
+        "elasticities": settings.elasticities,
+        "draws": settings.draws,
+    }
+    if settings.quick:
+        sizes = {k: (v if v is not None else QUICK_DATA[k]) for k, v in sizes.items()}
+    for name, value in sizes.items():
+        if value is not None:
+            cmd += [f"--{name}", str(value)]
+    if settings.quick:
+        cmd += ["--quick"]
+    return cmd
+
+
+#: Dataset sizes of the quick mode (passed to softsim.generate).
+QUICK_DATA = {"configs": 4, "elasticities": 1, "draws": 1}
+
+
+def ensure_datasets(
+    settings: ExperimentSettings, runner: Callable[[list[str]], None] | None = None
+) -> list[str]:
+    """Generate the stores that are missing under ``settings.data``; return their splits.
+
+    ``runner`` runs a command line (default: :func:`subprocess.run`, checked). Raises
+    ``FileNotFoundError`` when stores are missing and ``settings.generate`` is False,
+    and ``RuntimeError`` when the generator leaves any missing.
+    """
+    missing = [s for s in SPLITS if not _store_path(settings.data, s).is_dir()]
+    if not missing:
+        return []
+    if not settings.generate:
+        raise FileNotFoundError(
+            f"stores missing under {settings.data}: {', '.join(s + '.zarr' for s in missing)} "
+            "(generate them with python -m softsim.generate, or drop --no-generate)"
+        )
+    cmd = generate_command(settings)
+    _log(f"generating {', '.join(missing)}: {' '.join(cmd[1:])}")
+    if runner is None:
+        subprocess.run(cmd, check=True)
+    else:
+        runner(cmd)
+    still = [s for s in SPLITS if not _store_path(settings.data, s).is_dir()]
+    if still:
+        raise RuntimeError(f"softsim.generate did not write {still} under {settings.data}")
+    return missing
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def _log(msg: str) -> None:
+    print(
+        f"[experiments {datetime.now(UTC).strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True
+    )
+
+
+def _write_json(path: Path, value: Any) -> None:
+    """Atomic JSON write (a temporary sibling renamed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(value, indent=2, sort_keys=True, default=_json_default) + "\n")
+    os.replace(tmp, path)
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def run_dir(settings: ExperimentSettings, variant: Variant, seed: int) -> Path:
+    """Where the run of ``variant`` with ``seed`` lives."""
+    return settings.out / "runs" / variant.key / f"seed{seed}"
+
+
+DONE_FILE = "done.json"
+#: TrainConfig fields allowed to differ between a cached run and a rerun.
+_FREE_FIELDS = ("device", "num_workers", "data", "out")
+
+
+def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict[str, Any]:
+    """Train one run unless it is already done (resuming an interrupted one).
+
+    Returns the run's ``done.json``: ``{variant, seed, train_seconds, epochs_run, config}``.
+    Raises ``ValueError`` when the cached run was made with other settings.
+    """
+    from smgraph.train import LAST_FILE, train
+
+    rdir = run_dir(settings, variant, seed)
+    cfg = train_config(variant, seed, settings, rdir)
+    done = rdir / DONE_FILE
+    if done.is_file():
+        info = json.loads(done.read_text())
+        old, new = info["config"], cfg.to_dict()
+        diff = sorted(
+            k for k in set(old) | set(new) if k not in _FREE_FIELDS and old.get(k) != new.get(k)
+        )
+        if diff:
+            raise ValueError(
+                f"{rdir} holds a finished run with other settings ({', '.join(diff)}); "
+                "use another --out or delete that run"
+            )
+        return info
+    resume = (rdir / LAST_FILE).is_file()
+    _log(f"{'resuming' if resume else 'training'} {variant.key} seed {seed}")
+    tic = time.perf_counter()
+    train(cfg, resume=resume, progress=False)
+    seconds = time.perf_counter() - tic
+    metrics = rdir / "metrics.jsonl"
+    epochs_run = len(metrics.read_text().splitlines()) if metrics.is_file() else 0
+    info = {
+        "variant": variant.to_dict(),
+        "seed": seed,
+        "train_seconds": seconds + (_previous_seconds(metrics) if resume else 0.0),
+        "epochs_run": epochs_run,
+        "config": cfg.to_dict(),
+        "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    _write_json(done, info)
+    return info
+
+
+def _previous_seconds(metrics: Path) -> float:
+    """Training seconds recorded in metrics.jsonl (for a resumed run: the whole run)."""
+    if not metrics.is_file():
+        return 0.0
+    total = 0.0
+    for line in metrics.read_text().splitlines():
+        if line.strip():
+            total += float(json.loads(line).get("seconds", 0.0))
+    return total
+
+
+def evaluate_run(
+    variant: Variant, seed: int, split: str, steps: int, settings: ExperimentSettings
+) -> dict[str, Any]:
+    """Evaluate one trained run on ``split`` for ``steps`` predicted frames (cached).
+
+    A fixed-size model asked for a split with another node count is recorded as
+    ``{"unsupported": reason}`` (the paper's "-").
+    """
+    from smgraph.evaluate import evaluate
+
+    rdir = run_dir(settings, variant, seed)
+    path = rdir / f"eval_{split}_{steps}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    tic = time.perf_counter()
+    try:
+        result = evaluate(
+            rdir, data=str(settings.data), split=split, steps=steps, plots=False, json_path=None
+        )
+    except ValueError as exc:
+        if "nodes" not in str(exc):
+            raise
+        result = {"unsupported": str(exc), "split": split, "steps": steps}
+    result = dict(result)
+    result["eval_seconds"] = time.perf_counter() - tic
+    _write_json(path, result)
+    return result
+
+
+# ----------------------------------------------------------------------------- speed
+
+BENCH_FILE = "bench.json"
+SPEED_MODELS = ("mlp", "nri-mlp", "nri-rnn", "lstm")
+
+
+def bench_command(settings: ExperimentSettings, path: Path) -> list[str]:
+    """The ``python -m smgraph.bench`` command line writing its JSON to ``path``."""
+    cmd = [sys.executable, "-m", "smgraph.bench", "--json", str(path), "--device", settings.device]
+    if settings.quick:
+        cmd += ["--quick"]
+    return cmd
+
+
+def run_bench(
+    settings: ExperimentSettings, runner: Callable[[list[str]], None] | None = None
+) -> dict[str, Any] | None:
+    """Time the models with ``smgraph.bench`` (cached in ``OUT/bench.json``)."""
+    path = settings.out / BENCH_FILE
+    if path.is_file():
+        return json.loads(path.read_text())
+    if not settings.bench:
+        return None
+    cmd = bench_command(settings, path)
+    _log("timing inference: " + " ".join(cmd[1:]))
+    if runner is None:
+        subprocess.run(cmd, check=True)
+    else:
+        runner(cmd)
+    if not path.is_file():
+        raise RuntimeError(f"smgraph.bench wrote no {path}")
+    return json.loads(path.read_text())
+
+
+def speed_ms(bench: Mapping[str, Any]) -> dict[str, list[float]]:
+    """Milliseconds per model iteration from ``smgraph.bench`` JSON: model -> samples.
+
+    The bench JSON lists ``results``: ``{"model": name, "ms": float | "ms_samples":
+    [...], ...}`` (one entry per model and setting; the first per model is the
+    paper's setting).
+    """
+    out: dict[str, list[float]] = {}
+    for entry in bench.get("results", []):
+        model = entry.get("model")
+        if model not in SPEED_MODELS or model in out:
+            continue
+        samples = entry.get("ms_samples") or ([entry["ms"]] if "ms" in entry else [])
+        out[model] = [float(s) for s in samples]
+    return out
+
+
+def speed_table(bench: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Table 6 (paper VII): inference time per iteration, ours beside the paper's."""
+    ms = speed_ms(bench) if bench else {}
+    rows = []
+    for model in SPEED_MODELS:
+        stat = aggregate(ms.get(model, []))
+        rows.append(
+            {
+                "key": model,
+                "label": P.ROW_LABELS.get(model, model.replace("nri", "NRI")),
+                "cells": [
+                    {
+                        "ours": None if stat is None else stat.to_dict(),
+                        "paper": P.INFERENCE_MS[model],
+                        "note": None,
+                    }
+                ],
+            }
+        )
+    machine = (bench or {}).get("machine") or (bench or {}).get("device") or "not measured"
+    return {
+        "key": "inference_speed",
+        "title": "Table 6: inference speed",
+        "paper_table": P.PAPER_TABLE["inference_speed"],
+        "caption": f"Milliseconds per iteration, from `python -m smgraph.bench`; ours on "
+        f"{machine}, the paper on one core of an i7 2.6 GHz CPU.",
+        "row_header": "model",
+        "columns": [{"key": "ms", "label": "ms per iteration", "scale": None, "digits": 4}],
+        "rows": rows,
+    }
+
+
+# ----------------------------------------------------------------------------- aggregation
+
+EvalKey = tuple[str, int, str, int]  # variant key, seed, split, steps
+
+
+def _metric(result: Mapping[str, Any] | None, cell: CellSpec) -> float | None:
+    if result is None or "unsupported" in result:
+        return None
+    if cell.metric in ("mse", "msen"):
+        values = result.get(cell.metric)
+        if values is None or len(values) < (cell.k or 0):
+            return None
+        return float(values[cell.k - 1])
+    value = result.get(cell.metric)
+    return None if value is None else float(value)
+
+
+def build_tables(
+    tables: Sequence[TableSpec], evals: Mapping[EvalKey, Mapping[str, Any]], seeds: Sequence[int]
+) -> list[dict[str, Any]]:
+    """Aggregate the evaluations into report tables (see :mod:`smgraph.report`).
+
+    ``evals`` maps (variant key, seed, split, steps) to an :func:`smgraph.evaluate.evaluate`
+    result; a cell is the mean and std of its metric over ``seeds``.
+    """
+    out = []
+    for t in tables:
+        rows = []
+        for r in t.rows:
+            cells = []
+            for c, paper in zip(r.cells, r.paper, strict=True):
+                if c is None:
+                    cells.append({"ours": None, "paper": paper, "note": None})
+                    continue
+                results = [evals.get((c.variant.key, s, c.split, c.steps)) for s in seeds]
+                stat = aggregate([_metric(res, c) for res in results])
+                unsupported = [
+                    res["unsupported"]
+                    for res in results
+                    if res is not None and "unsupported" in res
+                ]
+                note = None
+                if unsupported and stat is None:
+                    note = "not applicable: " + unsupported[0].split(";")[0]
+                cells.append(
+                    {
+                        "ours": None if stat is None else stat.to_dict(),
+                        "paper": paper,
+                        "note": note,
+                        "run": c.variant.key,
+                        "split": c.split,
+                        "steps": c.steps,
+                    }
+                )
+            rows.append({"key": r.key, "label": r.label, "cells": cells})
+        table = {
+            "key": t.key,
+            "title": t.title,
+            "paper_table": t.paper_table,
+            "caption": t.caption,
+            "row_header": t.row_header,
+            "columns": [dataclasses.asdict(c) for c in t.columns],
+            "rows": rows,
+        }
+        table.update(t.extra)
+        out.append(table)
+    return out
+
+
+def _curve(
+    variant: Variant,
+    split: str,
+    steps: int,
+    evals: Mapping[EvalKey, Mapping[str, Any]],
+    seeds: Sequence[int],
+    label: str,
+) -> dict[str, Any] | None:
+    per_seed = []
+    for s in seeds:
+        res = evals.get((variant.key, s, split, steps))
+        if res is not None and res.get("mse") is not None:
+            per_seed.append([float(x) for x in res["mse"]])
+    if not per_seed:
+        return None
+    import numpy as np
+
+    arr = np.asarray(per_seed, dtype=np.float64)
+    return {
+        "label": label,
+        "mean": arr.mean(axis=0).tolist(),
+        "std": arr.std(axis=0, ddof=1).tolist() if arr.shape[0] > 1 else None,
+    }
+
+
+def build_curves(
+    tables: Sequence[TableSpec], evals: Mapping[EvalKey, Mapping[str, Any]], seeds: Sequence[int]
+) -> dict[str, Any]:
+    """The figures' data: cumulative MSE_k against k, mean (and std) over seeds.
+
+    ``cumulative_mse``: every model of Table 1 over its 10 test steps (the paper's figure);
+    ``prediction_steps``: Table 5's training lengths; ``long_horizon``: the long-horizon runs.
+    """
+    by_key = {t.key: t for t in tables}
+    curves: dict[str, Any] = {}
+    specs = (
+        (
+            "cumulative_mse",
+            "model_comparison",
+            0,
+            "Cumulative MSE over 10 predicted steps on test_base",
+        ),
+        (
+            "prediction_steps_mse",
+            "prediction_steps",
+            None,
+            "Cumulative MSE by the predicted steps used in training",
+        ),
+        ("long_horizon_mse", "long_horizon", 0, "Cumulative MSE over the long horizon"),
+    )
+    for name, table_key, col, title in specs:
+        t = by_key.get(table_key)
+        if t is None:
+            continue
+        lines: dict[str, Any] = {}
+        if col is None:  # columns are variants
+            for j, c in enumerate(t.columns):
+                cell = t.rows[0].cells[j]
+                if cell is not None:
+                    line = _curve(
+                        cell.variant, cell.split, cell.steps, evals, seeds, f"trained {c.label}"
+                    )
+                    if line:
+                        lines[c.key] = line
+        else:
+            for r in t.rows:
+                cell = r.cells[col]
+                if cell is not None:
+                    line = _curve(cell.variant, cell.split, cell.steps, evals, seeds, r.label)
+                    if line:
+                        lines[r.key] = line
+        curves[name] = {"title": title, "table": table_key, "lines": lines}
+    return curves
+
+
+# ----------------------------------------------------------------------------- the command
+
+RESULTS_FILE = "results.json"
+
+
+def _machine() -> str:
+    text = (
+        f"{platform.machine()} {platform.processor() or platform.system()}, "
+        f"{os.cpu_count()} CPU threads"
+    )
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            text += f", GPU {torch.cuda.get_device_name(0)}"
+        else:
+            text += ", no GPU"
+    except Exception:  # torch missing or CUDA broken: the report still names the CPU
+        pass
+    return text
+
+
+def settings_plan(settings: ExperimentSettings) -> tuple[TableSpec, ...]:
+    """The plan for these settings (Table 5's training lengths, the long test length)."""
+    return paper_plan(settings.prediction_steps, settings.long_steps)
+
+
+def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
+    """Run (or resume) the whole plan and write ``REPORT.md``, figures and ``results.json``.
+
+    Returns the results dict that was written.
+    """
+    started = datetime.now(UTC)
+    tic = time.perf_counter()
+    settings.out.mkdir(parents=True, exist_ok=True)
+    tables = settings_plan(settings)
+    variants = plan_variants(tables)
+    evaluations = plan_evaluations(tables)
+    seeds = settings.seed_list
+    warnings: list[str] = []
+
+    generated = ensure_datasets(settings)
+
+    evals: dict[EvalKey, dict[str, Any]] = {}
+    runs: dict[str, Any] = {}
+    trained_now = 0
+    total = len(variants) * len(seeds)
+    i = 0
+    for seed in seeds:
+        for v in variants:
+            i += 1
+            was_done = (run_dir(settings, v, seed) / DONE_FILE).is_file()
+            if not was_done:
+                _log(f"run {i}/{total}")
+            info = train_run(v, seed, settings)
+            trained_now += not was_done
+            record = {
+                "variant": v.to_dict(),
+                "seed": seed,
+                "train_seconds": info.get("train_seconds"),
+                "epochs_run": info.get("epochs_run"),
+                "evaluations": {},
+            }
+            for split, steps in evaluations[v]:
+                res = evaluate_run(v, seed, split, steps, settings)
+                evals[(v.key, seed, split, steps)] = res
+                record["evaluations"][f"{split}@{steps}"] = res
+            runs[f"{v.key}/seed{seed}"] = record
+
+    bench = None
+    try:
+        bench = run_bench(settings)
+    except (subprocess.CalledProcessError, RuntimeError, OSError) as exc:
+        warnings.append(f"the inference benchmark failed ({exc}); Table 6 has no numbers")
+
+    report_tables = build_tables(tables, evals, seeds)
+    report_tables.insert(5, speed_table(bench))
+    compute = sum(
+        (r.get("train_seconds") or 0.0)
+        + sum(e.get("eval_seconds", 0.0) for e in r["evaluations"].values())
+        for r in runs.values()
+    )
+    wall = time.perf_counter() - tic
+    epochs = sorted({r["epochs_run"] for r in runs.values() if r["epochs_run"] is not None})
+    meta = {
+        "mode": settings.mode(),
+        "seeds": len(seeds),
+        "device": settings.device,
+        "machine": _machine(),
+        "data": str(settings.data)
+        + (f" (generated now: {', '.join(generated)})" if generated else ""),
+        "datasets": dataset_sizes(settings.data),
+        "epochs": f"epochs run per model: {epochs[0]}-{epochs[-1]}" if epochs else "-",
+        "started": started.isoformat(timespec="seconds"),
+        "wall_time": f"{wall:.1f} s for this invocation; {compute:.1f} s of training and "
+        "evaluation over all runs (cached ones included)",
+        "wall_seconds": wall,
+        "compute_seconds": compute,
+        "n_runs": f"{len(runs)} trained runs ({len(variants)} configurations x {len(seeds)} "
+        f"seeds), {sum(len(e) for e in evaluations.values()) * len(seeds)} evaluations",
+        "n_trained_now": trained_now,
+        "settings": {
+            k: (str(v) if isinstance(v, Path) else v)
+            for k, v in dataclasses.asdict(settings).items()
+        },
+    }
+    results = {
+        "meta": meta,
+        "tables": report_tables,
+        "curves": build_curves(tables, evals, seeds),
+        "runs": runs,
+        "bench": bench,
+        "warnings": warnings,
+    }
+    _write_json(settings.out / RESULTS_FILE, results)
+    report = write_report(results, settings.out)
+    _log(f"wrote {report} and {settings.out / RESULTS_FILE} in {wall:.1f} s")
+    return results
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from exc
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one integer")
+    return values
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m smgraph.experiments",
+        description="Reproduce the Sensorimotor Graph paper's experiments with a generated report.",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    hidden = argparse.SUPPRESS
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "--data",
+            type=Path,
+            default=Path("data"),
+            help="directory of the zarr stores (generated when missing)",
+        )
+        sp.add_argument("--out", type=Path, default=Path("results"), help="results directory")
+        sp.add_argument(
+            "--quick",
+            action="store_true",
+            help="tiny data, tiny models, few epochs: a few-minute look",
+        )
+        sp.add_argument(
+            "--seeds", type=int, default=None, help="number of seeds (default 3, quick 1)"
+        )
+        sp.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+        for name in (
+            "epochs",
+            "max-train-batches",
+            "hidden",
+            "batch-size",
+            "patience",
+            "configs",
+            "elasticities",
+            "draws",
+            "long-steps",
+        ):
+            sp.add_argument(f"--{name}", type=int, default=None, help=hidden)
+        sp.add_argument("--prediction-steps", type=_ints, default=None, help=hidden)
+        sp.add_argument("--no-bench", action="store_true", help=hidden)
+        sp.add_argument(
+            "--no-generate", action="store_true", help="fail instead of generating missing stores"
+        )
+
+    common(sub.add_parser("paper", help="run (or resume) every experiment and write the report"))
+    common(sub.add_parser("plan", help="print every run and evaluation of the plan"))
+    rep = sub.add_parser("report", help="rebuild REPORT.md and figures from results.json")
+    rep.add_argument("--out", type=Path, default=Path("results"))
+    return p
+
+
+def settings_from_args(args: argparse.Namespace) -> ExperimentSettings:
+    kw: dict[str, Any] = {
+        "data": args.data,
+        "out": args.out,
+        "quick": args.quick,
+        "seeds": args.seeds,
+        "device": args.device,
+        "bench": not args.no_bench,
+        "generate": not args.no_generate,
+    }
+    for name in (
+        "epochs",
+        "max_train_batches",
+        "hidden",
+        "batch_size",
+        "patience",
+        "configs",
+        "elasticities",
+        "draws",
+    ):
+        kw[name] = getattr(args, name)
+    if args.long_steps is not None:
+        kw["long_steps"] = args.long_steps
+    if args.prediction_steps is not None:
+        kw["prediction_steps"] = args.prediction_steps
+    return ExperimentSettings(**kw)
+
+
+def print_plan(settings: ExperimentSettings) -> str:
+    tables = settings_plan(settings)
+    evaluations = plan_evaluations(tables)
+    lines = [f"{len(evaluations)} configurations x {len(settings.seed_list)} seeds:"]
+    for v, evs in evaluations.items():
+        cfg = train_config(v, 0, settings, run_dir(settings, v, 0))
+        lines.append(
+            f"  {v.key:42s} epochs {cfg.epochs}, eval " + ", ".join(f"{s}@{k}" for s, k in evs)
+        )
+    for t in tables:
+        lines.append(f"table {t.key}: {len(t.rows)} rows x {len(t.columns)} columns")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    if args.command == "report":
+        path = args.out / RESULTS_FILE
+        if not path.is_file():
+            print(
+                f"error: no {path}; run `python -m smgraph.experiments paper` first",
+                file=sys.stderr,
+            )
+            return 2
+        report = write_report(json.loads(path.read_text()), args.out)
+        print(report)
+        return 0
+    try:
+        settings = settings_from_args(args)
+        if args.command == "plan":
+            print(print_plan(settings))
+            return 0
+        run_paper(settings)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(settings.out / "REPORT.md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
