@@ -1,0 +1,389 @@
+"""Data preparation: normalisation with training-store statistics, windows, loaders for a split.
+
+The :class:`Normaliser` is fitted on the training store once and travels with the
+model (inside every checkpoint and as ``normaliser.json``); the same statistics are
+applied to every split at evaluation, whatever its number of nodes or fingers.
+
+- Positions: per coordinate (x, y, z), pooled over samples, frames and nodes, so the
+  statistics fit any N. ``"minmax"`` maps each coordinate's training range to
+  [-1, 1] (as NRI does per dataset); ``"standard"`` gives zero mean, unit variance.
+- Actions: one offset and one scale pooled over every finger (all cables are the
+  same kind of actuator), so they fit any F.
+- A store with fewer fingers than the model has action channels (``test_fingers``:
+  3 of 4) is zero-padded in *raw* units (an absent finger's cable is not pulled)
+  before normalising; a store with more fingers than the model is an error.
+
+Windows (frames of a T = 100 trajectory at 8 Hz): the NRI encoder observes frames
+``0 .. encoder_frames-1`` (context ``(0, 50)``); the decoder works on the rest.
+Training windows of ``burn_in + prediction_steps`` frames start anywhere in
+``[decoder_start, T - window]``; a model whose window does not fit there (the LSTM,
+burn-in 50) starts anywhere in ``[0, T - window]``. Validation and evaluation are
+deterministic: the first predicted frame is ``t0`` (55) for every model, so every
+model is scored on the same target frames.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from smgraph.config import NORMALISATIONS, TrainConfig
+from smgraph.models.base import ModelInput
+
+NORMALISER_VERSION = 1
+
+
+@dataclass
+class Normaliser:
+    """Affine normalisation ``(x - offset) / scale`` fitted on the training store.
+
+    pos_offset, pos_scale: [D] per-coordinate statistics of the positions (mm).
+    act_offset, act_scale: statistics of the actions (mm), shared by every finger.
+    mode: ``"minmax"`` or ``"standard"`` (how the statistics were computed).
+    """
+
+    mode: str
+    pos_offset: np.ndarray
+    pos_scale: np.ndarray
+    act_offset: float
+    act_scale: float
+
+    def __post_init__(self) -> None:
+        if self.mode not in NORMALISATIONS:
+            raise ValueError(f"mode must be one of {list(NORMALISATIONS)}, got {self.mode!r}")
+        self.pos_offset = np.asarray(self.pos_offset, dtype=np.float64).reshape(-1)
+        self.pos_scale = np.asarray(self.pos_scale, dtype=np.float64).reshape(-1)
+        if self.pos_offset.shape != self.pos_scale.shape:
+            raise ValueError(
+                f"pos_offset {self.pos_offset.shape} and pos_scale {self.pos_scale.shape} differ"
+            )
+        if not (np.all(np.isfinite(self.pos_scale)) and np.all(self.pos_scale > 0)):
+            raise ValueError(f"pos_scale must be finite and > 0, got {self.pos_scale}")
+        self.act_offset = float(self.act_offset)
+        self.act_scale = float(self.act_scale)
+        if not (np.isfinite(self.act_scale) and self.act_scale > 0):
+            raise ValueError(f"act_scale must be finite and > 0, got {self.act_scale}")
+
+    @property
+    def n_dims(self) -> int:
+        """D, the coordinates per node the statistics cover."""
+        return int(self.pos_offset.shape[0])
+
+    @classmethod
+    def fit(cls, positions: np.ndarray, actions: np.ndarray, mode: str = "minmax") -> Normaliser:
+        """Statistics of positions [S, T, N, D] and actions [S, T, F] (raw units).
+
+        A coordinate (or the actions) that never varies gets scale 1, so it maps to 0.
+        """
+        if mode not in NORMALISATIONS:
+            raise ValueError(f"mode must be one of {list(NORMALISATIONS)}, got {mode!r}")
+        positions = np.asarray(positions)
+        actions = np.asarray(actions)
+        if positions.ndim != 4 or positions.shape[0] == 0:
+            raise ValueError(f"positions must be [S>0, T, N, D], got {positions.shape}")
+        if actions.ndim != 3:
+            raise ValueError(f"actions must be [S, T, F], got {actions.shape}")
+        pos = positions.reshape(-1, positions.shape[-1]).astype(np.float64)
+        act = actions.reshape(-1).astype(np.float64)
+        if mode == "minmax":
+            lo, hi = pos.min(axis=0), pos.max(axis=0)
+            pos_offset, pos_scale = (hi + lo) / 2, (hi - lo) / 2
+            if act.size:
+                act_offset, act_scale = (act.max() + act.min()) / 2, (act.max() - act.min()) / 2
+            else:
+                act_offset, act_scale = 0.0, 1.0
+        else:
+            pos_offset, pos_scale = pos.mean(axis=0), pos.std(axis=0)
+            act_offset, act_scale = (act.mean(), act.std()) if act.size else (0.0, 1.0)
+        pos_scale = np.where(pos_scale > 1e-12, pos_scale, 1.0)
+        act_scale = act_scale if act_scale > 1e-12 else 1.0
+        return cls(mode, pos_offset, pos_scale, act_offset, act_scale)
+
+    def positions(self, x: np.ndarray) -> np.ndarray:
+        """Normalise positions [..., D] (float32 out)."""
+        x = np.asarray(x)
+        if x.shape[-1] != self.n_dims:
+            raise ValueError(f"positions have D={x.shape[-1]}, the normaliser has D={self.n_dims}")
+        return ((x - self.pos_offset) / self.pos_scale).astype(np.float32)
+
+    def unnormalise_positions(self, x: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Back to millimetres: positions [..., D]."""
+        if isinstance(x, torch.Tensor):
+            scale = torch.as_tensor(self.pos_scale, dtype=x.dtype, device=x.device)
+            offset = torch.as_tensor(self.pos_offset, dtype=x.dtype, device=x.device)
+            return x * scale + offset
+        return (np.asarray(x) * self.pos_scale + self.pos_offset).astype(np.float32)
+
+    def actions(self, a: np.ndarray) -> np.ndarray:
+        """Normalise actions [..., F] (float32 out)."""
+        return ((np.asarray(a) - self.act_offset) / self.act_scale).astype(np.float32)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable statistics."""
+        return {
+            "version": NORMALISER_VERSION,
+            "mode": self.mode,
+            "pos_offset": self.pos_offset.tolist(),
+            "pos_scale": self.pos_scale.tolist(),
+            "act_offset": self.act_offset,
+            "act_scale": self.act_scale,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Normaliser:
+        """Inverse of :meth:`to_dict`."""
+        if d.get("version") != NORMALISER_VERSION:
+            raise ValueError(
+                f"normaliser version {d.get('version')!r}, expected {NORMALISER_VERSION}"
+            )
+        return cls(d["mode"], d["pos_offset"], d["pos_scale"], d["act_offset"], d["act_scale"])
+
+    def save_json(self, path: str | Path) -> None:
+        """Write the statistics as JSON."""
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load_json(cls, path: str | Path) -> Normaliser:
+        """Read statistics written by :meth:`save_json`."""
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def match_actions(actions: np.ndarray, n_actions: int) -> tuple[np.ndarray, int]:
+    """Fit raw actions [S, T, F] to a model with ``n_actions`` channels.
+
+    Returns (actions [S, T, n_actions], number of zero-padded channels). Fewer fingers
+    than channels: the missing channels (the last ones) are zero, "cable not pulled";
+    more fingers than channels is a ``ValueError``.
+    """
+    f = actions.shape[-1]
+    if f > n_actions:
+        raise ValueError(
+            f"the store has {f} action channels (fingers) but the model takes {n_actions}; "
+            "a model cannot drop actuation signals"
+        )
+    if f == n_actions:
+        return actions, 0
+    pad = np.zeros((*actions.shape[:-1], n_actions - f), dtype=actions.dtype)
+    return np.concatenate([actions, pad], axis=-1), n_actions - f
+
+
+@dataclass
+class SplitData:
+    """One split in memory, normalised.
+
+    positions: [S, T, N, D] float32 normalised. actions: [S, T, F'] float32 normalised
+    (F' = the model's action channels after padding). edges: [S, N, N] uint8 or None.
+    raw_fingers: F of the store; padded_actions: channels added by padding.
+    """
+
+    name: str
+    positions: np.ndarray
+    actions: np.ndarray
+    edges: np.ndarray | None
+    node_finger: np.ndarray | None
+    raw_fingers: int
+    padded_actions: int
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.positions.shape[2])
+
+
+def store_path(data: str | Path, split: str) -> Path:
+    """``data/<split>.zarr``; a clear error when it does not exist."""
+    path = Path(data) / f"{split}.zarr"
+    if not path.exists():
+        have = sorted(p.stem for p in Path(data).glob("*.zarr")) if Path(data).is_dir() else []
+        raise FileNotFoundError(f"no store for split {split!r} at {path} (stores there: {have})")
+    return path
+
+
+def read_raw(data: str | Path, split: str) -> dict[str, np.ndarray | None]:
+    """Raw arrays of one split store: positions [S,T,N,D], actions [S,T,F], edges, node_finger."""
+    from softsim.store import open_store
+
+    ds = open_store(store_path(data, split))
+    edges = getattr(ds, "edges", None)
+    finger = getattr(ds, "node_finger", None)
+    return {
+        "positions": np.asarray(ds.positions, dtype=np.float32),
+        "actions": np.asarray(ds.actions, dtype=np.float32),
+        "edges": None if edges is None else np.asarray(edges, dtype=np.uint8),
+        "node_finger": None if finger is None else np.asarray(finger),
+    }
+
+
+def load_split(
+    data: str | Path, split: str, normaliser: Normaliser, n_actions: int | None = None
+) -> SplitData:
+    """Read a split store and normalise it; actions padded to ``n_actions`` when given."""
+    raw = read_raw(data, split)
+    return prepare_split(split, raw, normaliser, n_actions)
+
+
+def prepare_split(
+    name: str,
+    raw: dict[str, np.ndarray | None],
+    normaliser: Normaliser,
+    n_actions: int | None = None,
+) -> SplitData:
+    """Normalise raw arrays (see :func:`read_raw`) into a :class:`SplitData`."""
+    positions, actions = raw["positions"], raw["actions"]
+    assert positions is not None and actions is not None
+    if positions.shape[-1] != normaliser.n_dims:
+        raise ValueError(
+            f"split {name!r} has D={positions.shape[-1]} coordinates, "
+            f"the normaliser was fitted on D={normaliser.n_dims}"
+        )
+    f = actions.shape[-1]
+    padded = 0
+    if n_actions is not None:
+        try:
+            actions, padded = match_actions(actions, n_actions)
+        except ValueError as exc:
+            raise ValueError(f"split {name!r}: {exc}") from None
+    # padded channels hold raw 0 mm ("not pulled"), mapped through the same statistics
+    act = normaliser.actions(actions)
+    return SplitData(
+        name=name,
+        positions=np.ascontiguousarray(normaliser.positions(positions)),
+        actions=np.ascontiguousarray(act),
+        edges=raw["edges"],
+        node_finger=raw["node_finger"],
+        raw_fingers=f,
+        padded_actions=padded,
+    )
+
+
+# -- windows -------------------------------------------------------------------------
+
+
+def train_window_range(
+    frames: int, burn_in: int, steps: int, decoder_start: int
+) -> tuple[int, int]:
+    """(start_min, start_max) of training windows of ``burn_in + steps`` frames.
+
+    Inside the decoder's part ``[decoder_start, frames)`` when the window fits there,
+    otherwise anywhere in the trajectory (the LSTM's 50-frame burn-in).
+    """
+    length = burn_in + steps
+    if length > frames:
+        raise ValueError(
+            f"window burn_in + prediction_steps = {burn_in} + {steps} = {length} frames "
+            f"does not fit trajectories of {frames} frames"
+        )
+    if decoder_start + length <= frames:
+        return decoder_start, frames - length
+    return 0, frames - length
+
+
+def eval_start(frames: int, burn_in: int, steps: int, t0: int) -> int:
+    """Start frame of the deterministic window whose first predicted frame is ``t0``."""
+    if t0 < burn_in:
+        raise ValueError(f"t0={t0} leaves fewer than burn_in={burn_in} frames of history")
+    if t0 + steps > frames:
+        raise ValueError(
+            f"steps must be in [1, {frames - t0}] for t0={t0} and {frames} frames, got {steps}"
+        )
+    return t0 - burn_in
+
+
+def max_eval_steps(frames: int, t0: int) -> int:
+    """The most steps a window starting its predictions at ``t0`` can score."""
+    return frames - t0
+
+
+def context_window(cfg: TrainConfig, frames: int) -> tuple[int, int] | None:
+    """The encoder's observation ``(0, encoder_frames)`` for NRI models, else None."""
+    if not cfg.is_nri:
+        return None
+    if cfg.encoder_frames > frames:
+        raise ValueError(
+            f"encoder_frames={cfg.encoder_frames} exceeds the {frames} frames of the store"
+        )
+    return (0, cfg.encoder_frames)
+
+
+def make_loader(
+    split: SplitData,
+    *,
+    window: int,
+    batch_size: int,
+    start_min: int,
+    start_max: int,
+    stride: int = 1,
+    context: tuple[int, int] | None = None,
+    shuffle: bool = False,
+    permute_nodes: bool = False,
+    seed: int = 0,
+    with_edges: bool = True,
+    num_workers: int = 0,
+) -> Any:
+    """A native :class:`smgraph.loader.WindowLoader` over a split."""
+    from smgraph.loader import WindowLoader
+
+    kwargs: dict[str, Any] = {}
+    if num_workers:
+        kwargs["num_threads"] = num_workers
+    return WindowLoader(
+        split.positions,
+        split.actions,
+        window=window,
+        batch_size=batch_size,
+        start_min=start_min,
+        start_max=start_max,
+        stride=stride,
+        context=context,
+        edges=split.edges if with_edges else None,
+        permute_nodes=permute_nodes,
+        shuffle=shuffle,
+        drop_last=False,
+        seed=seed,
+        **kwargs,
+    )
+
+
+def edge_labels(edges: torch.Tensor, edge_types: int) -> torch.Tensor:
+    """Store edges [B, N, N] (0 none, 1 proximal-to-distal, 2 distal-to-proximal) as int64
+    labels for ``edge_types`` classes: 2 -> edge present or not, 3 -> as stored."""
+    if edge_types == 2:
+        return (edges > 0).long()
+    if edge_types == 3:
+        return edges.long()
+    raise ValueError(f"edge_types must be 2 or 3 for labelled edges, got {edge_types}")
+
+
+def batch_to_input(batch: Any, edge_types: int, device: torch.device | str = "cpu") -> ModelInput:
+    """A loader ``Batch`` as a :class:`ModelInput` on ``device``."""
+    edges = batch.edges
+    return ModelInput(
+        positions=batch.positions,
+        actions=batch.actions,
+        context_positions=batch.context_positions,
+        context_actions=batch.context_actions,
+        edges=None if edges is None else edge_labels(edges, edge_types),
+    ).to(device)
+
+
+def resolve_device(device: str) -> torch.device:
+    """``"auto"`` -> CUDA when available, else CPU; ``"cuda"`` without a GPU is an error."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device='cuda' but torch sees no CUDA GPU (use 'auto' or 'cpu')")
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'auto', 'cpu' or 'cuda', got {device!r}")
+    return torch.device(device)
