@@ -14,7 +14,8 @@ report and the command line use millimetres.
 
 ``python -m softsim.realism --json out.json`` simulates a few full-pull trials
 with :mod:`softsim.solver`, places them on the hand and prints a markdown table
-of ours against the original.
+of ours against the original; ``--store data/train.zarr`` measures a generated
+dataset instead.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ __all__ = [
     "markdown_table",
     "realism_statistics",
     "simulate_full_pulls",
+    "sort_nodes",
+    "store_nodes",
     "sweep_range",
 ]
 
@@ -170,6 +173,38 @@ def finger_keypoints(nodes: np.ndarray) -> np.ndarray:
         )
     s, t, n, _ = arr.shape
     return arr.reshape(s, t, n // N_PHALANGES, N_PHALANGES, 3)
+
+
+def sort_nodes(nodes: np.ndarray, node_finger: np.ndarray, node_phalanx: np.ndarray) -> np.ndarray:
+    """Reorder each sample's nodes to the canonical ``node = 3 * finger + phalanx``.
+
+    Args:
+        nodes: float [S, T, N, 3] in any node order (e.g. a shuffled split).
+        node_finger: int [S, N] finger of each node.
+        node_phalanx: int [S, N] phalanx of each node.
+
+    Returns:
+        float [S, T, N, 3] in canonical order.
+    """
+    arr = np.asarray(nodes)
+    finger, phalanx = np.asarray(node_finger), np.asarray(node_phalanx)
+    if arr.ndim != 4 or finger.shape != (arr.shape[0], arr.shape[2]):
+        raise ValueError(
+            f"node_finger must have shape [S, N] = {(arr.shape[0], arr.shape[2])} for nodes "
+            f"{arr.shape}, got {finger.shape}"
+        )
+    if phalanx.shape != finger.shape:
+        raise ValueError(f"node_phalanx must have shape {finger.shape}, got {phalanx.shape}")
+    order = np.lexsort((phalanx, finger), axis=-1)  # [S, N]
+    return np.take_along_axis(arr, order[:, None, :, None], axis=2)
+
+
+def store_nodes(path: str) -> np.ndarray:
+    """Positions [S, T, N, 3] (mm) of a dataset store, nodes in canonical order."""
+    from softsim.store import open_store
+
+    ds = open_store(path)
+    return sort_nodes(ds.positions, ds.node_finger, ds.node_phalanx)
 
 
 @dataclass(frozen=True)
@@ -376,9 +411,13 @@ def simulate_full_pulls(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m softsim.realism",
-        description="Simulate full-pull trials and compare keypoint statistics with the SOFA data.",
+        description="Keypoint statistics of simulated full-pull trials (or of a dataset store) "
+        "against the original SOFA data.",
     )
     parser.add_argument("--json", default=None, help="write the statistics to this JSON file")
+    parser.add_argument(
+        "--store", default=None, help="measure this dataset store (positions in mm) instead"
+    )
     parser.add_argument("--youngs", default="5e5,7e5", help="Young's moduli, Pa, comma-separated")
     parser.add_argument("--poisson", default="0.40,0.45", help="Poisson ratios, comma-separated")
     parser.add_argument(
@@ -393,32 +432,42 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda")
     args = parser.parse_args(argv)
 
-    frequencies = _floats(args.frequencies)
-    for name, values in (("--youngs", _floats(args.youngs)), ("--poisson", _floats(args.poisson))):
-        if not values:
-            parser.error(f"{name} needs at least one value")
-    if any(f <= 0 or f * args.frames / args.fps < 0.5 for f in frequencies):
-        parser.error(
-            "--frequencies must be > 0 and reach full pull within the trial "
-            f"(f >= {0.5 * args.fps / args.frames:.3g} Hz for {args.frames} frames)"
+    if args.store is not None:
+        nodes_mm = store_nodes(args.store)
+        info: dict = {"store": args.store, "samples": int(nodes_mm.shape[0])}
+        summary = f"store {args.store}: {nodes_mm.shape[0]} samples of {nodes_mm.shape[1]} frames"
+    else:
+        youngs, poisson = _floats(args.youngs), _floats(args.poisson)
+        frequencies = _floats(args.frequencies)
+        for name, values in (("--youngs", youngs), ("--poisson", poisson)):
+            if not values:
+                parser.error(f"{name} needs at least one value")
+        if args.frames < 2:
+            parser.error(f"--frames must be >= 2, got {args.frames}")
+        if not frequencies or any(f * args.frames / args.fps < 0.5 for f in frequencies):
+            parser.error(
+                "--frequencies must reach full pull within the trial "
+                f"(f >= {0.5 * args.fps / args.frames:.3g} Hz for {args.frames} frames)"
+            )
+        nodes_m, info = simulate_full_pulls(
+            youngs,
+            poisson,
+            frequencies,
+            n_frames=args.frames,
+            fps=args.fps,
+            max_pull=args.max_pull,
+            resolution=args.resolution,
+            device=args.device,
         )
-    nodes_m, info = simulate_full_pulls(
-        _floats(args.youngs),
-        _floats(args.poisson),
-        frequencies,
-        n_frames=args.frames,
-        fps=args.fps,
-        max_pull=args.max_pull,
-        resolution=args.resolution,
-        device=args.device,
-    )
-    stats = realism_statistics(nodes_m * 1000.0)
+        nodes_mm = nodes_m * 1000.0
+        summary = (
+            f"{info['trials']} trials of {args.frames} frames, "
+            f"full pull {info['max_pull_m'] * 1e3:.1f} mm, mesh {info['mesh_tets']} tets, "
+            f"simulated in {info['simulation_wall_s']:.1f} s"
+        )
+    stats = realism_statistics(nodes_mm)
     print(markdown_table(stats))
-    print(
-        f"\n{info['trials']} trials of {args.frames} frames, "
-        f"full pull {info['max_pull_m'] * 1e3:.1f} mm, mesh {info['mesh_tets']} tets, "
-        f"simulated in {info['simulation_wall_s']:.1f} s"
-    )
+    print(f"\n{summary}")
     if args.json:
         payload = {
             "unit": "mm",

@@ -489,6 +489,10 @@ def main(argv: list[str] | None = None) -> int:
     verts = np.asarray(res.vertices, dtype=np.float64)  # [F, T, V, 3] finger frames
     kp = np.asarray(res.keypoints, dtype=np.float64)  # [F, T, 3, 3]
     cab = embedded_points(verts, mesh.tets, mesh.cable_tets, mesh.cable_bary)  # [F, T, C, 3]
+    exit_point = getattr(mesh, "cable_exit", None)  # fixed point where the cable leaves the base
+    if exit_point is not None:
+        fixed = np.broadcast_to(np.asarray(exit_point, dtype=np.float64), (*cab.shape[:2], 1, 3))
+        cab = np.concatenate([fixed, cab], axis=2)
     tri = np.asarray(mesh.surface_triangles)
 
     start = time.perf_counter()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softsim.hand import HandGeometry, hand_nodes
+from softsim.hand import HandGeometry, hand_edges, hand_nodes, node_finger, node_phalanx
 from softsim.realism import (
     ORIGINAL,
     Reference,
@@ -14,8 +14,10 @@ from softsim.realism import (
     frame_motion,
     full_pull_signal,
     keypoint_spacing,
+    main,
     markdown_table,
     realism_statistics,
+    sort_nodes,
     sweep_range,
 )
 
@@ -144,3 +146,52 @@ def test_full_pull_signal():
         full_pull_signal(9, 8.0, np.array([0.0]), 0.02)
     with pytest.raises(ValueError, match="n_frames"):
         full_pull_signal(1, 8.0, np.array([1.0]), 0.02)
+
+
+def _synthetic_hand(n_frames=6):
+    """Two fingers in slots 0, 6 (mm); finger 1's distal keypoint moves 2 mm per frame."""
+    finger = straight_finger(n_frames=n_frames)
+    moving = finger.copy()
+    moving[:, 2, 0] += 2.0 * np.arange(n_frames)
+    return hand_nodes(np.stack([finger, moving]) / 1000.0, [0, 6]) * 1000.0  # [T, 6, 3]
+
+
+def test_sort_nodes_undoes_a_shuffle():
+    nodes = np.stack([_synthetic_hand(), _synthetic_hand() + 1.0])  # [S=2, T, N=6, 3]
+    rng = np.random.default_rng(4)
+    perms = np.stack([rng.permutation(6) for _ in range(2)])
+    shuffled = np.stack([nodes[s][:, perms[s]] for s in range(2)])
+    finger = np.stack([node_finger(2)[p] for p in perms])
+    phalanx = np.stack([node_phalanx(2)[p] for p in perms])
+    np.testing.assert_array_equal(sort_nodes(shuffled, finger, phalanx), nodes)
+    with pytest.raises(ValueError, match="node_finger"):
+        sort_nodes(shuffled, finger[:, :3], phalanx)
+
+
+def test_cli_measures_a_store(tmp_path, capsys):
+    import json
+
+    from softsim.store import write_store
+
+    nodes = np.stack([_synthetic_hand()] * 2).astype(np.float32)  # [S=2, T=6, N=6, 3] mm
+    s, t = nodes.shape[:2]
+    perm = np.array([5, 0, 3, 1, 4, 2])
+    arrays = {
+        "positions": nodes[:, :, perm],
+        "actions": np.zeros((s, t, 2), np.float32),
+        "edges": np.stack([hand_edges(2)[np.ix_(perm, perm)]] * s),
+        "node_finger": np.stack([node_finger(2)[perm]] * s).astype(np.int16),
+        "node_phalanx": np.stack([node_phalanx(2)[perm]] * s).astype(np.int8),
+        "node_permutation": np.stack([perm] * s).astype(np.int16),
+    }
+    path = tmp_path / "test_shuffle.zarr"
+    write_store(path, arrays, {"split": "test_shuffle", "fps": 8.0})
+    out = tmp_path / "r.json"
+    assert main(["--store", str(path), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| sweep over a trial, distal | 5.00 (0.00-10.00) | 40-45 |" in printed
+    payload = json.loads(out.read_text())
+    assert payload["unit"] == "mm" and payload["run"]["samples"] == 2
+    assert payload["statistics"]["sweep_distal_max"] == pytest.approx(10.0, rel=1e-6)
+    assert payload["statistics"]["proximal_axis_distance"] == pytest.approx(31.0, rel=1e-6)
+    assert payload["statistics"]["motion_max"] == pytest.approx(2.0, rel=1e-5)
