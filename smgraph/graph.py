@@ -35,10 +35,11 @@ def fully_connected(n: int, device: torch.device | str | None = None) -> tuple[T
     dev = torch.device("cpu" if device is None else device)
     key = (n, str(dev))
     if key not in _CACHE:
-        idx = torch.arange(n, device=dev)
-        s, r = torch.meshgrid(idx, idx, indexing="ij")
-        mask = s != r
-        _CACHE[key] = (s[mask].contiguous(), r[mask].contiguous())
+        with torch.inference_mode(False):  # cached tensors must stay usable under autograd
+            idx = torch.arange(n, device=dev)
+            s, r = torch.meshgrid(idx, idx, indexing="ij")
+            mask = s != r
+            _CACHE[key] = (s[mask].contiguous(), r[mask].contiguous())
     return _CACHE[key]
 
 

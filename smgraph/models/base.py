@@ -82,8 +82,8 @@ class ModelConfig:
     """Typed, JSON-serialisable (``dataclasses.asdict``) model configuration.
 
     name: one of ``MODEL_NAMES``.
-    n_nodes: number of nodes; required by the fixed-size baselines (``mlp``, ``lstm``),
-        ignored by the graph models (any N works) and by ``last``/``linear``.
+    n_nodes: number of nodes; required by the fixed-size baselines (``linear``, ``mlp``,
+        ``lstm``), ignored by the graph models (any N works) and by ``last``.
     n_dims: D, coordinates per node. n_actions: F, actuation signals (fingers).
     edge_types: K, edge types of the NRI. skip_first: NRI decoders send no message
         along edge type 0 ("no edge").
@@ -128,7 +128,7 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.name must be one of {MODEL_NAMES}, got {self.name!r}")
         if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or self.n_nodes < 2):
             raise ValueError(f"ModelConfig.n_nodes must be None or an int >= 2, got {self.n_nodes}")
-        if self.name in ("mlp", "lstm") and self.n_nodes is None:
+        if self.name in ("linear", "mlp", "lstm") and self.n_nodes is None:
             raise ValueError(f"ModelConfig.n_nodes is required (int >= 2) for {self.name!r}")
         for field, lo in (
             ("n_dims", 1),
@@ -228,3 +228,27 @@ class DynamicsModel(nn.Module):
                 raise ValueError("edge_source='true' needs inp.edges [B, N, N]")
             if e.shape != (b, n, n):
                 raise ValueError(f"edges must be [B={b}, N={n}, N={n}], got {tuple(e.shape)}")
+
+
+def node_states(positions: Tensor, use_velocity: bool) -> Tensor:
+    """Node state features per frame: [B, N, L, D] -> [B, N, L, D] or [B, N, L, 2D].
+
+    With ``use_velocity`` the finite difference v_t = x_t - x_{t-1} is appended;
+    v is zero at the first frame of the window (no earlier frame is seen).
+    """
+    if not use_velocity:
+        return positions
+    vel = torch.zeros_like(positions)
+    vel[:, :, 1:] = positions[:, :, 1:] - positions[:, :, :-1]
+    return torch.cat([positions, vel], dim=-1)
+
+
+def step_actions(actions: Tensor, t: int, action_frames: int) -> Tensor:
+    """Actions read by the step that predicts frame t+1 from frame t: [B, L, F] -> [B, A*F].
+
+    ``action_frames=1``: actions[:, t+1] (the command that produces frame t+1);
+    ``action_frames=2``: cat(actions[:, t], actions[:, t+1]).
+    """
+    if action_frames == 1:
+        return actions[:, t + 1]
+    return actions[:, t : t + 2].flatten(1)

@@ -1,0 +1,449 @@
+"""Action-conditioned Neural Relational Inference: MLP encoder, MLP and GRU decoders.
+
+After Kipf et al. (2018), with these differences:
+
+* every node input carries the actuation of all F fingers; the step that
+  predicts frame t+1 from frame t reads ``actions[:, t+1]`` (see
+  :func:`smgraph.models.base.step_actions`);
+* dropout and Gumbel noise follow ``self.training``: in eval mode the inferred
+  edges are the deterministic one-hot argmax of the logits (``hard_eval``);
+* relation indices are (senders, receivers) index tensors for the N at hand,
+  and the first layer of every pair MLP is factorised per node
+  (W [h_s; h_r] = W_s h_s + W_r h_r), so a gather costs O(E H), not O(E N H);
+* with one-hot edges (eval, or true edges) messages are computed only on the
+  edges of each type (exactly equal to the dense sum, at 1/K of the cost).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from smgraph.graph import edge2node, edges_to_labels, fully_connected
+from smgraph.models.base import (
+    DynamicsModel,
+    ModelConfig,
+    ModelInput,
+    ModelOutput,
+    node_states,
+    step_actions,
+)
+
+__all__ = [
+    "EdgeMessages",
+    "Linear",
+    "MLPDecoder",
+    "MLPEncoder",
+    "NRIModel",
+    "PairLinear",
+    "RNNDecoder",
+    "gumbel_softmax",
+]
+
+
+def gumbel_softmax(logits: Tensor, tau: float, hard: bool = False) -> Tensor:
+    """Gumbel-softmax sample over the last axis: [..., K] -> [..., K].
+
+    ``hard`` returns a one-hot sample with the straight-through gradient of the soft one.
+    """
+    gumbels = -torch.empty_like(logits).exponential_().log()
+    y = torch.softmax((logits + gumbels) / tau, dim=-1)
+    if not hard:
+        return y
+    one_hot = F.one_hot(y.argmax(-1), logits.shape[-1]).to(y.dtype)
+    return one_hot - y.detach() + y
+
+
+class Linear(nn.Module):
+    """Affine map [..., n_in] -> [..., n_out] with the weight stored [n_in, n_out].
+
+    Same function and initialisation as ``nn.Linear``; the input-major layout feeds
+    ``addmm`` without a transpose, which is faster for the few-row products of a
+    single-hand rollout.
+    """
+
+    def __init__(self, n_in: int, n_out: int, bias: bool = True) -> None:
+        super().__init__()
+        ref = nn.Linear(n_in, n_out, bias=bias)
+        self.weight = nn.Parameter(ref.weight.detach().T.contiguous())
+        self.bias = nn.Parameter(ref.bias.detach().clone()) if bias else None
+
+    def forward(self, x: Tensor) -> Tensor:
+        flat = x.reshape(-1, x.shape[-1])
+        y = flat @ self.weight if self.bias is None else torch.addmm(self.bias, flat, self.weight)
+        return y.view(*x.shape[:-1], self.weight.shape[1])
+
+
+class PairLinear(nn.Module):
+    """First layer of an edge MLP on cat(h[senders], h[receivers], extra), factorised per node.
+
+    W [h_s; h_r; e] + b = (h W_s)[senders] + (h W_r)[receivers] + e W_e + b:
+    the node products cost O(N H^2) and the gathers O(E H), instead of O(E H^2).
+    ``forward(h [B, N, n_node], senders [E], receivers [E], extra [B, E, n_edge])``
+    returns [B, E, n_out].
+    """
+
+    def __init__(self, n_node: int, n_out: int, n_edge: int = 0) -> None:
+        super().__init__()
+        ref = nn.Linear(2 * n_node + n_edge, n_out)
+        w = ref.weight.detach().T  # [2*n_node + n_edge, n_out]
+        self.n_out = n_out
+        self.weight_nodes = nn.Parameter(
+            torch.cat([w[:n_node], w[n_node : 2 * n_node]], dim=1).contiguous()
+        )  # [n_node, 2*n_out]: sender half | receiver half
+        self.weight_edge = nn.Parameter(w[2 * n_node :].contiguous()) if n_edge else None
+        self.bias = nn.Parameter(ref.bias.detach().clone())
+
+    def node_products(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        """(h W_s + b, h W_r): two [B, N, n_out] tensors."""
+        both = (h.reshape(-1, h.shape[-1]) @ self.weight_nodes).view(*h.shape[:-1], -1)
+        ps, pr = both.split(self.n_out, dim=-1)
+        return ps + self.bias, pr
+
+    def forward(
+        self, h: Tensor, senders: Tensor, receivers: Tensor, extra: Tensor | None = None
+    ) -> Tensor:
+        ps, pr = self.node_products(h)
+        pre = ps.index_select(1, senders) + pr.index_select(1, receivers)
+        if extra is not None:
+            if self.weight_edge is None:
+                raise ValueError("PairLinear built with n_edge=0 got edge features")
+            pre = pre + (extra.reshape(-1, extra.shape[-1]) @ self.weight_edge).view_as(pre)
+        return pre
+
+
+class _MLP(nn.Module):
+    """NRI's two-layer ELU MLP with dropout and optional batch norm: [..., n_in] -> [..., n_out].
+
+    With ``pairs`` the first layer is a :class:`PairLinear` over (node features, edge
+    extra) and ``forward(h, senders, receivers, extra)`` returns edge features.
+    """
+
+    def __init__(
+        self,
+        n_in: int,
+        n_hid: int,
+        n_out: int,
+        dropout: float,
+        batchnorm: bool,
+        pairs: bool = False,
+        n_edge: int = 0,
+    ) -> None:
+        super().__init__()
+        self.fc1: Linear | PairLinear = (
+            PairLinear(n_in, n_hid, n_edge) if pairs else Linear(n_in, n_hid)
+        )
+        self.fc2 = Linear(n_hid, n_out)
+        self.drop = nn.Dropout(dropout)
+        self.bn = nn.BatchNorm1d(n_out) if batchnorm else None
+        for param in (*self.fc1.parameters(), *self.fc2.parameters()):
+            if param.ndim == 2:
+                nn.init.xavier_normal_(param)
+            else:
+                nn.init.constant_(param, 0.1)
+
+    def forward(self, *args: Tensor | None) -> Tensor:
+        x = self.drop(F.elu(self.fc1(*args)))
+        x = F.elu(self.fc2(x))
+        if self.bn is not None:
+            shape = x.shape
+            x = self.bn(x.reshape(-1, shape[-1])).reshape(shape)
+        return x
+
+
+class MLPEncoder(nn.Module):
+    """NRI factor-graph MLP encoder: node features [B, N, n_in] -> edge logits [B, E, K].
+
+    node -> edge -> node -> edge, with a skip connection of the first edge embedding.
+    """
+
+    def __init__(
+        self, n_in: int, n_hid: int, edge_types: int, dropout: float, batchnorm: bool
+    ) -> None:
+        super().__init__()
+        self.mlp1 = _MLP(n_in, n_hid, n_hid, dropout, batchnorm)
+        self.mlp2 = _MLP(n_hid, n_hid, n_hid, dropout, batchnorm, pairs=True)
+        self.mlp3 = _MLP(n_hid, n_hid, n_hid, dropout, batchnorm)
+        self.mlp4 = _MLP(n_hid, n_hid, n_hid, dropout, batchnorm, pairs=True, n_edge=n_hid)
+        self.fc_out = Linear(n_hid, edge_types)
+        nn.init.xavier_normal_(self.fc_out.weight)
+        nn.init.constant_(self.fc_out.bias, 0.1)
+
+    def forward(self, x: Tensor, senders: Tensor, receivers: Tensor) -> Tensor:
+        n = x.shape[1]
+        x = self.mlp1(x)  # [B, N, H]
+        e = self.mlp2(x, senders, receivers)  # [B, E, H]
+        x = self.mlp3(edge2node(e, receivers, n, mean=True))  # [B, N, H]
+        e = self.mlp4(x, senders, receivers, e)  # [B, E, H]
+        return self.fc_out(e)
+
+
+class EdgeMessages(nn.Module):
+    """One two-layer message MLP per edge type, summed at the receivers.
+
+    ``forward(h [B, N, n_in], rel [B, E, K]) -> [B, N, n_hid]``:
+    agg_j = sum_i sum_k rel[i->j, k] * act(W2_k act(W1_k [h_i; h_j])); type 0 is left
+    out when ``skip_first``.
+    """
+
+    def __init__(
+        self,
+        n_in: int,
+        n_hid: int,
+        edge_types: int,
+        skip_first: bool,
+        act: str,
+        dropout: float,
+    ) -> None:
+        super().__init__()
+        self.first_type = 1 if skip_first else 0
+        self.types = edge_types - self.first_type
+        self.n_hid = n_hid
+        # first layers of all W1_k at once: outputs [types * n_hid] per half
+        self.fc1 = PairLinear(n_in, self.types * n_hid)
+        self.fc2 = nn.ModuleList(Linear(n_hid, n_hid) for _ in range(self.types))
+        self.act = torch.tanh if act == "tanh" else F.relu
+        self.drop = nn.Dropout(dropout)
+
+    def groups(
+        self, rel: Tensor, senders: Tensor, receivers: Tensor, n: int
+    ) -> list[tuple[Tensor, Tensor]]:
+        """Flat (b*N + node) sender and receiver indices of the edges of each type.
+
+        Valid for one-hot ``rel`` [B, E, K] on n nodes; computed once per rollout.
+        """
+        labels = rel.argmax(-1)  # [B, E]
+        out = []
+        for k in range(self.first_type, self.first_type + self.types):
+            bi, ei = torch.nonzero(labels == k, as_tuple=True)
+            out.append((bi * n + senders[ei], bi * n + receivers[ei]))
+        return out
+
+    def forward(
+        self,
+        h: Tensor,
+        rel: Tensor,
+        senders: Tensor,
+        receivers: Tensor,
+        groups: list[tuple[Tensor, Tensor]] | None = None,
+    ) -> Tensor:
+        b, n, _ = h.shape
+        ps, pr = self.fc1.node_products(h)  # [B, N, types * H] each
+        pre = torch.stack([ps, pr]).view(2, b * n, self.types, self.n_hid).transpose(1, 2)
+        if groups is not None:  # one-hot edges: each edge computed once, for its own type
+            pre = pre.contiguous()  # [2, types, B*N, H]
+            agg = h.new_zeros(b * n, self.n_hid)
+            for k, (fs, fr) in enumerate(groups):
+                if fs.numel() == 0:
+                    continue
+                a = pre[0, k].index_select(0, fs) + pre[1, k].index_select(0, fr)
+                agg.index_add_(0, fr, self.act(self.fc2[k](self.drop(self.act(a)))))
+            return agg.view(b, n, self.n_hid)
+        pre = pre.reshape(2, self.types, b, n, self.n_hid)
+        msgs = h.new_zeros(b, senders.shape[0], self.n_hid)
+        for k in range(self.types):
+            a = pre[0, k].index_select(1, senders) + pre[1, k].index_select(1, receivers)
+            m = self.act(self.fc2[k](self.drop(self.act(a))))
+            msgs = msgs + m * rel[..., self.first_type + k : self.first_type + k + 1]
+        return edge2node(msgs, receivers, n)
+
+
+class _OutMLP(nn.Module):
+    """Output MLP of the decoders: [..., n_in] -> [..., n_out] (ReLU, dropout)."""
+
+    def __init__(self, n_in: int, n_hid: int, n_out: int, dropout: float) -> None:
+        super().__init__()
+        self.fc1 = Linear(n_in, n_hid)
+        self.fc2 = Linear(n_hid, n_hid)
+        self.fc3 = Linear(n_hid, n_out)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.drop(F.relu(self.fc1(x)))
+        x = self.drop(F.relu(self.fc2(x)))
+        return self.fc3(x)
+
+
+class MLPDecoder(nn.Module):
+    """NRI MLP decoder (Markov): x_{t+1} = x_t + f([u_t, sum of messages of u_t]).
+
+    u_t = [x_t, (v_t), actions of the step]: [B, N, n_in]; returns the delta [B, N, D].
+    """
+
+    def __init__(self, cfg: ModelConfig, n_in: int) -> None:
+        super().__init__()
+        h = cfg.decoder_hidden
+        self.messages = EdgeMessages(n_in, h, cfg.edge_types, cfg.skip_first, "relu", cfg.dropout)
+        self.out = _OutMLP(n_in + h, h, cfg.n_dims, cfg.dropout)
+
+    def step(self, u: Tensor, rel: Tensor, senders: Tensor, receivers: Tensor, groups) -> Tensor:
+        agg = self.messages(u, rel, senders, receivers, groups)
+        return self.out(torch.cat([u, agg], dim=-1))
+
+
+class RNNDecoder(nn.Module):
+    """NRI recurrent decoder: messages of the hidden state drive a GRU update per node.
+
+    agg = sum of messages of h; r, z = sigmoid(W_u u + W_a agg); n = tanh(W_u u + r * W_a agg);
+    h' = (1 - z) n + z h; delta = f(h').  u: [B, N, n_in], h: [B, N, H].
+    """
+
+    def __init__(self, cfg: ModelConfig, n_in: int) -> None:
+        super().__init__()
+        h = cfg.decoder_hidden
+        self.n_hid = h
+        self.messages = EdgeMessages(h, h, cfg.edge_types, cfg.skip_first, "tanh", cfg.dropout)
+        self.input_gates = Linear(n_in, 3 * h)
+        self.hidden_gates = Linear(h, 3 * h, bias=False)
+        self.out = _OutMLP(h, h, cfg.n_dims, cfg.dropout)
+
+    def step(
+        self,
+        u: Tensor,
+        hidden: Tensor,
+        rel: Tensor,
+        senders: Tensor,
+        receivers: Tensor,
+        groups,
+        predict: bool = True,
+    ) -> tuple[Tensor | None, Tensor]:
+        """One GRU step; returns (delta [B, N, D] or None when not ``predict``, new hidden)."""
+        agg = self.messages(hidden, rel, senders, receivers, groups)
+        ir, iz, in_ = self.input_gates(u).chunk(3, dim=-1)
+        hr, hz, hn = self.hidden_gates(agg).chunk(3, dim=-1)
+        r = torch.sigmoid(ir + hr)
+        z = torch.sigmoid(iz + hz)
+        n = torch.tanh(in_ + r * hn)
+        hidden = (1 - z) * n + z * hidden
+        return (self.out(hidden) if predict else None), hidden
+
+
+class NRIModel(DynamicsModel):
+    """Encoder (edge inference on the context window) + MLP or GRU decoder (rollout).
+
+    Encoder input per node: the Lc = ``encoder_frames`` context frames of
+    [x, (v), actions of all fingers], flattened into Lc * (S + F) features, so Lc is
+    fixed at construction. Decoding: ``burn_in`` ground-truth frames (the GRU's
+    hidden state is warmed up on all of them; the MLP decoder is Markov and starts
+    from the last), then ``steps`` autoregressive steps; the step from frame t to
+    t+1 reads ``actions[:, t+1]``.
+    """
+
+    uses_encoder = True
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        if cfg.name not in ("nri-mlp", "nri-rnn"):
+            raise ValueError(f"NRIModel needs name 'nri-mlp' or 'nri-rnn', got {cfg.name!r}")
+        self.name = cfg.name
+        self.burn_in = cfg.burn_in
+        s = cfg.n_dims * (2 if cfg.use_velocity else 1)
+        self.state_dim = s
+        self.encoder = MLPEncoder(
+            cfg.encoder_frames * (s + cfg.n_actions),
+            cfg.encoder_hidden,
+            cfg.edge_types,
+            cfg.dropout,
+            cfg.encoder_batchnorm,
+        )
+        n_in = s + cfg.action_frames * cfg.n_actions
+        self.decoder: MLPDecoder | RNNDecoder
+        if cfg.name == "nri-mlp":
+            self.decoder = MLPDecoder(cfg, n_in)
+        else:
+            self.decoder = RNNDecoder(cfg, n_in)
+
+    def encode(self, context_positions: Tensor, context_actions: Tensor) -> Tensor:
+        """Edge logits [B, E, K] from the context window [B, N, Lc, D], [B, Lc, F]."""
+        cfg = self.cfg
+        if context_positions.ndim != 4 or context_positions.shape[-1] != cfg.n_dims:
+            raise ValueError(
+                f"context_positions must be [B, N, Lc, D={cfg.n_dims}], "
+                f"got {tuple(context_positions.shape)}"
+            )
+        b, n, lc, _ = context_positions.shape
+        if lc != cfg.encoder_frames:
+            raise ValueError(
+                f"context window must hold encoder_frames={cfg.encoder_frames} frames, got {lc}"
+            )
+        if context_actions.shape != (b, lc, cfg.n_actions):
+            raise ValueError(
+                f"context_actions must be [B={b}, Lc={lc}, F={cfg.n_actions}], "
+                f"got {tuple(context_actions.shape)}"
+            )
+        states = node_states(context_positions, cfg.use_velocity)
+        acts = context_actions.unsqueeze(1).expand(b, n, lc, cfg.n_actions)
+        x = torch.cat([states, acts], dim=-1).reshape(b, n, -1)
+        senders, receivers = fully_connected(n, x.device)
+        return self.encoder(x, senders, receivers)
+
+    def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
+        self.check_input(inp, steps, edge_source)
+        cfg = self.cfg
+        pos = inp.positions
+        n = pos.shape[1]
+        senders, receivers = fully_connected(n, pos.device)
+        logits = prob = None
+        if inp.context_positions is not None and inp.context_actions is not None:
+            logits = self.encode(inp.context_positions, inp.context_actions)
+            prob = torch.softmax(logits, dim=-1)
+        if edge_source == "true":
+            labels = edges_to_labels(inp.edges, senders, receivers)
+            if labels.min() < 0 or labels.max() >= cfg.edge_types:
+                raise ValueError(f"inp.edges labels must be in [0, edge_types={cfg.edge_types})")
+            rel = F.one_hot(labels, cfg.edge_types).to(pos.dtype)
+            hard = True
+        else:
+            if logits is None:
+                raise ValueError(
+                    "edge_source='inferred' needs inp.context_positions and inp.context_actions"
+                )
+            if self.training:
+                rel, hard = gumbel_softmax(logits, cfg.tau, hard=False), False
+            elif cfg.hard_eval:
+                rel, hard = F.one_hot(logits.argmax(-1), cfg.edge_types).to(pos.dtype), True
+            else:
+                rel, hard = prob, False
+        groups = self.decoder.messages.groups(rel, senders, receivers, n) if hard else None
+        preds = self._rollout(pos, inp.actions, rel, senders, receivers, groups, steps)
+        return ModelOutput(predictions=preds, edge_logits=logits, edge_prob=prob)
+
+    def _inputs(self, x: Tensor, prev: Tensor | None, actions: Tensor, t: int) -> Tensor:
+        """Decoder node input u_t [B, N, S + A*F] for the step from frame t to t+1."""
+        parts = [x]
+        if self.cfg.use_velocity:
+            parts.append(torch.zeros_like(x) if prev is None else x - prev)
+        a = step_actions(actions, t, self.cfg.action_frames)
+        parts.append(a.unsqueeze(1).expand(-1, x.shape[1], -1))
+        return torch.cat(parts, dim=-1)
+
+    def _rollout(self, pos, actions, rel, senders, receivers, groups, steps: int) -> Tensor:
+        bi = self.burn_in
+        preds = []
+        if isinstance(self.decoder, RNNDecoder):
+            b, n = pos.shape[:2]
+            hidden = pos.new_zeros(b, n, self.decoder.n_hid)
+            prev = None
+            for t in range(bi - 1):  # teacher-forced warm-up of the hidden state
+                x = pos[:, :, t]
+                u = self._inputs(x, prev, actions, t)
+                _, hidden = self.decoder.step(
+                    u, hidden, rel, senders, receivers, groups, predict=False
+                )
+                prev = x
+            x = pos[:, :, bi - 1]
+            for s in range(steps):
+                u = self._inputs(x, prev, actions, bi - 1 + s)
+                delta, hidden = self.decoder.step(u, hidden, rel, senders, receivers, groups)
+                prev, x = x, x + delta
+                preds.append(x)
+        else:
+            x = pos[:, :, bi - 1]
+            prev = pos[:, :, bi - 2] if bi >= 2 else None
+            for s in range(steps):
+                u = self._inputs(x, prev, actions, bi - 1 + s)
+                delta = self.decoder.step(u, rel, senders, receivers, groups)
+                prev, x = x, x + delta
+                preds.append(x)
+        return torch.stack(preds, dim=2)
