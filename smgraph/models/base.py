@@ -177,12 +177,14 @@ class DynamicsModel(nn.Module):
     """Base class: predicts ``steps`` future frames after ``burn_in`` ground-truth frames.
 
     Subclasses set ``name`` and ``burn_in`` and implement :meth:`forward`.
-    ``uses_encoder`` is True for models that read the context window and infer edges.
+    ``uses_encoder`` is True for models that read the context window and infer edges;
+    ``trainable`` is False for models without parameters (``last``).
     """
 
     name: str = ""
     burn_in: int = 1
     uses_encoder: bool = False
+    trainable: bool = True
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()

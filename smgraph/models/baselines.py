@@ -1,0 +1,198 @@
+"""Baselines without a graph: last position, linear, MLP and LSTM.
+
+All predict autoregressively with a residual update x_{t+1} = x_t + delta, the
+step from frame t to t+1 reading the actions of frame t+1 (``step_actions``).
+``linear``, ``mlp`` and ``lstm`` have per-node weights and need the N they were
+built for; a batch with another N raises a ValueError.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from smgraph.models.base import (
+    DynamicsModel,
+    ModelConfig,
+    ModelInput,
+    ModelOutput,
+    node_states,
+    step_actions,
+)
+
+__all__ = ["LSTMBaseline", "LastPosition", "LinearBaseline", "MLPBaseline"]
+
+
+def _recent_states(traj: Tensor, t: int, history: int, use_velocity: bool) -> Tensor:
+    """States of frames t-history+1 .. t of ``traj`` [B, N, T, D] -> [B, N, history, S].
+
+    Velocity uses one earlier frame when the window holds it (zero at window frame 0).
+    """
+    lo = max(0, t - history)
+    states = node_states(traj[:, :, lo : t + 1], use_velocity)
+    return states[:, :, -history:]
+
+
+class _FixedN(DynamicsModel):
+    """A baseline whose weights are tied to ``cfg.n_nodes``."""
+
+    def check_input(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> None:
+        super().check_input(inp, steps, edge_source)
+        if edge_source != "inferred":
+            raise ValueError(f"{self.name!r} uses no edges; edge_source must be 'inferred'")
+        n = inp.positions.shape[1]
+        if n != self.cfg.n_nodes:
+            raise ValueError(
+                f"{self.name!r} was built for n_nodes={self.cfg.n_nodes} and cannot take N={n} "
+                "nodes; use a graph model (nri-mlp, nri-rnn) for another number of nodes"
+            )
+
+
+class LastPosition(DynamicsModel):
+    """No learning: repeats the last observed frame (positions[:, :, burn_in-1])."""
+
+    name = "last"
+    trainable = False
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.burn_in = cfg.burn_in
+
+    def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
+        self.check_input(inp, steps, edge_source)
+        last = inp.positions[:, :, self.burn_in - 1 : self.burn_in]
+        return ModelOutput(predictions=last.expand(-1, -1, steps, -1).clone())
+
+
+class LinearBaseline(_FixedN):
+    """Per-node linear map: delta_i = W_i [states of the last ``history`` frames of node i;
+    actions] + b_i, weights W [N, history * S + A * F, D]."""
+
+    name = "linear"
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        assert cfg.n_nodes is not None  # guaranteed by ModelConfig
+        self.burn_in = cfg.burn_in
+        s = cfg.n_dims * (2 if cfg.use_velocity else 1)
+        n_in = cfg.history * s + cfg.action_frames * cfg.n_actions
+        bound = n_in**-0.5
+        self.weight = nn.Parameter(
+            torch.empty(cfg.n_nodes, n_in, cfg.n_dims).uniform_(-bound, bound)
+        )
+        self.bias = nn.Parameter(torch.empty(cfg.n_nodes, cfg.n_dims).uniform_(-bound, bound))
+
+    def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
+        self.check_input(inp, steps, edge_source)
+        cfg = self.cfg
+        traj = inp.positions[:, :, : self.burn_in]
+        b, n = traj.shape[:2]
+        preds = []
+        for s in range(steps):
+            t = self.burn_in - 1 + s
+            hist = _recent_states(traj, t, cfg.history, cfg.use_velocity).reshape(b, n, -1)
+            a = step_actions(inp.actions, t, cfg.action_frames).unsqueeze(1).expand(b, n, -1)
+            feats = torch.cat([hist, a], dim=-1)  # [B, N, n_in]
+            delta = torch.einsum("bni,nid->bnd", feats, self.weight) + self.bias
+            x = traj[:, :, t] + delta
+            preds.append(x)
+            traj = torch.cat([traj, x.unsqueeze(2)], dim=2)
+        return ModelOutput(predictions=torch.stack(preds, dim=2))
+
+
+class MLPBaseline(_FixedN):
+    """MLP on the flattened vector of all N nodes: [states of the last ``history`` frames
+    of every node; actions] [B, N * history * S + A * F] -> delta [B, N * D]."""
+
+    name = "mlp"
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        assert cfg.n_nodes is not None
+        self.burn_in = cfg.burn_in
+        s = cfg.n_dims * (2 if cfg.use_velocity else 1)
+        n_in = cfg.n_nodes * cfg.history * s + cfg.action_frames * cfg.n_actions
+        h = cfg.baseline_hidden
+        self.net = nn.Sequential(
+            nn.Linear(n_in, h),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(h, h),
+            nn.ReLU(),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(h, cfg.n_nodes * cfg.n_dims),
+        )
+
+    def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
+        self.check_input(inp, steps, edge_source)
+        cfg = self.cfg
+        traj = inp.positions[:, :, : self.burn_in]
+        b, n, _, d = traj.shape
+        preds = []
+        for s in range(steps):
+            t = self.burn_in - 1 + s
+            hist = _recent_states(traj, t, cfg.history, cfg.use_velocity).reshape(b, -1)
+            a = step_actions(inp.actions, t, cfg.action_frames)
+            delta = self.net(torch.cat([hist, a], dim=-1)).view(b, n, d)
+            x = traj[:, :, t] + delta
+            preds.append(x)
+            traj = torch.cat([traj, x.unsqueeze(2)], dim=2)
+        return ModelOutput(predictions=torch.stack(preds, dim=2))
+
+
+class LSTMBaseline(_FixedN):
+    """LSTM on the flattened vector [states of all N nodes at frame t; actions of the step]
+    [B, N * S + A * F] -> delta [B, N * D]; the hidden state is warmed up on the
+    ``lstm_burn_in`` ground-truth frames, then the rollout is autoregressive."""
+
+    name = "lstm"
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        assert cfg.n_nodes is not None
+        self.burn_in = cfg.lstm_burn_in
+        s = cfg.n_dims * (2 if cfg.use_velocity else 1)
+        n_in = cfg.n_nodes * s + cfg.action_frames * cfg.n_actions
+        self.lstm = nn.LSTM(
+            n_in,
+            cfg.baseline_hidden,
+            num_layers=cfg.lstm_layers,
+            batch_first=True,
+            dropout=cfg.dropout if cfg.lstm_layers > 1 else 0.0,
+        )
+        self.drop = nn.Dropout(cfg.dropout)
+        self.out = nn.Linear(cfg.baseline_hidden, cfg.n_nodes * cfg.n_dims)
+
+    def _step_inputs(self, states: Tensor, actions: Tensor, t0: int) -> Tensor:
+        """[B, N, T, S] states of frames t0.. and actions -> LSTM inputs [B, T, N*S + A*F]."""
+        b, _, length, _ = states.shape
+        flat = states.permute(0, 2, 1, 3).reshape(b, length, -1)
+        acts = torch.stack(
+            [step_actions(actions, t0 + i, self.cfg.action_frames) for i in range(length)], dim=1
+        )
+        return torch.cat([flat, acts], dim=-1)
+
+    def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
+        self.check_input(inp, steps, edge_source)
+        cfg = self.cfg
+        bi = self.burn_in
+        pos = inp.positions[:, :, :bi]
+        b, n, _, d = pos.shape
+        states = node_states(pos, cfg.use_velocity)  # [B, N, bi, S]
+        state = None
+        if bi > 1:  # teacher-forced warm-up on frames 0 .. bi-2
+            _, state = self.lstm(self._step_inputs(states[:, :, : bi - 1], inp.actions, 0))
+        x, prev = pos[:, :, bi - 1], (pos[:, :, bi - 2] if bi >= 2 else None)
+        preds = []
+        for s in range(steps):
+            t = bi - 1 + s
+            st = x
+            if cfg.use_velocity:
+                vel = torch.zeros_like(x) if prev is None else x - prev
+                st = torch.cat([x, vel], dim=-1)
+            u = self._step_inputs(st.unsqueeze(2), inp.actions, t)
+            h, state = self.lstm(u, state)
+            delta = self.out(self.drop(h[:, -1])).view(b, n, d)
+            prev, x = x, x + delta
+            preds.append(x)
+        return ModelOutput(predictions=torch.stack(preds, dim=2))
