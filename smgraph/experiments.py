@@ -574,7 +574,7 @@ def train_config(variant: Variant, seed: int, settings: ExperimentSettings, out:
     if hidden is not None:
         kw["encoder_hidden"] = hidden
         kw["decoder_hidden"] = hidden
-        kw["extra"] = {"model": {"baseline_hidden": hidden}}
+        kw["extra"] = {"baseline_hidden": hidden}
     return TrainConfig(**kw)
 
 
@@ -597,9 +597,15 @@ def dataset_sizes(data: Path) -> dict[str, int]:
     return out
 
 
-def generate_command(settings: ExperimentSettings) -> list[str]:
-    """The ``python -m softsim.generate`` command line that writes the missing stores."""
+def generate_command(settings: ExperimentSettings, splits: Sequence[str] = SPLITS) -> list[str]:
+    """The ``python -m softsim.generate`` command line that writes ``splits``.
+
+    Paper mode keeps the generator's defaults (the paper's protocol: 30 configurations,
+    4 elasticities, 3 draws); quick mode asks for :data:`QUICK_DATA`; explicit
+    ``configs`` / ``elasticities`` / ``draws`` settings override either.
+    """
     cmd = [sys.executable, "-m", "softsim.generate", "--out", str(settings.data)]
+    cmd += ["--splits", *splits]
     sizes = {
         "configs": settings.configs,
         "elasticities": settings.elasticities,
@@ -610,8 +616,8 @@ def generate_command(settings: ExperimentSettings) -> list[str]:
     for name, value in sizes.items():
         if value is not None:
             cmd += [f"--{name}", str(value)]
-    if settings.quick:
-        cmd += ["--quick"]
+    if settings.device != "auto":
+        cmd += ["--device", settings.device]
     return cmd
 
 
@@ -636,7 +642,7 @@ def ensure_datasets(
             f"stores missing under {settings.data}: {', '.join(s + '.zarr' for s in missing)} "
             "(generate them with python -m softsim.generate, or drop --no-generate)"
         )
-    cmd = generate_command(settings)
+    cmd = generate_command(settings, missing)
     _log(f"generating {', '.join(missing)}: {' '.join(cmd[1:])}")
     if runner is None:
         subprocess.run(cmd, check=True)
@@ -753,7 +759,13 @@ def evaluate_run(
     tic = time.perf_counter()
     try:
         result = evaluate(
-            rdir, data=str(settings.data), split=split, steps=steps, plots=False, json_path=None
+            rdir,
+            data=str(settings.data),
+            split=split,
+            steps=steps,
+            plots=False,
+            json_path=None,
+            device=settings.device,
         )
     except ValueError as exc:
         if "nodes" not in str(exc):

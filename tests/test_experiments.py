@@ -1,0 +1,355 @@
+"""The experiment plan, aggregation, report generation and the quick pipeline."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smgraph import experiments as E
+from smgraph import paper_numbers as P
+from smgraph import report as R
+
+# ----------------------------------------------------------------------- paper numbers
+
+
+def test_paper_numbers_keep_the_papers_bold_winners():
+    # Table II: sup. NRI-rnn is best on every column, uns. NRI-rnn second.
+    for col in ("mse_5", "mse_10", "msen_10"):
+        order = sorted(P.MODEL_COMPARISON, key=lambda k: P.MODEL_COMPARISON[k][col])
+        assert order[:2] == ["nri-rnn-supervised", "nri-rnn-unsupervised"], col
+    # Table III: MLP best on base and motion, the NRI on the other three.
+    expected = {
+        "test_base": "mlp",
+        "test_motion": "mlp",
+        "test_config": "nri-rnn-supervised",
+        "test_fingers": "nri-rnn-supervised",
+        "test_shuffle": "nri-rnn-supervised",
+    }
+    for split, winner in expected.items():
+        vals = {m: P.ABLATION[m][split] for m in P.ABLATION if P.ABLATION[m][split] is not None}
+        assert min(vals, key=vals.get) == winner, split
+    assert P.ABLATION["mlp"]["test_fingers"] is None
+    # Table VI: longer training rollouts lower every MSE_k at 25 steps.
+    for k in (5, 10, 15, 20, 25):
+        col = [P.PREDICTION_STEPS[ps][k] for ps in (5, 10, 15, 20, 25)]
+        assert col == sorted(col, reverse=True), k
+    assert P.CONNECTIVITY["unsupervised"]["edge_f1"] == pytest.approx(0.176)
+    assert set(P.ROW_LABELS) == set(P.MODEL_COMPARISON)
+
+
+def test_paper_numbers_are_read_only():
+    with pytest.raises(TypeError):
+        P.MODEL_COMPARISON["mlp"]["mse_5"] = 0.0  # type: ignore[index]
+
+
+# ----------------------------------------------------------------------------- the plan
+
+
+def test_plan_trains_each_configuration_once_and_reuses_it_across_tables():
+    tables = E.paper_plan()
+    variants = E.plan_variants(tables)
+    assert len(variants) == len(set(variants)) == 16
+    sup = E.Variant("nri-rnn", "supervised")
+    users = {t.key for t in tables for r in t.rows for c in r.cells if c and c.variant == sup}
+    assert {"model_comparison", "ablation", "connectivity", "edge_types", "prediction_steps"} <= (
+        users
+    )
+    evals = E.plan_evaluations(tables)
+    assert evals[sup] == [("test_base", 10)] + [(s, 25) for s in E.TEST_SPLITS]
+    # the baselines carry no edge settings, so Table 1's and Table 2's MLP are one run
+    assert E.Variant("mlp") in variants and evals[E.Variant("mlp")][0] == ("test_base", 10)
+    keys = [v.key for v in variants]
+    assert len(set(keys)) == len(keys)
+    assert "nri-rnn_uns_d2_ps10_skip_prior0.9-0.1" in keys
+
+
+def test_plan_follows_the_prediction_steps_asked_for():
+    tables = E.paper_plan(prediction_steps=(5, 10), long_steps=12)
+    ps = next(t for t in tables if t.key == "prediction_steps")
+    assert [c.key for c in ps.columns] == ["5", "10"]
+    assert [r.key for r in ps.rows] == ["mse_5", "mse_10"]
+    with pytest.raises(ValueError, match="long_steps"):
+        E.paper_plan(prediction_steps=(5, 30), long_steps=25)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"model": "gru"}, "Variant.model"),
+        ({"model": "nri-rnn"}, "Variant.edges"),
+        ({"model": "mlp", "edges": "supervised"}, "NRI models only"),
+        ({"model": "nri-rnn", "edges": "supervised", "edge_types": 4}, "edge_types"),
+        ({"model": "mlp", "prediction_steps": 0}, "prediction_steps"),
+        ({"model": "nri-rnn", "edges": "supervised", "prior": (0.5, 0.5)}, "prior"),
+        ({"model": "nri-rnn", "edges": "unsupervised", "prior": (1.0,)}, "prior"),
+    ],
+)
+def test_variant_rejects_bad_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        E.Variant(**kwargs)
+
+
+def test_cell_spec_rejects_bad_metric_and_k():
+    v = E.Variant("mlp")
+    with pytest.raises(ValueError, match="split"):
+        E.CellSpec(v, "train", 10, "mse", 5)
+    with pytest.raises(ValueError, match="metric"):
+        E.CellSpec(v, "test_base", 10, "mae", 5)
+    with pytest.raises(ValueError, match="k must be"):
+        E.CellSpec(v, "test_base", 10, "mse", 11)
+
+
+def test_settings_validate_and_choose_seeds_by_mode():
+    assert E.ExperimentSettings().seeds == 3
+    assert E.ExperimentSettings(quick=True).seeds == 1
+    with pytest.raises(ValueError, match="seeds"):
+        E.ExperimentSettings(seeds=0)
+    with pytest.raises(ValueError, match="device"):
+        E.ExperimentSettings(device="tpu")
+    with pytest.raises(ValueError, match="epochs"):
+        E.ExperimentSettings(epochs=-1)
+
+
+# ------------------------------------------------------------------------ aggregation
+
+
+def test_aggregate_mean_sample_std_and_missing_values():
+    s = R.aggregate([1.0, 2.0, 3.0, None, float("nan")])
+    assert s is not None
+    assert s.mean == pytest.approx(2.0) and s.std == pytest.approx(1.0) and s.n == 3
+    one = R.aggregate([4.0])
+    assert one is not None and one.std is None and one.n == 1
+    assert R.aggregate([None]) is None
+    assert R.format_stat(s, 1e-1) == "20.000 ± 10.000"
+    assert R.format_stat(one) == "4.000"
+    assert R.format_stat(None) == "-"
+
+
+def test_spearman():
+    assert R.spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert R.spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    with pytest.raises(ValueError, match="equal length"):
+        R.spearman([1, 2], [1, 2, 3])
+
+
+# A synthetic world: per-model error levels per split (MSE_k = level * k / 10), with a small
+# seed-to-seed spread; the NRI-rnn is best everywhere except test_base and test_motion,
+# where the MLP wins (the paper's pattern), and it cannot read test_fingers' 9 nodes for MLP.
+LEVELS = {
+    "last": 3.0,
+    "linear": 2.5,
+    "mlp": 2.0,
+    "lstm": 2.2,
+    "nri-mlp": 1.8,
+    "nri-rnn": 1.0,
+}
+
+
+def _fake_result(v: E.Variant, seed: int, split: str, steps: int) -> dict:
+    if v.model in ("mlp", "lstm") and split == "test_fingers":
+        return {"unsupported": "test_fingers has 9 nodes but model was built for n_nodes=12"}
+    level = LEVELS[v.model] * 1e-3
+    if v.model == "nri-rnn" and split in ("test_base", "test_motion") and steps == 25:
+        level = 3.0e-3  # loses to the MLP at 25 steps
+    if v.edges == "unsupervised":
+        level *= 1.1
+    if v.edge_types == 3:
+        level *= 0.95
+    level *= 1.0 - 0.02 * (v.prediction_steps - 10) / 5 if v.model == "nri-rnn" else 1.0
+    level *= 1.0 + 0.01 * seed
+    mse = [level * k / 10 for k in range(1, steps + 1)]
+    f1 = None
+    if v.edges is not None:
+        f1 = 0.99 if v.edges == "supervised" else (0.95 if v.prior else 0.3)
+    return {
+        "mse": mse,
+        "msen": [m * 10 for m in mse],
+        "edge_accuracy": None if f1 is None else (f1 + 1) / 2,
+        "edge_f1": f1,
+        "steps": steps,
+        "split": split,
+    }
+
+
+def _fake_evals(tables, seeds):
+    return {
+        (v.key, s, split, steps): _fake_result(v, s, split, steps)
+        for v, evs in E.plan_evaluations(tables).items()
+        for split, steps in evs
+        for s in seeds
+    }
+
+
+def _table(tables, key):
+    return next(t for t in tables if t["key"] == key)
+
+
+def _cell(table, row, col):
+    j = [c["key"] for c in table["columns"]].index(col)
+    return next(r for r in table["rows"] if r["key"] == row)["cells"][j]
+
+
+def test_build_tables_aggregates_over_seeds():
+    plan = E.paper_plan()
+    seeds = [0, 1, 2]
+    tables = E.build_tables(plan, _fake_evals(plan, seeds), seeds)
+    mc = _table(tables, "model_comparison")
+    cell = _cell(mc, "mlp", "mse_10")
+    values = [2.0e-3 * (1 + 0.01 * s) for s in seeds]
+    assert cell["ours"]["mean"] == pytest.approx(np.mean(values))
+    assert cell["ours"]["std"] == pytest.approx(np.std(values, ddof=1))
+    assert cell["ours"]["n"] == 3
+    assert cell["paper"] == P.MODEL_COMPARISON["mlp"]["mse_10"]
+    assert _cell(mc, "mlp", "mse_5")["ours"]["mean"] == pytest.approx(np.mean(values) / 2)
+    ab = _table(tables, "ablation")
+    fingers = _cell(ab, "mlp", "test_fingers")
+    assert fingers["ours"] is None and "not applicable" in fingers["note"]
+    assert _cell(ab, "nri-rnn-supervised", "test_fingers")["ours"]["n"] == 3
+    conn = _table(tables, "connectivity")
+    assert _cell(conn, "unsupervised", "edge_f1")["ours"]["mean"] == pytest.approx(0.3)
+
+
+def test_reading_picks_the_winners_from_the_numbers():
+    plan = E.paper_plan()
+    seeds = [0, 1, 2]
+    tables = E.build_tables(plan, _fake_evals(plan, seeds), seeds)
+    ab = R.read_table(_table(tables, "ablation"))
+    config = next(line for line in ab if line.startswith("test_config"))
+    assert "NRI-rnn (sup.) is best" in config and "as in the paper" in config
+    base = next(line for line in ab if line.startswith("test_base"))
+    assert base.startswith("test_base: MLP is best") and "as in the paper" in base
+    mc = R.read_table(_table(tables, "model_comparison"))
+    assert "sup. NRI-rnn" in mc[0] and "as in the paper" in mc[0]
+    assert any("Spearman" in line for line in mc)
+    er = R.read_table(_table(tables, "edge_recovery"))
+    assert any("is reached" in line for line in er)
+    lh = R.read_table(_table(tables, "long_horizon"))
+    assert any("still loses to MLP, trained 10 steps" in line for line in lh)
+    et = R.read_table(_table(tables, "edge_types"))
+    assert all("3 edge types beats 2 edge types" in line for line in et) and len(et) == 2
+
+
+def test_reading_says_where_we_disagree_with_the_paper():
+    plan = E.paper_plan()
+    seeds = [0, 1, 2]
+    evals = _fake_evals(plan, seeds)
+    for (key, _s, split, _k), res in evals.items():  # the MLP now wins on test_config
+        if key == "mlp_ps10" and split == "test_config":
+            res["mse"] = [m * 0.1 for m in res["mse"]]
+    tables = E.build_tables(plan, evals, seeds)
+    config = next(
+        line for line in R.read_table(_table(tables, "ablation")) if line.startswith("test_config")
+    )
+    assert config.startswith("test_config: MLP is best")
+    assert "in the paper NRI-rnn (sup.) is best" in config
+
+
+def test_reading_flags_differences_inside_the_seed_spread():
+    a = R.Stat(1.0, 0.5, 3, (0.5, 1.0, 1.5))
+    b = R.Stat(1.2, 0.5, 3, (0.7, 1.2, 1.7))
+    assert R.compare(a, b) == (True, False)
+    assert R.compare(a, R.Stat(3.0, 0.1, 3, ())) == (True, True)
+    text = R._versus("A", a, "B", b, None, True)
+    assert "within the spread" in text and "as in the paper" in text
+
+
+def test_write_report_from_synthetic_results(tmp_path: Path):
+    plan = E.paper_plan()
+    seeds = [0, 1]
+    evals = _fake_evals(plan, seeds)
+    tables = E.build_tables(plan, evals, seeds)
+    bench = {
+        "machine": "test CPU",
+        "results": [
+            {"model": "mlp", "ms_samples": [0.01, 0.012]},
+            {"model": "nri-rnn", "ms": 2.0},
+        ],
+    }
+    tables.insert(5, E.speed_table(bench))
+    results = {
+        "meta": {"mode": "quick", "seeds": 2, "wall_time": "1.0 s"},
+        "tables": tables,
+        "curves": E.build_curves(plan, evals, seeds),
+    }
+    report = R.write_report(results, tmp_path)
+    text = report.read_text()
+    for t in tables:
+        assert t["title"] in text
+    assert (tmp_path / "cumulative_mse.png").stat().st_size > 1000
+    assert "![" in text and "cumulative_mse.png" in text
+    assert "643" in text and "faster than the paper" in text
+    assert "**wall_time**: 1.0 s" in text
+    curves = results["curves"]["cumulative_mse"]["lines"]
+    assert len(curves) == 8 and len(curves["mlp"]["mean"]) == 10
+    assert curves["mlp"]["std"] is not None
+    # the numbers in the markdown are the aggregated ones (x1e-3 for MSE_10)
+    mc = _table(tables, "model_comparison")
+    mean = _cell(mc, "mlp", "mse_10")["ours"]["mean"]
+    assert f"{mean / 1e-3:.3f}" in text
+
+
+def test_speed_table_without_bench_has_paper_numbers_only():
+    t = E.speed_table(None)
+    assert [r["cells"][0]["ours"] for r in t["rows"]] == [None] * 4
+    assert t["rows"][2]["cells"][0]["paper"] == 643.0
+    assert "not measured" in t["caption"]
+
+
+# --------------------------------------------------------------------------- datasets
+
+
+def test_ensure_datasets_generates_only_when_missing(tmp_path: Path):
+    data = tmp_path / "data"
+    calls = []
+
+    def fake_generate(cmd):
+        calls.append(cmd)
+        for split in E.SPLITS:
+            (data / f"{split}.zarr").mkdir(parents=True, exist_ok=True)
+
+    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True)
+    missing = E.ensure_datasets(settings, runner=fake_generate)
+    assert missing == list(E.SPLITS)
+    assert len(calls) == 1 and calls[0][1:3] == ["-m", "softsim.generate"]
+    assert E.ensure_datasets(settings, runner=fake_generate) == []
+    assert len(calls) == 1
+    no_gen = E.ExperimentSettings(data=tmp_path / "empty", generate=False)
+    with pytest.raises(FileNotFoundError, match=r"train\.zarr"):
+        E.ensure_datasets(no_gen)
+
+
+def test_ensure_datasets_fails_when_the_generator_writes_nothing(tmp_path: Path):
+    settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out")
+    with pytest.raises(RuntimeError, match="did not write"):
+        E.ensure_datasets(settings, runner=lambda cmd: None)
+
+
+def test_train_config_of_quick_mode_is_tiny():
+    settings = E.ExperimentSettings(quick=True, epochs=2)
+    cfg = E.train_config(
+        E.Variant("nri-rnn", "unsupervised", prior=(0.9, 0.1), skip_first=True),
+        1,
+        settings,
+        Path("runs/x"),
+    )
+    assert cfg.epochs == 2 and cfg.encoder_hidden == E.QUICK["hidden"]
+    assert cfg.prior == [0.9, 0.1] and cfg.skip_first and cfg.seed == 1
+    assert cfg.edges == "unsupervised"
+    base = E.train_config(E.Variant("lstm"), 0, E.ExperimentSettings(), Path("runs/y"))
+    assert base.model == "lstm" and base.encoder_hidden == 256 and base.extra == {}
+
+
+def test_json_results_are_finite_numbers():
+    plan = E.paper_plan()
+    tables = E.build_tables(plan, _fake_evals(plan, [0]), [0])
+    text = json.dumps(tables)
+    back = json.loads(text)
+    for t in back:
+        for r in t["rows"]:
+            for c in r["cells"]:
+                if c["ours"] is not None:
+                    assert math.isfinite(c["ours"]["mean"]) and c["ours"]["std"] is None
