@@ -140,7 +140,7 @@ fn output<'py, T: Element>(
 }
 
 macro_rules! with_int_dtype {
-    ($arr:expr, $name:expr, |$t:ident| $body:expr) => {{
+    ($arr:expr, $name:expr, $what:expr, |$t:ident| $body:expr) => {{
         let py = $arr.py();
         let d = $arr.dtype();
         if d.is_equiv_to(&dtype::<i64>(py)) {
@@ -169,8 +169,9 @@ macro_rules! with_int_dtype {
             $body
         } else {
             return Err(PyTypeError::new_err(format!(
-                "{} must be an integer array, got dtype {}",
+                "{} must be {} array, got dtype {}",
                 $name,
+                $what,
                 dtype_name($arr)
             )));
         }
@@ -182,7 +183,7 @@ fn indices(obj: &Bound<'_, PyAny>, name: &str, axes: &str) -> PyResult<(Vec<u32>
     let arr = untyped(obj, name)?;
     check_ndim(arr, name, axes)?;
     let shape = arr.shape().to_vec();
-    let values = with_int_dtype!(arr, name, |T| {
+    let values = with_int_dtype!(arr, name, "an integer", |T| {
         let a = arr
             .cast::<PyArrayDyn<T>>()?
             .try_readonly()
@@ -391,7 +392,7 @@ macro_rules! with_meta_dtype {
             type $t = bool;
             $body
         } else {
-            with_int_dtype!($arr, $name, |$t| $body)
+            with_int_dtype!($arr, $name, "a bool, integer or float", |$t| $body)
         }
     }};
 }
