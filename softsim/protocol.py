@@ -272,7 +272,7 @@ class ProtocolConfig:
     frames: int = 100
     fps: float = 8.0
     seed: int = 0
-    max_pull_mm: float = 20.0
+    max_pull_mm: float = 8.0  # softsim.cable.MAX_PULL
     noise_std_mm: float = 0.1
     ramp_s: float = 1.5
     motion: MotionRanges = field(default_factory=MotionRanges)
