@@ -1,0 +1,307 @@
+"""Evaluate a trained run on one split: ``python -m smgraph.evaluate RUN --split test_base``.
+
+Deterministic: one window per sample whose first predicted frame is the run's
+``eval_t0`` (55) for every model, so every model is scored on the same target frames
+(the burn-in frames before t0 differ: 5 for most models, 50 for the LSTM). Edges are
+inferred by the encoder (hard, eval mode); supervised models do not see the true edges
+(``edge_source="true"`` is an oracle option).
+
+Metrics (normalised units, see :mod:`smgraph.data`): ``mse[k-1]`` = MSE_k, the mean
+squared error over the first k predicted steps, nodes and coordinates;
+``msen[k-1]`` = MSEn_k, MSE_k divided by the motion of the points over those steps;
+``mse_per_step``; ``mse_mm2_per_step`` (the same in millimetres squared); edge
+accuracy and F1 over the directed pairs, maximised over relabellings of the edge
+types for unsupervised models, ``None`` for models without edges.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from smgraph.checkpoint import load_checkpoint
+from smgraph.config import TrainConfig
+from smgraph.data import (
+    Normaliser,
+    batch_to_input,
+    context_window,
+    eval_start,
+    load_split,
+    make_loader,
+    max_eval_steps,
+    resolve_device,
+)
+from smgraph.models.base import ModelConfig
+from smgraph.train import BEST_FILE, CONFIG_FILE, RESUMABLE_FIELDS, build, check_nodes
+
+
+def load_run(
+    run_dir: str | Path, checkpoint: str = BEST_FILE, device: str = "cpu"
+) -> tuple[TrainConfig, ModelConfig, Normaliser, torch.nn.Module, dict[str, Any]]:
+    """The config, model config, normaliser and model (eval mode) of a run directory.
+
+    Errors: a missing run directory, config or checkpoint (``FileNotFoundError``); a
+    config.json that does not match the checkpoint (``ValueError`` naming the fields).
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"no run directory {run_dir}")
+    cfg_path = run_dir / CONFIG_FILE
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"no {CONFIG_FILE} in {run_dir} (not a training run?)")
+    cfg = TrainConfig.from_json(cfg_path)
+    dev = resolve_device(device)
+    state = load_checkpoint(run_dir / checkpoint, map_location=dev)
+    saved = state["train_config"]
+    now = cfg.to_dict()
+    diff = sorted(
+        k for k in set(saved) | set(now) if k not in RESUMABLE_FIELDS and saved.get(k) != now.get(k)
+    )
+    if diff:
+        detail = ", ".join(
+            f"{k}: checkpoint {saved.get(k)!r} vs config {now.get(k)!r}" for k in diff
+        )
+        raise ValueError(f"{cfg_path} does not match {run_dir / checkpoint}: {detail}")
+    model_cfg = ModelConfig.from_dict(state["model_config"])
+    if model_cfg.name != cfg.model:
+        raise ValueError(
+            f"{run_dir / checkpoint} holds model {model_cfg.name!r}, config says {cfg.model!r}"
+        )
+    model = build(model_cfg).to(dev)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        raise ValueError(
+            f"the weights in {run_dir / checkpoint} do not fit model {model_cfg.name!r}: {exc}"
+        ) from exc
+    model.eval()
+    return cfg, model_cfg, Normaliser.from_dict(state["normaliser"]), model, state
+
+
+@torch.no_grad()
+def predict(
+    cfg: TrainConfig,
+    model: torch.nn.Module,
+    loader: Any,
+    steps: int,
+    device: torch.device,
+    edge_source: str = "inferred",
+) -> dict[str, np.ndarray | None]:
+    """Run the model over every window of ``loader``; arrays gathered in sample order.
+
+    Returns history [S, N, burn_in, D], truth / prediction [S, N, steps, D],
+    edge_pred / edge_true [S, E] (or None), sample [S].
+    """
+    from smgraph.train import edge_targets
+
+    burn = model.burn_in
+    out_lists: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("history", "truth", "prediction", "edge_pred", "edge_true", "sample")
+    }
+    for batch in loader.epoch(0):
+        inp = batch_to_input(batch, cfg.edge_types, device)
+        out = model(inp, steps, edge_source=edge_source)
+        out_lists["history"].append(inp.positions[:, :, :burn].cpu().numpy())
+        out_lists["truth"].append(inp.positions[:, :, burn : burn + steps].cpu().numpy())
+        out_lists["prediction"].append(out.predictions.cpu().numpy())
+        out_lists["sample"].append(np.asarray(batch.sample))
+        if out.edge_prob is not None:
+            out_lists["edge_pred"].append(out.edge_prob.argmax(-1).cpu().numpy())
+            if inp.edges is not None:
+                out_lists["edge_true"].append(edge_targets(inp).cpu().numpy())
+    result: dict[str, np.ndarray | None] = {
+        k: (np.concatenate(v) if v else None) for k, v in out_lists.items()
+    }
+    order = np.argsort(result["sample"], kind="stable")
+    return {k: (None if v is None else v[order]) for k, v in result.items()}
+
+
+def evaluate(
+    run_dir: str | Path,
+    data: str | Path = "data",
+    split: str = "test_base",
+    steps: int = 10,
+    plots: bool = False,
+    json_path: str | Path | None = None,
+    *,
+    checkpoint: str = BEST_FILE,
+    device: str = "auto",
+    edge_source: str = "inferred",
+    batch_size: int = 64,
+    plots_dir: str | Path | None = None,
+) -> dict[str, Any]:
+    """Score a run's model on ``data/<split>.zarr``; see the module docstring.
+
+    Returns ``{"model", "split", "steps", "t0", "mse", "msen", "mse_per_step",
+    "mse_mm2_per_step", "edge_accuracy", "edge_f1", "n_samples", "n_nodes",
+    "padded_actions", "edge_source", "checkpoint_epoch", "plots"}``; written to
+    ``json_path`` when given; ``plots=True`` writes PNGs to ``plots_dir`` (default
+    ``RUN/plots/<split>``).
+    """
+    from smgraph.metrics import edge_accuracy, edge_f1, mse_k, msen_k
+
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    if edge_source not in ("inferred", "true"):
+        raise ValueError(f"edge_source must be 'inferred' or 'true', got {edge_source!r}")
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+    run_dir = Path(run_dir)
+    dev = resolve_device(device)
+    cfg, model_cfg, normaliser, model, state = load_run(run_dir, checkpoint, str(dev))
+
+    split_data = load_split(data, split, normaliser, n_actions=model_cfg.n_actions)
+    check_nodes(model_cfg, split_data.n_nodes, f"split {split!r}")
+    frames = split_data.n_frames
+    t0 = cfg.eval_t0
+    if steps > max_eval_steps(frames, t0):
+        raise ValueError(
+            f"steps must be in [1, {max_eval_steps(frames, t0)}] for t0={t0} and "
+            f"{frames} frames, got {steps}"
+        )
+    burn = model.burn_in
+    start = eval_start(frames, burn, steps, t0)
+    with_edges = split_data.edges is not None
+    if edge_source == "true" and not with_edges:
+        raise ValueError(f"edge_source='true' but split {split!r} has no edges")
+    loader = make_loader(
+        split_data,
+        window=burn + steps,
+        batch_size=batch_size,
+        start_min=start,
+        start_max=start,
+        context=context_window(cfg, frames),
+        shuffle=False,
+        with_edges=with_edges,
+    )
+    arrays = predict(cfg, model, loader, steps, dev, edge_source)
+    pred = torch.from_numpy(arrays["prediction"])
+    truth = torch.from_numpy(arrays["truth"])
+    last_observed = torch.from_numpy(arrays["history"][:, :, -1])
+    per_step = torch.mean((pred - truth) ** 2, dim=(0, 1, 3))
+    pred_mm = normaliser.unnormalise_positions(arrays["prediction"])
+    truth_mm = normaliser.unnormalise_positions(arrays["truth"])
+    per_step_mm = np.mean((pred_mm - truth_mm) ** 2, axis=(0, 1, 3))
+    acc = f1 = None
+    relabel = cfg.edges == "unsupervised"
+    if arrays["edge_pred"] is not None and arrays["edge_true"] is not None:
+        ep = torch.from_numpy(arrays["edge_pred"])
+        et = torch.from_numpy(arrays["edge_true"])
+        acc = float(edge_accuracy(ep, et, cfg.edge_types, relabel=relabel))
+        f1 = float(edge_f1(ep, et, cfg.edge_types, relabel=relabel))
+    result: dict[str, Any] = {
+        "model": cfg.model,
+        "edges": cfg.edges if cfg.is_nri else None,
+        "split": split,
+        "steps": steps,
+        "t0": t0,
+        "burn_in": burn,
+        "mse": [float(mse_k(pred, truth, k)) for k in range(1, steps + 1)],
+        "msen": [float(msen_k(pred, truth, last_observed, k)) for k in range(1, steps + 1)],
+        "mse_per_step": per_step.tolist(),
+        "mse_mm2_per_step": per_step_mm.tolist(),
+        "edge_accuracy": acc,
+        "edge_f1": f1,
+        "edge_relabel": relabel if acc is not None else None,
+        "n_samples": int(pred.shape[0]),
+        "n_nodes": split_data.n_nodes,
+        "padded_actions": split_data.padded_actions,
+        "edge_source": edge_source,
+        "checkpoint": str(run_dir / checkpoint),
+        "checkpoint_epoch": int(state["epoch"]),
+        "plots": [],
+    }
+    if plots:
+        result["plots"] = [
+            str(p)
+            for p in _plots(arrays, result, cfg, Path(plots_dir or run_dir / "plots" / split))
+        ]
+    if json_path is not None:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _plots(
+    arrays: dict[str, np.ndarray | None], result: dict[str, Any], cfg: TrainConfig, out: Path
+) -> list[Path]:
+    from smgraph.graph import fully_connected, labels_to_edges
+    from smgraph.plots import plot_adjacency, plot_error_per_step, plot_trajectories
+
+    name = f"{result['model']} on {result['split']}"
+    paths = [
+        plot_trajectories(
+            arrays["history"][0],
+            arrays["truth"][0],
+            arrays["prediction"][0],
+            out / "trajectories.png",
+            t0=result["t0"],
+            title=f"{name}, sample 0: true (solid) vs predicted (dashed)",
+        ),
+        plot_error_per_step(result["mse_per_step"], out / "error_per_step.png", label=name),
+    ]
+    if arrays["edge_pred"] is not None:
+        n = result["n_nodes"]
+        s, r = fully_connected(n)
+
+        def adj(labels: np.ndarray) -> np.ndarray:
+            return labels_to_edges(torch.from_numpy(labels[:1]), s, r, n)[0].numpy()
+
+        true = adj(arrays["edge_true"]) if arrays["edge_true"] is not None else None
+        paths.append(
+            plot_adjacency(adj(arrays["edge_pred"]), true, out / "adjacency.png", cfg.edge_types)
+        )
+    return paths
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(
+        prog="python -m smgraph.evaluate", description="Evaluate a training run on a split."
+    )
+    p.add_argument("run", help="run directory (holds config.json and checkpoint.pt)")
+    p.add_argument("--data", default="data", help="directory of split stores")
+    p.add_argument("--split", default="test_base")
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--json", dest="json_path", help="write the result here")
+    p.add_argument("--plots", action="store_true", help="write PNG figures")
+    p.add_argument("--plots-dir", help="where the figures go (default RUN/plots/SPLIT)")
+    p.add_argument("--checkpoint", default=BEST_FILE, help="checkpoint file in the run")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--edge-source", default="inferred", help="inferred | true (oracle)")
+    p.add_argument("--batch-size", type=int, default=64)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m smgraph.evaluate``; prints the result as JSON."""
+    args = parser().parse_args(argv)
+    try:
+        result = evaluate(
+            args.run,
+            data=args.data,
+            split=args.split,
+            steps=args.steps,
+            plots=args.plots,
+            json_path=args.json_path,
+            checkpoint=args.checkpoint,
+            device=args.device,
+            edge_source=args.edge_source,
+            batch_size=args.batch_size,
+            plots_dir=args.plots_dir,
+        )
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

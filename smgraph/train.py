@@ -1,0 +1,545 @@
+"""The one training loop for every model: ``python -m smgraph.train``.
+
+Objectives (per batch, all in normalised units):
+
+- supervised NRI: ``nll + edge_ce``. The encoder is trained with the cross-entropy of
+  its edge logits against the true edges, and the decoder decodes along the *true*
+  edges (``edge_source="true"``), as in the authors' supervised variant.
+- unsupervised NRI: the negative ELBO ``nll + kl``; the decoder decodes along
+  Gumbel-softmax samples of the inferred edges, KL to a uniform or sparsity prior.
+- baselines: ``nll`` (the Gaussian NLL with fixed variance: a scaled MSE).
+
+Validation (early stopping, best checkpoint) scores every model the way evaluation
+does: deterministic windows whose first predicted frame is ``eval_t0``, edges
+inferred by the encoder (hard), the MSE of ``prediction_steps`` predicted frames.
+
+A run directory holds ``config.json`` (the :class:`TrainConfig`), ``normaliser.json``,
+``checkpoint.pt`` (the best epoch on ``valid``), ``last.pt`` (the last completed
+epoch, written atomically each epoch; ``--resume`` continues from it) and
+``metrics.jsonl`` (one line per epoch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from smgraph.checkpoint import (
+    atomic_write_text,
+    load_checkpoint,
+    save_checkpoint,
+    set_rng_state,
+)
+from smgraph.config import TrainConfig
+from smgraph.data import (
+    Normaliser,
+    SplitData,
+    batch_to_input,
+    context_window,
+    eval_start,
+    make_loader,
+    prepare_split,
+    read_raw,
+    resolve_device,
+    train_window_range,
+)
+from smgraph.models.base import DynamicsModel, ModelConfig, ModelInput, ModelOutput
+
+#: Fields that may change when a run is resumed (everything else must match).
+RESUMABLE_FIELDS = (
+    "epochs",
+    "patience",
+    "device",
+    "num_workers",
+    "max_train_batches",
+    "max_valid_batches",
+)
+
+#: Models whose input is the flattened vector of all nodes: they take only their N.
+FIXED_NODE_MODELS = ("linear", "mlp", "lstm")
+
+CONFIG_FILE = "config.json"
+BEST_FILE = "checkpoint.pt"
+LAST_FILE = "last.pt"
+METRICS_FILE = "metrics.jsonl"
+NORMALISER_FILE = "normaliser.json"
+
+
+class TrainingDiverged(RuntimeError):
+    """A non-finite loss; the run stopped and its last good checkpoint was kept."""
+
+
+# -- model construction ----------------------------------------------------------------
+
+
+def model_config_for(cfg: TrainConfig, n_nodes: int, n_actions: int, n_dims: int) -> ModelConfig:
+    """The :class:`ModelConfig` of a run on data with these sizes."""
+    burn_in = cfg.resolved_burn_in
+    values: dict[str, Any] = {
+        "name": cfg.model,
+        "n_nodes": n_nodes,
+        "n_dims": n_dims,
+        "n_actions": n_actions,
+        "edge_types": cfg.edge_types,
+        "skip_first": cfg.skip_first,
+        "encoder_hidden": cfg.encoder_hidden,
+        "decoder_hidden": cfg.decoder_hidden,
+        "tau": cfg.tau,
+        "dropout": cfg.dropout,
+        "use_velocity": cfg.use_velocity,
+        "encoder_frames": cfg.encoder_frames,
+    }
+    if cfg.model == "lstm":
+        values["lstm_burn_in"] = burn_in
+    else:
+        values["burn_in"] = burn_in
+        values["history"] = min(5, burn_in)
+    values.update(cfg.extra)
+    return ModelConfig(**values)
+
+
+def build(model_cfg: ModelConfig) -> DynamicsModel:
+    """:func:`smgraph.models.build_model` with the burn-in checked against the config."""
+    from smgraph.models import build_model
+
+    return build_model(model_cfg)
+
+
+def check_nodes(model_cfg: ModelConfig, n_nodes: int, what: str) -> None:
+    """Fixed-size baselines (:data:`FIXED_NODE_MODELS`) take only their training N."""
+    if model_cfg.name in FIXED_NODE_MODELS and model_cfg.n_nodes != n_nodes:
+        raise ValueError(
+            f"{what} has {n_nodes} nodes but model {model_cfg.name!r} was built for "
+            f"n_nodes={model_cfg.n_nodes} (its input is the flattened node vector); "
+            "graph models (nri-*) and 'last' take any number of nodes"
+        )
+
+
+# -- objectives ------------------------------------------------------------------------
+
+
+def edge_targets(inp: ModelInput) -> torch.Tensor:
+    """True edge labels [B, E] over ``graph.fully_connected(N)``."""
+    from smgraph.graph import edges_to_labels, fully_connected
+
+    assert inp.edges is not None
+    senders, receivers = fully_connected(inp.positions.shape[1], inp.positions.device)
+    return edges_to_labels(inp.edges, senders, receivers)
+
+
+def loss_terms(
+    cfg: TrainConfig, model: DynamicsModel, inp: ModelInput, prior: torch.Tensor | None
+) -> tuple[torch.Tensor, dict[str, float], ModelOutput]:
+    """The training objective of one batch and its parts (floats, for logging)."""
+    from smgraph.losses import edge_cross_entropy, kl_categorical, nll_gaussian
+
+    steps = cfg.prediction_steps
+    burn = model.burn_in
+    target = inp.positions[:, :, burn : burn + steps]
+    if cfg.is_nri and cfg.edges == "supervised":
+        out = model(inp, steps, edge_source="true")
+        nll = nll_gaussian(out.predictions, target, cfg.variance)
+        ce = edge_cross_entropy(out.edge_logits, edge_targets(inp))
+        loss = nll + ce
+        parts = {"nll": nll.item(), "edge_ce": ce.item()}
+    elif cfg.is_nri:
+        out = model(inp, steps, edge_source="inferred")
+        nll = nll_gaussian(out.predictions, target, cfg.variance)
+        kl = kl_categorical(out.edge_prob, prior, inp.positions.shape[1])
+        loss = nll + kl
+        parts = {"nll": nll.item(), "kl": kl.item()}
+    else:
+        out = model(inp, steps, edge_source="inferred")
+        loss = nll_gaussian(out.predictions, target, cfg.variance)
+        parts = {"nll": loss.item()}
+    with torch.no_grad():
+        parts["mse"] = torch.mean((out.predictions - target) ** 2).item()
+    return loss, parts, out
+
+
+# -- data ------------------------------------------------------------------------------
+
+
+def _loaders(cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int) -> tuple[Any, Any]:
+    frames = train.n_frames
+    lo, hi = train_window_range(frames, burn_in, cfg.prediction_steps, cfg.decoder_start)
+    train_loader = make_loader(
+        train,
+        window=cfg.window,
+        batch_size=cfg.batch_size,
+        start_min=lo,
+        start_max=hi,
+        context=context_window(cfg, frames),
+        shuffle=True,
+        permute_nodes=cfg.permute_nodes,
+        seed=cfg.seed,
+        with_edges=train.edges is not None,
+        num_workers=cfg.num_workers,
+    )
+    vframes = valid.n_frames
+    first = eval_start(vframes, burn_in, cfg.prediction_steps, cfg.eval_t0)
+    last = vframes - cfg.prediction_steps - burn_in
+    valid_loader = make_loader(
+        valid,
+        window=cfg.window,
+        batch_size=max(cfg.batch_size, 64),
+        start_min=first,
+        start_max=last,
+        stride=cfg.valid_stride,
+        context=context_window(cfg, vframes),
+        shuffle=False,
+        with_edges=valid.edges is not None,
+        num_workers=cfg.num_workers,
+    )
+    return train_loader, valid_loader
+
+
+def _prior_tensor(cfg: TrainConfig, device: torch.device) -> torch.Tensor | None:
+    if cfg.prior is None:
+        return None
+    return torch.tensor(cfg.prior, dtype=torch.float32, device=device)
+
+
+# -- the loop --------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def validate(
+    cfg: TrainConfig, model: DynamicsModel, loader: Any, device: torch.device
+) -> dict[str, float]:
+    """Validation MSE (the early-stopping criterion) and, for NRI, edge accuracy."""
+    from smgraph.metrics import edge_accuracy
+
+    model.eval()
+    steps = cfg.prediction_steps
+    burn = model.burn_in
+    sq, count = 0.0, 0
+    acc_num, acc_den = 0.0, 0
+    for i, batch in enumerate(loader.epoch(0)):
+        if cfg.max_valid_batches is not None and i >= cfg.max_valid_batches:
+            break
+        inp = batch_to_input(batch, cfg.edge_types, device)
+        out = model(inp, steps, edge_source="inferred")
+        target = inp.positions[:, :, burn : burn + steps]
+        sq += torch.sum((out.predictions - target) ** 2).item()
+        count += target.numel()
+        if cfg.is_nri and inp.edges is not None and out.edge_prob is not None:
+            pred = out.edge_prob.argmax(-1)
+            acc = edge_accuracy(
+                pred, edge_targets(inp), cfg.edge_types, relabel=cfg.edges == "unsupervised"
+            )
+            acc_num += float(acc) * pred.shape[0]
+            acc_den += pred.shape[0]
+    if count == 0:
+        raise ValueError("the validation split yields no windows")
+    result = {"valid_mse": sq / count}
+    if acc_den:
+        result["valid_edge_accuracy"] = acc_num / acc_den
+    return result
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _check_resumable(old: dict[str, Any], new: TrainConfig, where: Path) -> None:
+    new_d = new.to_dict()
+    diff = sorted(
+        k for k in set(old) | set(new_d) if k not in RESUMABLE_FIELDS and old.get(k) != new_d.get(k)
+    )
+    if diff:
+        detail = ", ".join(f"{k}: {old.get(k)!r} -> {new_d.get(k)!r}" for k in diff)
+        raise ValueError(
+            f"cannot resume {where}: the config differs from the run's in {detail} "
+            f"(only {list(RESUMABLE_FIELDS)} may change)"
+        )
+
+
+def _trim_metrics(path: Path, last_epoch: int) -> None:
+    """Drop metric lines of epochs after ``last_epoch`` (written before a kill)."""
+    if not path.exists():
+        return
+    keep = [
+        line
+        for line in path.read_text().splitlines()
+        if line.strip() and json.loads(line)["epoch"] <= last_epoch
+    ]
+    atomic_write_text("".join(f"{line}\n" for line in keep), path)
+
+
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
+    """Train ``cfg.model`` on ``cfg.data``; returns the run directory ``cfg.out``.
+
+    With ``resume=True`` the run continues after the last completed epoch of
+    ``last.pt`` (the result equals an uninterrupted run with the same seed).
+    Raises :class:`TrainingDiverged` on a non-finite loss (no checkpoint is written
+    for that epoch) and ``FileExistsError`` when ``cfg.out`` already holds a run and
+    ``resume`` is False.
+    """
+    if not isinstance(cfg, TrainConfig):
+        raise TypeError(f"cfg must be a TrainConfig, got {type(cfg).__name__}")
+    cfg.validate()
+    run_dir = Path(cfg.out)
+    last_path, best_path = run_dir / LAST_FILE, run_dir / BEST_FILE
+    metrics_path = run_dir / METRICS_FILE
+    device = resolve_device(cfg.device)
+
+    state: dict[str, Any] | None = None
+    if resume:
+        if not last_path.is_file():
+            raise FileNotFoundError(f"cannot resume: no {LAST_FILE} in {run_dir}")
+        state = load_checkpoint(last_path, map_location="cpu")
+        _check_resumable(state["train_config"], cfg, run_dir)
+    elif last_path.exists() or best_path.exists():
+        raise FileExistsError(
+            f"{run_dir} already holds a run; pass resume=True (--resume) or another out"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _seed_everything(cfg.seed)
+
+    raw_train = read_raw(cfg.data, "train")
+    if state is None:
+        normaliser = Normaliser.fit(raw_train["positions"], raw_train["actions"], cfg.normalisation)
+    else:
+        normaliser = Normaliser.from_dict(state["normaliser"])
+    train_data = prepare_split("train", raw_train, normaliser)
+    n_actions = train_data.actions.shape[-1]
+    valid_data = prepare_split("valid", read_raw(cfg.data, "valid"), normaliser, n_actions)
+    del raw_train
+    if cfg.is_nri and cfg.edges == "supervised" and train_data.edges is None:
+        raise ValueError("supervised NRI needs the true edges, the train store has none")
+
+    model_cfg = model_config_for(cfg, train_data.n_nodes, n_actions, normaliser.n_dims)
+    if state is not None:
+        model_cfg = ModelConfig.from_dict(state["model_config"])
+    check_nodes(model_cfg, valid_data.n_nodes, "the valid store")
+    model = build(model_cfg).to(device)
+    if model.burn_in != cfg.resolved_burn_in:
+        raise ValueError(
+            f"model {cfg.model!r} has burn_in={model.burn_in}, the config asks for "
+            f"{cfg.resolved_burn_in}"
+        )
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(params, lr=cfg.lr) if params else None
+    scheduler = (
+        torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_gamma)
+        if optimizer is not None
+        else None
+    )
+    train_loader, valid_loader = _loaders(cfg, train_data, valid_data, model.burn_in)
+    prior = _prior_tensor(cfg, device)
+
+    start_epoch, best_valid, best_epoch, bad_epochs = 0, math.inf, -1, 0
+    if state is not None:
+        model.load_state_dict(state["model"])
+        if optimizer is not None and state["optimizer"] is not None:
+            optimizer.load_state_dict(state["optimizer"])
+        if scheduler is not None and state["scheduler"] is not None:
+            scheduler.load_state_dict(state["scheduler"])
+        start_epoch = state["epoch"] + 1
+        best_valid, best_epoch = state["best_valid"], state["best_epoch"]
+        bad_epochs = state["bad_epochs"]
+        set_rng_state(state["rng"])
+        _trim_metrics(metrics_path, state["epoch"])
+    else:
+        if metrics_path.exists():
+            metrics_path.unlink()
+    cfg.to_json(run_dir / CONFIG_FILE)
+    normaliser.save_json(run_dir / NORMALISER_FILE)
+
+    def save(path: Path, epoch: int, metrics: dict[str, Any]) -> None:
+        save_checkpoint(
+            path,
+            model=model,
+            model_config=model_cfg.to_dict(),
+            train_config=cfg.to_dict(),
+            normaliser=normaliser.to_dict(),
+            epoch=epoch,
+            optimizer=optimizer,
+            scheduler=scheduler,
+            best_valid=best_valid,
+            best_epoch=best_epoch,
+            bad_epochs=bad_epochs,
+            metrics=metrics,
+        )
+
+    # a model with nothing to learn ("last") is scored once and saved
+    epochs = cfg.epochs if optimizer is not None else min(cfg.epochs, 1)
+    if state is None and epochs == 0:
+        save(last_path, -1, {})
+        save(best_path, -1, {})
+    n_batches = len(train_loader)
+    if cfg.max_train_batches is not None:
+        n_batches = min(n_batches, cfg.max_train_batches)
+
+    for epoch in range(start_epoch, epochs):
+        if cfg.patience is not None and bad_epochs >= cfg.patience:
+            break
+        tic = time.perf_counter()
+        model.train()
+        sums: dict[str, float] = {}
+        seen = 0
+        bar = tqdm(
+            total=n_batches,
+            desc=f"epoch {epoch + 1}/{epochs}",
+            disable=not progress,
+            leave=False,
+            file=sys.stderr,
+        )
+        for i, batch in enumerate(train_loader.epoch(epoch)):
+            if i >= n_batches:
+                break
+            inp = batch_to_input(batch, cfg.edge_types, device)
+            loss, parts, _ = loss_terms(cfg, model, inp, prior)
+            if not math.isfinite(loss.item()):
+                bar.close()
+                kept = f"{last_path} (epoch {start_epoch_done(last_path)})"
+                raise TrainingDiverged(
+                    f"non-finite training loss {loss.item()} at epoch {epoch} batch {i} "
+                    f"(parts {parts}); stopped without saving, the last good checkpoint "
+                    f"{kept} is kept; try a lower lr (now {cfg.lr})"
+                )
+            if optimizer is not None:
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+            b = inp.positions.shape[0]
+            seen += b
+            sums["loss"] = sums.get("loss", 0.0) + loss.item() * b
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v * b
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss.item():.4g}")
+        bar.close()
+        if scheduler is not None:
+            scheduler.step()
+        record: dict[str, Any] = {"epoch": epoch}
+        record.update({f"train_{k}": v / max(seen, 1) for k, v in sums.items()})
+        record.update(validate(cfg, model, valid_loader, device))
+        improved = record["valid_mse"] < best_valid
+        if improved:
+            best_valid, best_epoch, bad_epochs = record["valid_mse"], epoch, 0
+        else:
+            bad_epochs += 1
+        record.update(
+            {
+                "lr": optimizer.param_groups[0]["lr"] if optimizer is not None else 0.0,
+                "best_epoch": best_epoch,
+                "best_valid_mse": best_valid,
+                "seconds": time.perf_counter() - tic,
+            }
+        )
+        if improved:
+            save(best_path, epoch, record)
+        save(last_path, epoch, record)
+        with open(metrics_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        if progress:
+            print(
+                f"epoch {epoch + 1}/{epochs}: train loss {record.get('train_loss', 0.0):.4g} "
+                f"valid mse {record['valid_mse']:.4g} (best {best_valid:.4g} @ {best_epoch + 1})",
+                file=sys.stderr,
+            )
+    return run_dir
+
+
+def start_epoch_done(path: Path) -> str:
+    """The last completed epoch stored in a checkpoint, for messages."""
+    if not path.is_file():
+        return "none yet"
+    try:
+        return str(load_checkpoint(path)["epoch"])
+    except (ValueError, FileNotFoundError):
+        return "unreadable"
+
+
+# -- CLI -------------------------------------------------------------------------------
+
+
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.replace(",", " ").split()]
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(
+        prog="python -m smgraph.train", description="Train a dynamics model on the stores."
+    )
+    d = TrainConfig()
+    p.add_argument("--config", help="a config.json to start from (flags override it)")
+    p.add_argument("--data", help=f"directory of split stores (default {d.data})")
+    p.add_argument("--out", help=f"run directory (default {d.out})")
+    p.add_argument("--model", help=f"model name (default {d.model})")
+    p.add_argument("--edges", help="supervised | unsupervised (NRI)")
+    p.add_argument("--edge-types", type=int)
+    p.add_argument("--skip-first", action="store_true", default=None)
+    p.add_argument("--prior", type=_floats, help="edge-type prior, e.g. '0.9,0.1'")
+    p.add_argument("--prediction-steps", type=int)
+    p.add_argument("--burn-in", type=int)
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--lr-decay-every", type=int)
+    p.add_argument("--lr-gamma", type=float)
+    p.add_argument("--encoder-hidden", type=int)
+    p.add_argument("--decoder-hidden", type=int)
+    p.add_argument("--tau", type=float)
+    p.add_argument("--dropout", type=float)
+    p.add_argument("--use-velocity", action="store_true", default=None)
+    p.add_argument("--variance", type=float)
+    p.add_argument("--patience", type=int)
+    p.add_argument("--normalisation", help="minmax | standard")
+    p.add_argument("--permute-nodes", action="store_true", default=None)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--device", help="auto | cpu | cuda")
+    p.add_argument("--max-train-batches", type=int)
+    p.add_argument("--max-valid-batches", type=int)
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """Build the config: ``--config`` (or, with ``--resume``, the run's own config.json,
+    or the defaults), then the flags given."""
+    if args.config:
+        base = TrainConfig.from_json(args.config).to_dict()
+    elif args.resume and args.out and (Path(args.out) / CONFIG_FILE).is_file():
+        base = TrainConfig.from_json(Path(args.out) / CONFIG_FILE).to_dict()
+    else:
+        base = TrainConfig().to_dict()
+    skip = {"config", "resume", "no_progress"}
+    for key, value in vars(args).items():
+        if key not in skip and value is not None:
+            base[key] = value
+    return TrainConfig.from_dict(base)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m smgraph.train``; returns the exit status."""
+    args = parser().parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+        run_dir = train(cfg, resume=args.resume, progress=not args.no_progress)
+    except TrainingDiverged as exc:
+        print(f"error: training diverged: {exc}", file=sys.stderr)
+        return 3
+    except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(run_dir)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
