@@ -68,7 +68,6 @@ class TrainConfig:
         seed: seeds the model initialisation, the loader shuffles and the Gumbel noise.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         max_train_batches, max_valid_batches: cap the batches per epoch (``None``: all).
-        num_workers: threads the native loader may use (0: its default).
         extra: further :class:`~smgraph.models.base.ModelConfig` options passed to the
             model as they are (e.g. ``{"baseline_hidden": 64, "action_frames": 2}``); see
             :func:`extra_model_fields`.
@@ -105,7 +104,6 @@ class TrainConfig:
     device: str = "auto"
     max_train_batches: int | None = None
     max_valid_batches: int | None = None
-    num_workers: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -161,7 +159,6 @@ class TrainConfig:
             ("eval_t0", 1),
             ("valid_stride", 1),
             ("seed", 0),
-            ("num_workers", 0),
         ):
             _check_int(name, getattr(self, name), low)
         for name in ("burn_in", "patience", "max_train_batches", "max_valid_batches"):

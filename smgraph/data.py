@@ -330,14 +330,10 @@ def make_loader(
     permute_nodes: bool = False,
     seed: int = 0,
     with_edges: bool = True,
-    num_workers: int = 0,
 ) -> Any:
     """A native :class:`smgraph.loader.WindowLoader` over a split."""
     from smgraph.loader import WindowLoader
 
-    kwargs: dict[str, Any] = {}
-    if num_workers:
-        kwargs["num_threads"] = num_workers
     return WindowLoader(
         split.positions,
         split.actions,
@@ -352,7 +348,6 @@ def make_loader(
         shuffle=shuffle,
         drop_last=False,
         seed=seed,
-        **kwargs,
     )
 
 

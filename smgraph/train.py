@@ -59,7 +59,6 @@ RESUMABLE_FIELDS = (
     "epochs",
     "patience",
     "device",
-    "num_workers",
     "max_train_batches",
     "max_valid_batches",
 )
@@ -183,7 +182,6 @@ def _loaders(cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int)
         permute_nodes=cfg.permute_nodes,
         seed=cfg.seed,
         with_edges=train.edges is not None,
-        num_workers=cfg.num_workers,
     )
     vframes = valid.n_frames
     first = eval_start(vframes, burn_in, cfg.prediction_steps, cfg.eval_t0)
@@ -198,7 +196,6 @@ def _loaders(cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int)
         context=context_window(cfg, vframes),
         shuffle=False,
         with_edges=valid.edges is not None,
-        num_workers=cfg.num_workers,
     )
     return train_loader, valid_loader
 
