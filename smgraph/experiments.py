@@ -172,6 +172,7 @@ class ColumnSpec:
     label: str
     scale: float | None = None
     digits: int = 3
+    fmt: str = "f"
 
 
 @dataclass(frozen=True)
@@ -667,7 +668,7 @@ def _write_json(path: Path, value: Any) -> None:
     """Atomic JSON write (a temporary sibling renamed)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(value, indent=2, sort_keys=True, default=_json_default) + "\n")
+    tmp.write_text(json.dumps(value, indent=2, default=_json_default) + "\n")
     os.replace(tmp, path)
 
 
@@ -847,15 +848,18 @@ def speed_table(bench: Mapping[str, Any] | None) -> dict[str, Any]:
                 ],
             }
         )
-    machine = (bench or {}).get("machine") or (bench or {}).get("device") or "not measured"
+    machine = (bench or {}).get("machine") or (bench or {}).get("device")
+    where = f"ours on {machine}" if machine else "ours not measured"
     return {
         "key": "inference_speed",
         "title": "Table 6: inference speed",
         "paper_table": P.PAPER_TABLE["inference_speed"],
-        "caption": f"Milliseconds per iteration, from `python -m smgraph.bench`; ours on "
-        f"{machine}, the paper on one core of an i7 2.6 GHz CPU.",
+        "caption": f"Milliseconds per iteration, from `python -m smgraph.bench`; {where}; "
+        "the paper's on one core of an i7 2.6 GHz CPU.",
         "row_header": "model",
-        "columns": [{"key": "ms", "label": "ms per iteration", "scale": None, "digits": 4}],
+        "columns": [
+            {"key": "ms", "label": "ms per iteration", "scale": None, "digits": 4, "fmt": "g"}
+        ],
         "rows": rows,
     }
 

@@ -31,15 +31,18 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "Finding",
     "Stat",
     "aggregate",
     "compare",
+    "findings",
     "format_stat",
     "markdown_table",
     "plot_curves",
     "read_table",
     "render_report",
     "spearman",
+    "summary",
     "write_report",
 ]
 
@@ -82,21 +85,24 @@ def _stat(cell: Mapping[str, Any] | None) -> Stat | None:
     return Stat.from_dict(cell["ours"])
 
 
-def format_stat(stat: Stat | None, scale: float | None = None, digits: int = 3) -> str:
-    """``"2.108 ± 0.051"`` in units of ``scale`` (``"-"`` for a missing value)."""
+def format_stat(
+    stat: Stat | None, scale: float | None = None, digits: int = 3, fmt: str = "f"
+) -> str:
+    """``"2.108 ± 0.051"`` in units of ``scale`` (``"-"`` for a missing value); ``fmt`` is
+    ``"f"`` (``digits`` decimals) or ``"g"`` (``digits`` significant digits)."""
     if stat is None:
         return "-"
     s = scale or 1.0
-    text = f"{stat.mean / s:.{digits}f}"
+    text = f"{stat.mean / s:.{digits}{fmt}}"
     if stat.std is not None:
-        text += f" ± {stat.std / s:.{digits}f}"
+        text += f" ± {stat.std / s:.{digits}{fmt}}"
     return text
 
 
-def _format_paper(value: float | None, scale: float | None, digits: int = 3) -> str:
+def _format_paper(value: float | None, scale: float | None, digits: int = 3, fmt: str = "f") -> str:
     if value is None:
         return "-"
-    return f"{value / (scale or 1.0):.{digits}f}"
+    return f"{value / (scale or 1.0):.{digits}{fmt}}"
 
 
 def _scale_label(scale: float | None) -> str:
@@ -118,12 +124,12 @@ def markdown_table(table: Mapping[str, Any]) -> str:
         parts = [row["label"]]
         for c, cell in zip(cols, row["cells"], strict=True):
             scale = c.get("scale")
-            digits = int(c.get("digits", 3))
-            ours = format_stat(_stat(cell), scale, digits) if cell is not None else "-"
+            digits, fmt = int(c.get("digits", 3)), str(c.get("fmt", "f"))
+            ours = format_stat(_stat(cell), scale, digits, fmt) if cell is not None else "-"
             if cell is not None and cell.get("note"):
                 notes.append(f"{row['label']}, {c['label']}: {cell['note']}")
                 ours += f" [{len(notes)}]"
-            paper = _format_paper(cell.get("paper") if cell else None, scale, digits)
+            paper = _format_paper(cell.get("paper") if cell else None, scale, digits, fmt)
             parts += [ours, paper]
         lines.append("| " + " | ".join(parts) + " |")
     out = "\n".join(lines)
@@ -195,6 +201,15 @@ def _fmt(stat: Stat | None, scale: float | None) -> str:
     return format_stat(stat, scale)
 
 
+BASELINE_ROWS = ("last", "linear", "mlp", "lstm")
+NRI_ROWS = (
+    "nri-rnn-supervised",
+    "nri-rnn-unsupervised",
+    "nri-mlp-supervised",
+    "nri-mlp-unsupervised",
+)
+
+
 def _winner(entries: Mapping[str, Stat | float | None]) -> str | None:
     best, best_v = None, math.inf
     for k, v in entries.items():
@@ -204,47 +219,61 @@ def _winner(entries: Mapping[str, Stat | float | None]) -> str | None:
     return best
 
 
+@dataclass(frozen=True)
+class Finding:
+    """One generated sentence; ``agrees`` says whether it matches the paper's finding
+    (``None``: the paper has nothing to compare it with)."""
+
+    text: str
+    agrees: bool | None = None
+
+    def prefixed(self, prefix: str) -> Finding:
+        return Finding(prefix + self.text, self.agrees)
+
+
 def _versus(
     label_a: str, a: Stat, label_b: str, b: Stat, scale: float | None, paper_a_lower: bool | None
-) -> str:
+) -> Finding:
     """One sentence: does a beat b here, and does the paper agree."""
     lower, _ = compare(a, b)
     verb = "beats" if lower else "does not beat"
     text = f"{label_a} {verb} {label_b} ({_fmt(a, scale)} vs {_fmt(b, scale)}){_spread_note(a, b)}"
     if paper_a_lower is None:
-        return text + "."
+        return Finding(text + ".")
     agree = lower == paper_a_lower
     paper = "beats" if paper_a_lower else "does not beat"
-    return text + (", as in the paper." if agree else f"; in the paper it {paper} it.")
+    return Finding(
+        text + (", as in the paper." if agree else f"; in the paper it {paper} it."), agree
+    )
 
 
 # --------------------------------------------------------------------------- per-table readings
 
 
-def _read_model_comparison(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_model_comparison(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     scale = t["columns"][_col_index(t, "mse_10")].get("scale")
     cells = _cells(t, "mse_10")
     ours = {k: s for k, (_, s, _) in cells.items() if s is not None}
     paper = {k: p for k, (_, _, p) in cells.items() if p is not None}
     label = {k: lab for k, (lab, _, _) in cells.items()}
     if not ours:
-        return ["No model of this table has a result yet."]
+        return [Finding("No model of this table has a result yet.")]
     w, pw = _winner(ours), _winner(paper)
     same = "as in the paper" if w == pw else f"the paper's best is {label.get(pw, pw)}"
-    lines.append(f"Lowest MSE_10 on test_base: {label[w]} ({_fmt(ours[w], scale)}); {same}.")
-    baselines = [k for k in ("last", "linear", "mlp", "lstm") if k in ours]
+    lines.append(
+        Finding(
+            f"Lowest MSE_10 on test_base: {label[w]} ({_fmt(ours[w], scale)}); {same}.",
+            None if pw is None else w == pw,
+        )
+    )
+    baselines = [k for k in BASELINE_ROWS if k in ours]
     if baselines:
         best_base = min(baselines, key=lambda k: ours[k].mean)
-        for k in (
-            "nri-rnn-supervised",
-            "nri-rnn-unsupervised",
-            "nri-mlp-supervised",
-            "nri-mlp-unsupervised",
-        ):
+        for k in NRI_ROWS:
             if k in ours:
                 pl = None
-                if k in paper and best_base in paper:
+                if k in paper and any(b in paper for b in baselines):
                     pl = paper[k] < min(paper[b] for b in baselines if b in paper)
                 lines.append(
                     _versus(
@@ -270,40 +299,52 @@ def _read_model_comparison(t: Mapping[str, Any]) -> list[str]:
     if len(common) >= 3:
         rho = spearman([ours[k].mean for k in common], [paper[k] for k in common])
         lines.append(
-            f"Rank correlation (Spearman) of the {len(common)} models' MSE_10 with the "
-            f"paper's: {rho:.2f} (1 = the same order)."
+            Finding(
+                f"Rank correlation (Spearman) of the {len(common)} models' MSE_10 with the "
+                f"paper's: {rho:.2f} (1 = the same order)."
+            )
         )
     return lines
 
 
-def _read_ablation(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_ablation(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     for c in t["columns"]:
         cells = _cells(t, c["key"])
         label = {k: lab for k, (lab, _, _) in cells.items()}
         ours = {k: s for k, (_, s, _) in cells.items() if s is not None}
         paper = {k: p for k, (_, _, p) in cells.items() if p is not None}
         if not ours:
-            lines.append(f"{c['label']}: no result.")
+            lines.append(Finding(f"{c['label']}: no result."))
             continue
         w, pw = _winner(ours), _winner(paper)
+        # compare winners among the models both sides measured
+        both = [k for k in ours if k in paper]
+        w_both = _winner({k: ours[k] for k in both})
         others = [k for k in ours if k != w]
         text = f"{c['label']}: {label[w]} is best ({_fmt(ours[w], c.get('scale'))})"
         if others:
             runner = min(others, key=lambda k: ours[k].mean)
             text += f", ahead of {label[runner]}{_spread_note(ours[w], ours[runner])}"
+        agree: bool | None = None
         if pw is None:
             text += "; the paper has no number here."
         elif w == pw:
             text += ", as in the paper."
+            agree = True
+        elif w not in paper and w_both == pw:
+            text += f" (the paper has no {label[w]} number; of the others {label[pw]} is "
+            text += "best here and in the paper)."
+            agree = True
         else:
             text += f"; in the paper {label[pw]} is best."
-        lines.append(text)
+            agree = False
+        lines.append(Finding(text, agree))
     return lines
 
 
-def _read_connectivity(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_connectivity(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     mse = _cells(t, "mse_10")
     f1 = _cells(t, "edge_f1")
     acc = _cells(t, "edge_accuracy")
@@ -314,39 +355,54 @@ def _read_connectivity(t: Mapping[str, Any]) -> list[str]:
             a = acc[k][1]
             pa = acc[k][2]
             lines.append(
-                f"{lab}: edge F1 {_fmt(s, None)} and accuracy {_fmt(a, None)} "
-                f"(paper {p if p is not None else '-'} / {pa if pa is not None else '-'})."
+                Finding(
+                    f"{lab}: edge F1 {_fmt(s, None)} and accuracy {_fmt(a, None)} "
+                    f"(paper {p if p is not None else '-'} / {pa if pa is not None else '-'})."
+                )
+            )
+    if "supervised" in f1 and "unsupervised" in f1:
+        (ls, s, ps), (lu, u, pu) = f1["supervised"], f1["unsupervised"]
+        if s is not None and u is not None and ps is not None and pu is not None:
+            higher = s.mean > u.mean
+            lines.append(
+                Finding(
+                    f"Edge recovery: {ls} "
+                    + ("recovers the graph better than" if higher else "does not beat")
+                    + f" {lu} (F1 {_fmt(s, None)} vs {_fmt(u, None)}){_spread_note(s, u)}"
+                    + (", as in the paper." if higher == (ps > pu) else ", unlike the paper."),
+                    higher == (ps > pu),
+                )
             )
     if "supervised" in mse and "unsupervised" in mse:
         (ls, s, ps), (lu, u, pu) = mse["supervised"], mse["unsupervised"]
         if s is not None and u is not None:
             pl = ps < pu if ps is not None and pu is not None else None
-            lines.append("MSE_10: " + _versus(ls, s, lu, u, scale, pl))
+            lines.append(_versus(ls, s, lu, u, scale, pl).prefixed("MSE_10: "))
     return lines
 
 
-def _read_edge_types(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_edge_types(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     scale = t["columns"][0].get("scale")
+    row = {r["key"]: r for r in t["rows"]}
     for tr in ("supervised", "unsupervised"):
-        row = {r["key"]: r for r in t["rows"]}
         r2, r3 = row.get(f"{tr}-2"), row.get(f"{tr}-3")
         if r2 is None or r3 is None:
             continue
         s2, s3 = _stat(r2["cells"][0]), _stat(r3["cells"][0])
         if s2 is None or s3 is None:
-            lines.append(f"{tr}: missing result.")
+            lines.append(Finding(f"{tr}: missing result."))
             continue
         p2, p3 = r2["cells"][0].get("paper"), r3["cells"][0].get("paper")
         pl = p3 < p2 if p2 is not None and p3 is not None else None
-        lines.append(f"{tr}: " + _versus("3 edge types", s3, "2 edge types", s2, scale, pl))
+        lines.append(_versus("3 edge types", s3, "2 edge types", s2, scale, pl).prefixed(f"{tr}: "))
     return lines
 
 
-def _read_prediction_steps(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_prediction_steps(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     scale = t["columns"][0].get("scale")
-    # rows are MSE_k, columns are PS values
+    # rows are MSE_k, columns are the training lengths PS
     ps = [int(c["key"]) for c in t["columns"]]
     for row in t["rows"]:
         stats = [_stat(c) for c in row["cells"]]
@@ -355,25 +411,31 @@ def _read_prediction_steps(t: Mapping[str, Any]) -> list[str]:
         if len(avail) < 2:
             continue
         best_ps = min(avail, key=lambda x: x[1].mean)[0]
-        pav = [(p, v) for p, v in zip(ps, papers, strict=True) if v is not None]
-        pbest = min(pav, key=lambda x: x[1])[0] if pav else None
         falls = sum(1 for (_, a), (_, b) in itertools.pairwise(avail) if b.mean < a.mean)
         text = (
-            f"{row['label']}: lowest with PS {best_ps} ({_fmt(dict(avail)[best_ps], scale)})"
-            f"; it falls in {falls} of {len(avail) - 1} steps of PS"
+            f"{row['label']}: lowest with PS {best_ps} ({_fmt(dict(avail)[best_ps], scale)}); "
+            f"it falls in {falls} of {len(avail) - 1} steps of PS"
         )
-        if pbest is not None:
+        pav = [(p, v) for p, v in zip(ps, papers, strict=True) if v is not None]
+        agree = None
+        if len(pav) >= 2:
+            pbest = min(pav, key=lambda x: x[1])[0]
+            pfalls = sum(1 for (_, a), (_, b) in itertools.pairwise(pav) if b < a)
+            paper = f"PS {pbest}, falling in {pfalls} of {len(pav) - 1}"
+            agree = best_ps == pbest
             text += (
-                ", as in the paper (best PS 25, falling throughout)."
-                if best_ps == pbest
-                else f"; in the paper it is lowest with PS {pbest}."
+                f", as in the paper ({paper})."
+                if agree
+                else f"; in the paper it is lowest with {paper}."
             )
-        lines.append(text)
+        else:
+            text += "."
+        lines.append(Finding(text, agree))
     return lines
 
 
-def _read_speed(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_speed(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     cells = _cells(t, "ms")
     for _k, (lab, s, p) in cells.items():
         if s is None:
@@ -386,17 +448,19 @@ def _read_speed(t: Mapping[str, Any]) -> list[str]:
                 if ratio >= 1
                 else f", {1 / ratio:.3g}x slower than the paper's {p:g} ms"
             )
-        lines.append(text + ".")
+        lines.append(Finding(text + "."))
     if lines:
         lines.append(
-            "The paper timed one core of an i7 2.6 GHz CPU; the machine of ours is named "
-            "above, so the ratio mixes code and hardware."
+            Finding(
+                "The paper timed one core of an i7 2.6 GHz CPU; our machine is named in the "
+                "caption, so a ratio mixes code and hardware."
+            )
         )
     return lines
 
 
-def _read_edge_recovery(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_edge_recovery(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     f1 = _cells(t, "edge_f1")
     target = float(t.get("target_f1", 0.9))
     base = f1.get("unsupervised")
@@ -404,23 +468,28 @@ def _read_edge_recovery(t: Mapping[str, Any]) -> list[str]:
     if new is not None and new[1] is not None:
         ok = new[1].mean >= target
         lines.append(
-            f"{new[0]}: edge F1 {_fmt(new[1], None)}; the target F1 >= {target:g} is "
-            + ("reached." if ok else "not reached.")
+            Finding(
+                f"{new[0]}: edge F1 {_fmt(new[1], None)}; the target F1 >= {target:g} is "
+                + ("reached." if ok else "not reached.")
+            )
         )
         if base is not None and base[1] is not None:
             lower, _ = compare(base[1], new[1])
             lines.append(
-                f"Against the plain unsupervised model (F1 {_fmt(base[1], None)}; paper "
-                f"{base[2] if base[2] is not None else '-'}) the prior and skip-first "
-                + ("raise" if lower else "do not raise")
-                + f" edge recovery{_spread_note(base[1], new[1])}."
+                Finding(
+                    f"Against the plain unsupervised model (F1 {_fmt(base[1], None)}; paper "
+                    f"{base[2] if base[2] is not None else '-'}) the prior and skip-first "
+                    + ("raise" if lower else "do not raise")
+                    + f" edge recovery{_spread_note(base[1], new[1])}."
+                )
             )
     return lines
 
 
-def _read_long_horizon(t: Mapping[str, Any]) -> list[str]:
-    lines: list[str] = []
+def _read_long_horizon(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
     j = _col_index(t, "mse_25")
+    label = t["columns"][j]["label"]
     scale = t["columns"][j].get("scale")
     cells = _cells(t, "mse_25")
     nri10, nri25 = cells.get("nri-rnn-ps10"), cells.get("nri-rnn-ps25")
@@ -428,30 +497,34 @@ def _read_long_horizon(t: Mapping[str, Any]) -> list[str]:
     if nri10 and mlp10 and nri10[1] and mlp10[1]:
         pl = nri10[2] < mlp10[2] if nri10[2] is not None and mlp10[2] is not None else None
         lines.append(
-            "Trained for 10 steps: " + _versus(nri10[0], nri10[1], mlp10[0], mlp10[1], scale, pl)
+            _versus(nri10[0], nri10[1], mlp10[0], mlp10[1], scale, pl).prefixed(f"{label}: ")
         )
     for m in (mlp10, mlp25):
         if nri25 and m and nri25[1] and m[1]:
             lower, _ = compare(nri25[1], m[1])
             lines.append(
-                f"Longer rollouts in training: {nri25[0]} "
-                + ("wins against" if lower else "still loses to")
-                + f" {m[0]} at 25 steps ({_fmt(nri25[1], scale)} vs {_fmt(m[1], scale)})"
-                + _spread_note(nri25[1], m[1])
-                + "."
+                Finding(
+                    f"Longer rollouts in training: {nri25[0]} "
+                    + ("wins against" if lower else "still loses to")
+                    + f" {m[0]} on {label} ({_fmt(nri25[1], scale)} vs {_fmt(m[1], scale)})"
+                    + _spread_note(nri25[1], m[1])
+                    + "."
+                )
             )
     if nri10 and nri25 and nri10[1] and nri25[1]:
         lines.append(
-            "Training on 25 instead of 10 steps "
-            + ("lowers" if nri25[1].mean < nri10[1].mean else "does not lower")
-            + f" the NRI-rnn's MSE_25 ({_fmt(nri10[1], scale)} -> {_fmt(nri25[1], scale)})"
-            + _spread_note(nri25[1], nri10[1])
-            + "."
+            Finding(
+                "Training on longer rollouts "
+                + ("lowers" if nri25[1].mean < nri10[1].mean else "does not lower")
+                + f" the NRI-rnn's {label} ({_fmt(nri10[1], scale)} -> {_fmt(nri25[1], scale)})"
+                + _spread_note(nri25[1], nri10[1])
+                + "."
+            )
         )
     return lines
 
 
-_READERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {
+_READERS: dict[str, Callable[[Mapping[str, Any]], list[Finding]]] = {
     "model_comparison": _read_model_comparison,
     "ablation": _read_ablation,
     "connectivity": _read_connectivity,
@@ -463,12 +536,17 @@ _READERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {
 }
 
 
-def read_table(table: Mapping[str, Any]) -> list[str]:
-    """Generated sentences comparing our numbers with the paper's for one table."""
+def findings(table: Mapping[str, Any]) -> list[Finding]:
+    """Generated findings comparing our numbers with the paper's for one table."""
     reader = _READERS.get(table["key"])
     if reader is None:
         return []
     return reader(table)
+
+
+def read_table(table: Mapping[str, Any]) -> list[str]:
+    """The generated sentences of one table (see :func:`findings`)."""
+    return [f.text for f in findings(table)]
 
 
 # --------------------------------------------------------------------------- figures
@@ -515,6 +593,30 @@ def plot_curves(
 # --------------------------------------------------------------------------- the report
 
 
+def summary(tables: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Markdown lines: how many of the paper's comparisons hold here, and which do not."""
+    agree, disagree = [], []
+    for t in tables:
+        for f in findings(t):
+            if f.agrees is True:
+                agree.append((t, f))
+            elif f.agrees is False:
+                disagree.append((t, f))
+    n = len(agree) + len(disagree)
+    if n == 0:
+        return []
+    out = ["## Summary", ""]
+    out.append(
+        f"Of {n} comparisons the paper makes and this run can check, {len(agree)} agree "
+        f"and {len(disagree)} do not."
+    )
+    if disagree:
+        out += ["", "Where we differ from the paper:", ""]
+        out += [f"- {t['title'].split(':')[0]}: {f.text}" for t, f in disagree]
+    out.append("")
+    return out
+
+
 def render_report(
     results: Mapping[str, Any], figures: Mapping[str, Sequence[str]] | None = None
 ) -> str:
@@ -530,7 +632,9 @@ def render_report(
     out.append(
         "Generated by `python -m smgraph.experiments paper`; every number and every sentence "
         "of reading below is computed from `results.json`. Ours: mean ± sample standard "
-        "deviation over seeds. Paper: Almeida et al., *Sensorimotor Graph* (values as printed)."
+        "deviation over seeds. Paper: Almeida et al., *Sensorimotor Graph* (values as printed). "
+        "MSE values are in normalised position units of each side's own data, so orderings and "
+        "ratios compare, absolute values only roughly."
     )
     out.append("")
     if meta:
@@ -554,6 +658,7 @@ def render_report(
             sizes = ", ".join(f"{k} {v}" for k, v in meta["datasets"].items())
             out.append(f"- **datasets** (samples): {sizes}")
         out.append("")
+    out += summary(results.get("tables", []))
     for w in results.get("warnings", []):
         out.append(f"> **Note**: {w}")
         out.append("")

@@ -253,8 +253,10 @@ def test_reading_flags_differences_inside_the_seed_spread():
     b = R.Stat(1.2, 0.5, 3, (0.7, 1.2, 1.7))
     assert R.compare(a, b) == (True, False)
     assert R.compare(a, R.Stat(3.0, 0.1, 3, ())) == (True, True)
-    text = R._versus("A", a, "B", b, None, True)
-    assert "within the spread" in text and "as in the paper" in text
+    f = R._versus("A", a, "B", b, None, True)
+    assert "within the spread" in f.text and "as in the paper" in f.text and f.agrees
+    g = R._versus("A", a, "B", b, None, False)
+    assert "in the paper it does not beat it" in g.text and g.agrees is False
 
 
 def test_write_report_from_synthetic_results(tmp_path: Path):
@@ -282,6 +284,7 @@ def test_write_report_from_synthetic_results(tmp_path: Path):
     assert (tmp_path / "cumulative_mse.png").stat().st_size > 1000
     assert "![" in text and "cumulative_mse.png" in text
     assert "643" in text and "faster than the paper" in text
+    assert "## Summary" in text and "comparisons the paper makes" in text
     assert "**wall_time**: 1.0 s" in text
     curves = results["curves"]["cumulative_mse"]["lines"]
     assert len(curves) == 8 and len(curves["mlp"]["mean"]) == 10
@@ -353,3 +356,120 @@ def test_json_results_are_finite_numbers():
             for c in r["cells"]:
                 if c["ours"] is not None:
                     assert math.isfinite(c["ours"]["mean"]) and c["ours"]["std"] is None
+
+
+# ------------------------------------------------------------------ the quick pipeline
+
+
+def _hand_edges(n_fingers: int) -> np.ndarray:
+    n = 3 * n_fingers
+    edges = np.zeros((n, n), dtype=np.uint8)
+    for f in range(n_fingers):
+        for p in range(2):
+            i, j = 3 * f + p, 3 * f + p + 1
+            edges[i, j], edges[j, i] = 1, 2
+    return edges
+
+
+def write_tiny_stores(data: Path, samples: int = 6, frames: int = 100, seed: int = 0) -> None:
+    """Seven tiny stores of cable-like finger motion (no simulator: fast, deterministic)."""
+    from softsim.store import write_store
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / 8.0
+    for split in E.SPLITS:
+        n_f = 3 if split == "test_fingers" else 4
+        n = 3 * n_f
+        amp = rng.uniform(2.0, 6.0, (samples, 1, n_f))
+        freq = rng.uniform(0.05, 0.2, (samples, 1, n_f))
+        phase = rng.uniform(0, 2 * np.pi, (samples, 1, n_f))
+        actions = amp * (1 + np.sin(2 * np.pi * freq * t[None, :, None] + phase)) / 2
+        angle = np.deg2rad(30.0 * rng.choice(12, (samples, n_f), replace=True))
+        pos = np.zeros((samples, frames, n, 3))
+        for f in range(n_f):
+            for p in range(3):
+                bend = actions[:, :, f] * (p + 1) * 1.5
+                r = 31.0 - bend
+                pos[:, :, 3 * f + p, 0] = r * np.cos(angle[:, None, f])
+                pos[:, :, 3 * f + p, 1] = r * np.sin(angle[:, None, f])
+                pos[:, :, 3 * f + p, 2] = -28.0 * (p + 1) + 0.3 * bend
+        edges = np.broadcast_to(_hand_edges(n_f), (samples, n, n)).copy()
+        arrays = {
+            "positions": pos.astype(np.float32),
+            "actions": actions.astype(np.float32),
+            "edges": edges,
+        }
+        if split == "test_shuffle":
+            perm = np.stack([rng.permutation(n) for _ in range(samples)])
+            arrays["positions"] = np.take_along_axis(
+                arrays["positions"], perm[:, None, :, None], axis=2
+            )
+            arrays["edges"] = np.stack([e[p][:, p] for e, p in zip(edges, perm, strict=True)])
+            finger = np.arange(n) // 3
+            arrays["node_finger"] = finger[perm].astype(np.int16)
+            arrays["node_phalanx"] = (np.arange(n) % 3)[perm].astype(np.int8)
+            arrays["node_permutation"] = perm.astype(np.int16)
+        write_store(data / f"{split}.zarr", arrays, {"split": split, "fps": 8.0})
+
+
+TINY = [
+    "--quick",
+    "--seeds",
+    "1",
+    "--epochs",
+    "1",
+    "--max-train-batches",
+    "2",
+    "--hidden",
+    "8",
+    "--batch-size",
+    "8",
+    "--no-bench",
+]
+
+
+def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path):
+    data, out = tmp_path / "data", tmp_path / "results"
+    write_tiny_stores(data)
+    argv = ["paper", "--data", str(data), "--out", str(out), *TINY]
+    assert E.main(argv) == 0
+    text = (out / "REPORT.md").read_text()
+    results = json.loads((out / "results.json").read_text())
+    keys = [t["key"] for t in results["tables"]]
+    assert keys == [
+        "model_comparison",
+        "ablation",
+        "connectivity",
+        "edge_types",
+        "prediction_steps",
+        "inference_speed",
+        "edge_recovery",
+        "long_horizon",
+    ]
+    for t in results["tables"]:
+        assert t["title"] in text
+    assert (out / "cumulative_mse.png").is_file()
+    assert results["meta"]["n_trained_now"] == 16 and len(results["runs"]) == 16
+    mc = _table(results["tables"], "model_comparison")
+    for row in mc["rows"]:
+        for cell in row["cells"]:
+            assert cell["ours"] is not None and math.isfinite(cell["ours"]["mean"])
+    ab = _table(results["tables"], "ablation")
+    assert _cell(ab, "mlp", "test_fingers")["ours"] is None
+    assert _cell(ab, "nri-rnn-supervised", "test_fingers")["ours"] is not None
+    conn = _table(results["tables"], "connectivity")
+    assert 0.0 <= _cell(conn, "supervised", "edge_f1")["ours"]["mean"] <= 1.0
+    assert "wall_time" in text
+    # a rerun trains nothing and reproduces the same numbers
+    assert E.main(argv) == 0
+    again = json.loads((out / "results.json").read_text())
+    assert again["meta"]["n_trained_now"] == 0
+    assert again["tables"] == results["tables"]
+    text = (out / "REPORT.md").read_text()
+    # other settings on the same results directory are refused, not silently mixed
+    other = ["paper", "--data", str(data), "--out", str(out), *TINY[:-1], "--epochs", "2"]
+    assert E.main([*other, "--no-bench"]) == 2
+    # the report is rebuilt from results.json alone
+    (out / "REPORT.md").unlink()
+    assert E.main(["report", "--out", str(out)]) == 0
+    assert (out / "REPORT.md").read_text() == text
