@@ -22,6 +22,15 @@ from smgraph.train import train
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny tensors: one intra-op thread is fastest (and immune to a busy machine)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_tiny_stores(tmp_path_factory.mktemp("data"))
@@ -167,7 +176,7 @@ def test_plots_are_written(data: Path, runs: dict[str, Path], tmp_path: Path) ->
 def test_cli_evaluates_end_to_end(
     data: Path, runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     out = tmp_path / "out.json"
     cmd = [sys.executable, "-m", "smgraph.evaluate", str(runs["nri"]), "--data", str(data)]
     cmd += ["--split", "test_fingers", "--steps", "10", "--json", str(out), "--plots"]

@@ -20,6 +20,15 @@ from smgraph.train import TrainingDiverged, train
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny tensors: one intra-op thread is fastest (and immune to a busy machine)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_tiny_stores(tmp_path_factory.mktemp("data"))
@@ -245,7 +254,7 @@ def test_every_model_trains(data: Path, tmp_path: Path, model: str, edges: str, 
 def test_cli_trains_end_to_end(
     data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     out = tmp_path / "cli"
     cmd = [sys.executable, "-m", "smgraph.train", "--data", str(data), "--out", str(out)]
     cmd += ["--model", "nri-rnn", "--edges", "supervised", "--edge-types", "3", "--epochs", "1"]
