@@ -55,6 +55,9 @@ class TrainConfig:
         encoder_frames: frames ``0 .. encoder_frames-1`` are the encoder's observation.
         decoder_start: first frame of the decoder's part of a trajectory; training
             windows start in ``[decoder_start, T - window]``.
+        train_stride: spacing of training window starts; an epoch visits every window
+            of every sample once (with T = 100, burn-in 5 and 10 steps: 36 windows a
+            sample at stride 1, 8 at stride 5).
         eval_t0: first predicted frame of the deterministic validation/evaluation
             windows (the same target frames for every model).
         valid_stride: validation uses first predicted frames ``eval_t0, eval_t0 +
@@ -95,6 +98,7 @@ class TrainConfig:
     variance: float = 5e-5
     encoder_frames: int = 50
     decoder_start: int = 50
+    train_stride: int = 1
     eval_t0: int = 55
     valid_stride: int = 5
     patience: int | None = 20
@@ -156,6 +160,7 @@ class TrainConfig:
             ("decoder_hidden", 1),
             ("encoder_frames", 1),
             ("decoder_start", 0),
+            ("train_stride", 1),
             ("eval_t0", 1),
             ("valid_stride", 1),
             ("seed", 0),

@@ -177,6 +177,7 @@ def _loaders(cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int)
         batch_size=cfg.batch_size,
         start_min=lo,
         start_max=hi,
+        stride=cfg.train_stride,
         context=context_window(cfg, frames),
         shuffle=True,
         permute_nodes=cfg.permute_nodes,
@@ -485,6 +486,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--burn-in", type=int)
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int)
+    p.add_argument("--train-stride", type=int, help="spacing of training window starts")
     p.add_argument("--lr", type=float)
     p.add_argument("--lr-decay-every", type=int)
     p.add_argument("--lr-gamma", type=float)
@@ -494,13 +496,20 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--dropout", type=float)
     p.add_argument("--use-velocity", action="store_true", default=None)
     p.add_argument("--variance", type=float)
-    p.add_argument("--patience", type=int)
+    p.add_argument("--encoder-frames", type=int)
+    p.add_argument("--decoder-start", type=int)
+    p.add_argument("--eval-t0", type=int, help="first predicted frame of validation windows")
+    p.add_argument("--valid-stride", type=int)
+    p.add_argument("--patience", type=int, help="epochs without improvement; 0: no early stop")
     p.add_argument("--normalisation", help="minmax | standard")
     p.add_argument("--permute-nodes", action="store_true", default=None)
     p.add_argument("--seed", type=int)
     p.add_argument("--device", help="auto | cpu | cuda")
     p.add_argument("--max-train-batches", type=int)
     p.add_argument("--max-valid-batches", type=int)
+    p.add_argument(
+        "--extra", type=json.loads, help="model options as JSON, e.g. '{\"baseline_hidden\": 64}'"
+    )
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
@@ -519,6 +528,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     for key, value in vars(args).items():
         if key not in skip and value is not None:
             base[key] = value
+    if args.patience == 0:
+        base["patience"] = None
     return TrainConfig.from_dict(base)
 
 
