@@ -645,10 +645,16 @@ def ensure_datasets(
         )
     cmd = generate_command(settings, missing)
     _log(f"generating {', '.join(missing)}: {' '.join(cmd[1:])}")
-    if runner is None:
-        subprocess.run(cmd, check=True)
-    else:
-        runner(cmd)
+    try:
+        if runner is None:
+            subprocess.run(cmd, check=True)
+        else:
+            runner(cmd)
+    except subprocess.CalledProcessError as exc:
+        raise RuntimeError(
+            f"softsim.generate failed with exit status {exc.returncode} (its output is above); "
+            f"command: {' '.join(cmd)}"
+        ) from exc
     still = [s for s in SPLITS if not _store_path(settings.data, s).is_dir()]
     if still:
         raise RuntimeError(f"softsim.generate did not write {still} under {settings.data}")
@@ -693,10 +699,12 @@ _FREE_FIELDS = ("device", "num_workers", "data", "out")
 def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict[str, Any]:
     """Train one run unless it is already done (resuming an interrupted one).
 
-    Returns the run's ``done.json``: ``{variant, seed, train_seconds, epochs_run, config}``.
-    Raises ``ValueError`` when the cached run was made with other settings.
+    Returns the run's ``done.json``: ``{variant, seed, train_seconds, epochs_run, config,
+    diverged, has_checkpoint}``. A run whose loss became non-finite is recorded as
+    diverged (its best epoch so far, if any, is still evaluated). Raises ``ValueError``
+    when the cached run was made with other settings.
     """
-    from smgraph.train import LAST_FILE, train
+    from smgraph.train import BEST_FILE, LAST_FILE, TrainingDiverged, train
 
     rdir = run_dir(settings, variant, seed)
     cfg = train_config(variant, seed, settings, rdir)
@@ -714,19 +722,27 @@ def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict
             )
         return info
     resume = (rdir / LAST_FILE).is_file()
+    metrics = rdir / "metrics.jsonl"
+    before = _previous_seconds(metrics) if resume else 0.0
     _log(f"{'resuming' if resume else 'training'} {variant.key} seed {seed}")
     tic = time.perf_counter()
-    train(cfg, resume=resume, progress=False)
+    diverged = None
+    try:
+        train(cfg, resume=resume, progress=False)
+    except TrainingDiverged as exc:  # keep the last good epoch, say so in the report
+        diverged = str(exc)
+        _log(f"{variant.key} seed {seed} diverged: {diverged}")
     seconds = time.perf_counter() - tic
-    metrics = rdir / "metrics.jsonl"
     epochs_run = len(metrics.read_text().splitlines()) if metrics.is_file() else 0
     info = {
         "variant": variant.to_dict(),
         "seed": seed,
-        "train_seconds": seconds + (_previous_seconds(metrics) if resume else 0.0),
+        "train_seconds": before + seconds,
         "epochs_run": epochs_run,
         "config": cfg.to_dict(),
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+        "diverged": diverged,
+        "has_checkpoint": (rdir / BEST_FILE).is_file(),
     }
     _write_json(done, info)
     return info
@@ -1069,8 +1085,17 @@ def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
                 "seed": seed,
                 "train_seconds": info.get("train_seconds"),
                 "epochs_run": info.get("epochs_run"),
+                "diverged": info.get("diverged"),
                 "evaluations": {},
             }
+            if info.get("diverged"):
+                warnings.append(
+                    f"{v.key} seed {seed} diverged after {info.get('epochs_run')} epochs"
+                    + ("; its best epoch is evaluated" if info.get("has_checkpoint") else "")
+                )
+            if info.get("has_checkpoint") is False:
+                runs[f"{v.key}/seed{seed}"] = record
+                continue
             for split, steps in evaluations[v]:
                 res = evaluate_run(v, seed, split, steps, settings)
                 evals[(v.key, seed, split, steps)] = res
@@ -1251,7 +1276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(print_plan(settings))
             return 0
         run_paper(settings)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(settings.out / "REPORT.md")

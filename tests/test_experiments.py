@@ -326,9 +326,17 @@ def test_ensure_datasets_generates_only_when_missing(tmp_path: Path):
 
 
 def test_ensure_datasets_fails_when_the_generator_writes_nothing(tmp_path: Path):
+    import subprocess
+
     settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out")
     with pytest.raises(RuntimeError, match="did not write"):
         E.ensure_datasets(settings, runner=lambda cmd: None)
+
+    def fail(cmd):
+        raise subprocess.CalledProcessError(1, cmd)
+
+    with pytest.raises(RuntimeError, match="softsim.generate failed with exit status 1"):
+        E.ensure_datasets(settings, runner=fail)
 
 
 def test_train_config_of_quick_mode_is_tiny():
@@ -473,3 +481,21 @@ def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path):
     (out / "REPORT.md").unlink()
     assert E.main(["report", "--out", str(out)]) == 0
     assert (out / "REPORT.md").read_text() == text
+
+
+def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
+    import smgraph.train as T
+
+    def diverge(cfg, resume=False, progress=True):
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+        raise T.TrainingDiverged("non-finite training loss nan at epoch 0 batch 0")
+
+    monkeypatch.setattr(T, "train", diverge)
+    settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out", quick=True)
+    info = E.train_run(E.Variant("linear"), 0, settings)
+    assert "non-finite" in info["diverged"] and info["has_checkpoint"] is False
+    done = json.loads((E.run_dir(settings, E.Variant("linear"), 0) / E.DONE_FILE).read_text())
+    assert done["diverged"] == info["diverged"]
+    # cached: a second call does not train again
+    monkeypatch.setattr(T, "train", lambda *a, **k: pytest.fail("trained twice"))
+    assert E.train_run(E.Variant("linear"), 0, settings)["diverged"] == info["diverged"]
