@@ -335,7 +335,7 @@ def test_ensure_datasets_fails_when_the_generator_writes_nothing(tmp_path: Path)
     def fail(cmd):
         raise subprocess.CalledProcessError(1, cmd)
 
-    with pytest.raises(RuntimeError, match="softsim.generate failed with exit status 1"):
+    with pytest.raises(RuntimeError, match=r"softsim\.generate failed with exit status 1"):
         E.ensure_datasets(settings, runner=fail)
 
 
