@@ -57,6 +57,7 @@ __all__ = [
     "plan_evaluations",
     "plan_variants",
     "run_paper",
+    "speed_table",
     "train_config",
 ]
 
@@ -801,10 +802,11 @@ SPEED_MODELS = ("mlp", "nri-mlp", "nri-rnn", "lstm")
 
 
 def bench_command(settings: ExperimentSettings, path: Path) -> list[str]:
-    """The ``python -m smgraph.bench`` command line writing its JSON to ``path``."""
-    cmd = [sys.executable, "-m", "smgraph.bench", "--json", str(path), "--device", settings.device]
+    """The ``python -m smgraph.bench`` command line writing its JSON to ``path``
+    (fewer repeats in quick mode)."""
+    cmd = [sys.executable, "-m", "smgraph.bench", "--json", str(path)]
     if settings.quick:
-        cmd += ["--quick"]
+        cmd += ["--repeats", "10", "--warmup", "2"]
     return cmd
 
 
@@ -820,7 +822,7 @@ def run_bench(
     cmd = bench_command(settings, path)
     _log("timing inference: " + " ".join(cmd[1:]))
     if runner is None:
-        subprocess.run(cmd, check=True)
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     else:
         runner(cmd)
     if not path.is_file():
@@ -828,50 +830,60 @@ def run_bench(
     return json.loads(path.read_text())
 
 
-def speed_ms(bench: Mapping[str, Any]) -> dict[str, list[float]]:
-    """Milliseconds per model iteration from ``smgraph.bench`` JSON: model -> samples.
+def speed_rows(bench: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per benchmark entry (``smgraph.bench`` JSON ``results``): label -> entry, the
+    paper's four models first."""
+    entries = {e["model"]: e for e in bench.get("results", []) if "model" in e}
+    order = [m for m in SPEED_MODELS if m in entries]
+    order += [m for m in entries if m not in SPEED_MODELS and m not in ("last", "linear")]
+    return {m: entries[m] for m in order}
 
-    The bench JSON lists ``results``: ``{"model": name, "ms": float | "ms_samples":
-    [...], ...}`` (one entry per model and setting; the first per model is the
-    paper's setting).
-    """
-    out: dict[str, list[float]] = {}
-    for entry in bench.get("results", []):
-        model = entry.get("model")
-        if model not in SPEED_MODELS or model in out:
-            continue
-        samples = entry.get("ms_samples") or ([entry["ms"]] if "ms" in entry else [])
-        out[model] = [float(s) for s in samples]
-    return out
+
+def _machine_text(machine: Any) -> str | None:
+    if isinstance(machine, Mapping):
+        parts = [str(machine.get("processor", "")).strip()]
+        if machine.get("torch"):
+            parts.append(f"torch {machine['torch']}")
+        return ", ".join(p for p in parts if p) or None
+    return None if machine is None else str(machine)
 
 
 def speed_table(bench: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Table 6 (paper VII): inference time per iteration, ours beside the paper's."""
-    ms = speed_ms(bench) if bench else {}
+    """Table 6 (paper VII): inference time per iteration (median of the benchmark's
+    repeats), ours beside the paper's; the benchmark's other variants below them."""
+    entries = speed_rows(bench) if bench else {}
     rows = []
-    for model in SPEED_MODELS:
-        stat = aggregate(ms.get(model, []))
+    for model in dict.fromkeys([*SPEED_MODELS, *entries]):
+        e = entries.get(model)
+        ms = None if e is None else e.get("median_ms", e.get("ms"))
+        stat = aggregate([ms])
+        label = P.ROW_LABELS.get(model, model.replace("nri", "NRI"))
         rows.append(
             {
                 "key": model,
-                "label": P.ROW_LABELS.get(model, model.replace("nri", "NRI")),
+                "label": label,
                 "cells": [
                     {
                         "ours": None if stat is None else stat.to_dict(),
-                        "paper": P.INFERENCE_MS[model],
+                        "paper": P.INFERENCE_MS.get(model),
                         "note": None,
                     }
                 ],
             }
         )
-    machine = (bench or {}).get("machine") or (bench or {}).get("device")
+    machine = _machine_text((bench or {}).get("machine"))
+    settings = (bench or {}).get("settings", {})
+    threads = settings.get("threads")
     where = f"ours on {machine}" if machine else "ours not measured"
+    if threads:
+        where += f" ({threads} thread, batch {settings.get('batch', 1)})"
     return {
         "key": "inference_speed",
         "title": "Table 6: inference speed",
         "paper_table": P.PAPER_TABLE["inference_speed"],
-        "caption": f"Milliseconds per iteration, from `python -m smgraph.bench`; {where}; "
-        "the paper's on one core of an i7 2.6 GHz CPU.",
+        "caption": "Milliseconds per forward pass of one hand over 10 predicted steps (median), "
+        f"from `python -m smgraph.bench`; {where}; the paper's on one core of an i7 2.6 GHz "
+        "CPU.",
         "row_header": "model",
         "columns": [
             {"key": "ms", "label": "ms per iteration", "scale": None, "digits": 4, "fmt": "g"}

@@ -265,10 +265,13 @@ def test_write_report_from_synthetic_results(tmp_path: Path):
     evals = _fake_evals(plan, seeds)
     tables = E.build_tables(plan, evals, seeds)
     bench = {
-        "machine": "test CPU",
+        "machine": {"processor": "test CPU", "torch": "2.x"},
+        "settings": {"threads": 1, "batch": 1},
         "results": [
-            {"model": "mlp", "ms_samples": [0.01, 0.012]},
-            {"model": "nri-rnn", "ms": 2.0},
+            {"model": "last", "median_ms": 0.001},
+            {"model": "mlp", "median_ms": 0.011},
+            {"model": "nri-rnn", "median_ms": 2.0},
+            {"model": "nri-rnn decoder-only", "median_ms": 1.0},
         ],
     }
     tables.insert(5, E.speed_table(bench))
@@ -284,6 +287,9 @@ def test_write_report_from_synthetic_results(tmp_path: Path):
     assert (tmp_path / "cumulative_mse.png").stat().st_size > 1000
     assert "![" in text and "cumulative_mse.png" in text
     assert "643" in text and "faster than the paper" in text
+    assert "322x faster than the paper's 643 ms" in text and "test CPU" in text
+    speed = _table(tables, "inference_speed")
+    assert [r["key"] for r in speed["rows"]] == [*E.SPEED_MODELS, "nri-rnn decoder-only"]
     assert "## Summary" in text and "comparisons the paper makes" in text
     assert "**wall_time**: 1.0 s" in text
     curves = results["curves"]["cumulative_mse"]["lines"]
