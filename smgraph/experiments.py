@@ -489,7 +489,8 @@ class ExperimentSettings:
     The remaining fields override the mode's defaults (``None`` keeps them): epochs,
     max_train_batches, hidden (every hidden width), batch_size, patience, configs /
     elasticities / draws (dataset sizes for generation), prediction_steps (Table 5),
-    long_steps (the long test length), bench (time the models with ``smgraph.bench``).
+    long_steps (the long test length), bench (time the models with ``smgraph.bench``),
+    bench_repeats (timed passes per model), generate (write missing stores).
     """
 
     data: Path = Path("data")
@@ -508,6 +509,7 @@ class ExperimentSettings:
     prediction_steps: tuple[int, ...] = (5, 10, 15, 20, 25)
     long_steps: int = 25
     bench: bool = True
+    bench_repeats: int | None = None
     generate: bool = True
 
     def __post_init__(self) -> None:
@@ -527,6 +529,7 @@ class ExperimentSettings:
             "configs",
             "elasticities",
             "draws",
+            "bench_repeats",
         ):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
@@ -805,8 +808,9 @@ def bench_command(settings: ExperimentSettings, path: Path) -> list[str]:
     """The ``python -m smgraph.bench`` command line writing its JSON to ``path``
     (fewer repeats in quick mode)."""
     cmd = [sys.executable, "-m", "smgraph.bench", "--json", str(path)]
-    if settings.quick:
-        cmd += ["--repeats", "10", "--warmup", "2"]
+    repeats = settings.bench_repeats or (10 if settings.quick else None)
+    if repeats is not None:
+        cmd += ["--repeats", str(repeats), "--warmup", str(min(5, max(1, repeats // 5)))]
     return cmd
 
 
@@ -1212,6 +1216,7 @@ def parser() -> argparse.ArgumentParser:
             "elasticities",
             "draws",
             "long-steps",
+            "bench-repeats",
         ):
             sp.add_argument(f"--{name}", type=int, default=None, help=hidden)
         sp.add_argument("--prediction-steps", type=_ints, default=None, help=hidden)
@@ -1235,6 +1240,7 @@ def settings_from_args(args: argparse.Namespace) -> ExperimentSettings:
         "seeds": args.seeds,
         "device": args.device,
         "bench": not args.no_bench,
+        "bench_repeats": args.bench_repeats,
         "generate": not args.no_generate,
     }
     for name in (
