@@ -490,7 +490,9 @@ class ExperimentSettings:
     max_train_batches, hidden (every hidden width), batch_size, patience, configs /
     elasticities / draws (dataset sizes for generation), prediction_steps (Table 5),
     long_steps (the long test length), bench (time the models with ``smgraph.bench``),
-    bench_repeats (timed passes per model), generate (write missing stores).
+    bench_repeats (timed passes per model), threads (torch intra-op threads for
+    training and evaluation; quick mode: 1, tiny models run fastest on one), generate
+    (write missing stores).
     """
 
     data: Path = Path("data")
@@ -510,6 +512,7 @@ class ExperimentSettings:
     long_steps: int = 25
     bench: bool = True
     bench_repeats: int | None = None
+    threads: int | None = None
     generate: bool = True
 
     def __post_init__(self) -> None:
@@ -517,6 +520,8 @@ class ExperimentSettings:
         self.out = Path(self.out)
         if self.seeds is None:
             self.seeds = 1 if self.quick else 3
+        if self.threads is None and self.quick:
+            self.threads = 1
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device must be one of auto, cpu, cuda; got {self.device!r}")
         for name in (
@@ -530,6 +535,7 @@ class ExperimentSettings:
             "elasticities",
             "draws",
             "bench_repeats",
+            "threads",
         ):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
@@ -1067,6 +1073,22 @@ def settings_plan(settings: ExperimentSettings) -> tuple[TableSpec, ...]:
     return paper_plan(settings.prediction_steps, settings.long_steps)
 
 
+def training_summary(settings: ExperimentSettings) -> str:
+    """One line of the training settings every run shares (from the NRI-rnn's config)."""
+    cfg = train_config(Variant("nri-rnn", "supervised"), 0, settings, settings.out)
+    text = (
+        f"at most {cfg.epochs} epochs"
+        + ("" if cfg.max_train_batches is None else f" of at most {cfg.max_train_batches} batches")
+        + f", batch {cfg.batch_size}, Adam lr {cfg.lr:g} x{cfg.lr_gamma:g} every "
+        f"{cfg.lr_decay_every} epochs, early stopping "
+        + ("off" if cfg.patience is None else f"after {cfg.patience} epochs")
+        + f", NRI hidden {cfg.encoder_hidden}/{cfg.decoder_hidden}"
+    )
+    if settings.threads is not None:
+        text += f", {settings.threads} torch thread(s)"
+    return text
+
+
 def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
     """Run (or resume) the whole plan and write ``REPORT.md``, figures and ``results.json``.
 
@@ -1076,12 +1098,33 @@ def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
     tic = time.perf_counter()
     settings.out.mkdir(parents=True, exist_ok=True)
     tables = settings_plan(settings)
+    generated = ensure_datasets(settings)
+    threads_before = None
+    if settings.threads is not None:
+        import torch
+
+        threads_before = torch.get_num_threads()
+        torch.set_num_threads(settings.threads)
+    try:
+        return _run_plan(settings, tables, started, tic, generated)
+    finally:
+        if threads_before is not None:
+            import torch
+
+            torch.set_num_threads(threads_before)
+
+
+def _run_plan(
+    settings: ExperimentSettings,
+    tables: tuple[TableSpec, ...],
+    started: datetime,
+    tic: float,
+    generated: list[str],
+) -> dict[str, Any]:
     variants = plan_variants(tables)
     evaluations = plan_evaluations(tables)
     seeds = settings.seed_list
     warnings: list[str] = []
-
-    generated = ensure_datasets(settings)
 
     evals: dict[EvalKey, dict[str, Any]] = {}
     runs: dict[str, Any] = {}
@@ -1141,7 +1184,13 @@ def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
         "data": str(settings.data)
         + (f" (generated now: {', '.join(generated)})" if generated else ""),
         "datasets": dataset_sizes(settings.data),
-        "epochs": f"epochs run per model: {epochs[0]}-{epochs[-1]}" if epochs else "-",
+        "training": training_summary(settings),
+        "epochs": (
+            "-"
+            if not epochs
+            else f"epochs run per run: {epochs[0]}"
+            + (f" to {epochs[-1]} (early stopping)" if epochs[-1] != epochs[0] else "")
+        ),
         "started": started.isoformat(timespec="seconds"),
         "wall_time": f"{wall:.1f} s for this invocation; {compute:.1f} s of training and "
         "evaluation over all runs (cached ones included)",
@@ -1217,6 +1266,7 @@ def parser() -> argparse.ArgumentParser:
             "draws",
             "long-steps",
             "bench-repeats",
+            "threads",
         ):
             sp.add_argument(f"--{name}", type=int, default=None, help=hidden)
         sp.add_argument("--prediction-steps", type=_ints, default=None, help=hidden)
@@ -1241,6 +1291,7 @@ def settings_from_args(args: argparse.Namespace) -> ExperimentSettings:
         "device": args.device,
         "bench": not args.no_bench,
         "bench_repeats": args.bench_repeats,
+        "threads": args.threads,
         "generate": not args.no_generate,
     }
     for name in (

@@ -646,6 +646,7 @@ def render_report(
             "device",
             "machine",
             "data",
+            "training",
             "epochs",
             "started",
             "wall_time",
