@@ -254,14 +254,15 @@ class WindowLoader:
 
     def _batches(self, order: np.ndarray, epoch: int, start_batch: int) -> Iterator[Batch]:
         b = self.batch_size
+        # The epoch's windows in visiting order, once; each batch is then a slice.
+        samples, starts = self._samples[order], self._starts[order]
         for k in range(start_batch, len(self)):
-            yield self._batch(order[k * b : (k + 1) * b], epoch, k * b)
+            rows = slice(k * b, (k + 1) * b)
+            yield self._batch(samples[rows], starts[rows], epoch, k * b)
 
-    def _batch(self, indices: np.ndarray, epoch: int, first_row: int) -> Batch:
-        """The batch of the windows ``indices`` (into :attr:`windows`), with the node
-        permutations of rows ``first_row, ..`` of epoch ``epoch``."""
-        samples = self._samples[indices]
-        starts = self._starts[indices]
+    def _batch(self, samples: np.ndarray, starts: np.ndarray, epoch: int, first_row: int) -> Batch:
+        """The batch of windows ``(samples[b], starts[b])``, with the node permutations of
+        rows ``first_row, ..`` of epoch ``epoch``."""
         n = self.positions.shape[2]
         perms = (
             _native.node_permutations(len(samples), n, self.seed, epoch, first_row)

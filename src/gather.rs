@@ -67,9 +67,64 @@ fn min_items(bytes_per_item: usize) -> usize {
     (MIN_TASK_BYTES / bytes_per_item.max(1)).max(1)
 }
 
-/// One item's positions: `dst[i, l, :] = src[(t + l), p[i], :]` where `src`
-/// is one trajectory `[T, N, D]`. `D` is a compile-time constant for the
-/// common sizes so the innermost copy is a few moves, not a memcpy call.
+/// One item's positions for `D = 3`, the common case: `dst[i, l, :] =
+/// all[base + ((start + l) * nodes + p[i]) * 3 ..][..3]`, where `all` is the
+/// whole positions buffer and `base` the offset of the item's trajectory.
+///
+/// Each 3-float element moves as one 16-byte load and store: the store's
+/// fourth float lands in the next element's slot, which is written right
+/// after (addresses only increase), so only the item's last element is
+/// stored exactly; the load's fourth float must exist in `all`, so the one
+/// window that ends at the very end of `all` takes the exact path.
+#[inline(always)]
+fn gather_item_d3(
+    all: &[f32],
+    base: usize,
+    nodes: usize,
+    start: usize,
+    length: usize,
+    perm: Option<&[u32]>,
+    dst: &mut [f32],
+) {
+    let row = nodes * 3;
+    let first = base + start * row;
+    let end = first + length * row;
+    assert!(end <= all.len() && dst.len() == nodes * length * 3);
+    if let Some(p) = perm {
+        assert!(p.len() == nodes && p.iter().all(|&v| (v as usize) < nodes));
+    }
+    if end == all.len() || dst.is_empty() {
+        return gather_item_fixed::<3>(&all[base..], nodes, start, length, perm, dst);
+    }
+    let src = all.as_ptr();
+    let out = dst.as_mut_ptr();
+    // Every element but the item's last takes the 4-wide store.
+    let copy_node = |i: usize, wide: usize| {
+        let node = perm.map_or(i, |p| p[i] as usize);
+        let from = first + node * 3;
+        let o = i * length * 3;
+        for l in 0..wide {
+            // SAFETY: node < nodes and l < length give `from + l * row + 3 <= end`,
+            // and `end < all.len()`, so the 4-float read is in bounds; the write
+            // ends at `o + 3 * l + 4 <= dst.len()` because it is not the last element.
+            unsafe {
+                let v = std::ptr::read_unaligned(src.add(from + l * row) as *const [f32; 4]);
+                std::ptr::write_unaligned(out.add(o + 3 * l) as *mut [f32; 4], v);
+            }
+        }
+    };
+    for i in 0..nodes - 1 {
+        copy_node(i, length);
+    }
+    copy_node(nodes - 1, length - 1);
+    let node = perm.map_or(nodes - 1, |p| p[nodes - 1] as usize);
+    let from = first + (length - 1) * row + node * 3;
+    let o = dst.len() - 3;
+    dst[o..].copy_from_slice(&all[from..from + 3]);
+}
+
+/// One item's positions for a compile-time `D`: `dst[i, l, :] = src[(t + l), p[i], :]`
+/// where `src` is one trajectory `[T, N, D]`.
 #[inline(always)]
 fn gather_item_fixed<const D: usize>(
     src: &[f32],
@@ -152,7 +207,7 @@ pub fn gather_positions(
             match dim {
                 1 => gather_item_fixed::<1>(src, nodes, t, length, p, dst),
                 2 => gather_item_fixed::<2>(src, nodes, t, length, p, dst),
-                3 => gather_item_fixed::<3>(src, nodes, t, length, p, dst),
+                3 => gather_item_d3(positions, s * traj, nodes, t, length, p, dst),
                 4 => gather_item_fixed::<4>(src, nodes, t, length, p, dst),
                 _ => gather_item_dyn(src, nodes, dim, t, length, p, dst),
             }
