@@ -427,3 +427,20 @@ def test_supervised_encoder_recovers_lagged_chain_edges():
     f1 = edge_f1(pred, true, 2, relabel=False)
     assert acc > 0.95, f"accuracy {acc:.3f}"
     assert f1 > 0.8, f"F1 {f1:.3f}"
+
+
+def test_bench_writes_a_report(tmp_path):
+    from smgraph.bench import PAPER_TABLE_VII_MS, hand_edges, main
+
+    out = tmp_path / "bench.json"
+    report = main(["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"])
+    saved = json.loads(out.read_text())
+    assert saved["results"] == report["results"]
+    names = {r["model"] for r in saved["results"]}
+    assert {"last", "linear", "mlp", "lstm", "nri-mlp", "nri-rnn"} <= names
+    for r in saved["results"]:
+        assert r["median_ms"] > 0 and r["cpu_median_ms"] >= 0
+        if r["model"] in PAPER_TABLE_VII_MS:
+            assert r["paper_over_ours"] == pytest.approx(r["paper_ms"] / r["median_ms"], rel=1e-2)
+    edges = hand_edges(12, 4)[0]
+    assert torch.equal(edges, edges.T) and int(edges.sum()) == 16  # 4 chains of 3, both ways

@@ -16,6 +16,8 @@ After Kipf et al. (2018), with these differences:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -31,6 +33,7 @@ from smgraph.models.base import (
 )
 
 __all__ = [
+    "EdgeGroups",
     "EdgeMessages",
     "Linear",
     "MLPDecoder",
@@ -179,12 +182,30 @@ class MLPEncoder(nn.Module):
         return self.fc_out(e)
 
 
+@dataclass
+class EdgeGroups:
+    """Edges of one-hot relations sorted by type, as row indices for :class:`EdgeMessages`.
+
+    rows_s / rows_r: [M] rows of the node-product table for the sender / receiver half;
+    receivers: [M] flat receiver index b * N + j; types: [M] type index (0 = first sent type);
+    bounds: (type, start, stop) of each non-empty run of the sorted edges.
+    """
+
+    rows_s: Tensor
+    rows_r: Tensor
+    receivers: Tensor
+    types: Tensor
+    bounds: list[tuple[int, int, int]]
+
+
 class EdgeMessages(nn.Module):
     """One two-layer message MLP per edge type, summed at the receivers.
 
     ``forward(h [B, N, n_in], rel [B, E, K]) -> [B, N, n_hid]``:
-    agg_j = sum_i sum_k rel[i->j, k] * act(W2_k act(W1_k [h_i; h_j])); type 0 is left
-    out when ``skip_first``.
+    agg_j = sum_i sum_k rel[i->j, k] * act(W2_k act(W1_k [h_i; h_j] + b1_k) + b2_k);
+    type 0 is left out when ``skip_first``. The first layer is factorised per node
+    (one product of h with all W1_k halves); with one-hot ``rel`` and precomputed
+    :meth:`groups`, each edge is computed once, for its own type.
     """
 
     def __init__(
@@ -198,27 +219,36 @@ class EdgeMessages(nn.Module):
     ) -> None:
         super().__init__()
         self.first_type = 1 if skip_first else 0
-        self.types = edge_types - self.first_type
+        t = self.types = edge_types - self.first_type
         self.n_hid = n_hid
-        # first layers of all W1_k at once: outputs [types * n_hid] per half
-        self.fc1 = PairLinear(n_in, self.types * n_hid)
-        self.fc2 = nn.ModuleList(Linear(n_hid, n_hid) for _ in range(self.types))
+        b1, b2 = (2 * n_in) ** -0.5, n_hid**-0.5  # nn.Linear's default init bounds
+        # w1 columns: [sender half | receiver half] x [type] x [n_hid]
+        self.w1 = nn.Parameter(torch.empty(n_in, 2 * t * n_hid).uniform_(-b1, b1))
+        self.b1 = nn.Parameter(torch.empty(t, n_hid).uniform_(-b1, b1))
+        self.w2 = nn.Parameter(torch.empty(t, n_hid, n_hid).uniform_(-b2, b2))
+        self.b2 = nn.Parameter(torch.empty(t, n_hid).uniform_(-b2, b2))
         self.act = torch.tanh if act == "tanh" else F.relu
         self.drop = nn.Dropout(dropout)
 
-    def groups(
-        self, rel: Tensor, senders: Tensor, receivers: Tensor, n: int
-    ) -> list[tuple[Tensor, Tensor]]:
-        """Flat (b*N + node) sender and receiver indices of the edges of each type.
-
-        Valid for one-hot ``rel`` [B, E, K] on n nodes; computed once per rollout.
-        """
+    def groups(self, rel: Tensor, senders: Tensor, receivers: Tensor, n: int) -> EdgeGroups:
+        """Index the edges of one-hot ``rel`` [B, E, K] on n nodes; computed once per rollout."""
         labels = rel.argmax(-1)  # [B, E]
-        out = []
-        for k in range(self.first_type, self.first_type + self.types):
-            bi, ei = torch.nonzero(labels == k, as_tuple=True)
-            out.append((bi * n + senders[ei], bi * n + receivers[ei]))
-        return out
+        t = self.types
+        rows_s, rows_r, recv, types, bounds = [], [], [], [], []
+        start = 0
+        for k in range(t):
+            bi, ei = torch.nonzero(labels == self.first_type + k, as_tuple=True)
+            fs, fr = bi * n + senders[ei], bi * n + receivers[ei]
+            rows_s.append(fs * 2 * t + k)  # row (f * 2 + 0) * t + k
+            rows_r.append((fr * 2 + 1) * t + k)
+            recv.append(fr)
+            types.append(torch.full_like(fr, k))
+            if fr.numel():
+                bounds.append((k, start, start + fr.numel()))
+                start += fr.numel()
+        return EdgeGroups(
+            torch.cat(rows_s), torch.cat(rows_r), torch.cat(recv), torch.cat(types), bounds
+        )
 
     def forward(
         self,
@@ -226,26 +256,27 @@ class EdgeMessages(nn.Module):
         rel: Tensor,
         senders: Tensor,
         receivers: Tensor,
-        groups: list[tuple[Tensor, Tensor]] | None = None,
+        groups: EdgeGroups | None = None,
     ) -> Tensor:
-        b, n, _ = h.shape
-        ps, pr = self.fc1.node_products(h)  # [B, N, types * H] each
-        pre = torch.stack([ps, pr]).view(2, b * n, self.types, self.n_hid).transpose(1, 2)
-        if groups is not None:  # one-hot edges: each edge computed once, for its own type
-            pre = pre.contiguous()  # [2, types, B*N, H]
-            agg = h.new_zeros(b * n, self.n_hid)
-            for k, (fs, fr) in enumerate(groups):
-                if fs.numel() == 0:
-                    continue
-                a = pre[0, k].index_select(0, fs) + pre[1, k].index_select(0, fr)
-                agg.index_add_(0, fr, self.act(self.fc2[k](self.drop(self.act(a)))))
-            return agg.view(b, n, self.n_hid)
-        pre = pre.reshape(2, self.types, b, n, self.n_hid)
-        msgs = h.new_zeros(b, senders.shape[0], self.n_hid)
-        for k in range(self.types):
-            a = pre[0, k].index_select(1, senders) + pre[1, k].index_select(1, receivers)
-            m = self.act(self.fc2[k](self.drop(self.act(a))))
-            msgs = msgs + m * rel[..., self.first_type + k : self.first_type + k + 1]
+        b, n, n_in = h.shape
+        t, hid = self.types, self.n_hid
+        both = h.reshape(b * n, n_in) @ self.w1  # [B*N, 2 * t * H]
+        if groups is not None:
+            rows = both.view(-1, hid)  # row (f * 2 + half) * t + k
+            a = rows.index_select(0, groups.rows_s) + rows.index_select(0, groups.rows_r)
+            a = self.drop(self.act(a + self.b1.index_select(0, groups.types)))
+            parts = [torch.addmm(self.b2[k], a[lo:hi], self.w2[k]) for k, lo, hi in groups.bounds]
+            agg = h.new_zeros(b * n, hid)
+            if parts:
+                m = self.act(parts[0] if len(parts) == 1 else torch.cat(parts))
+                agg.index_add_(0, groups.receivers, m)
+            return agg.view(b, n, hid)
+        both = both.view(b, n, 2, t, hid)
+        a = both[:, :, 0].index_select(1, senders) + both[:, :, 1].index_select(1, receivers)
+        a = self.drop(self.act(a + self.b1))  # [B, E, t, H]
+        m = self.act(torch.matmul(a.transpose(1, 2), self.w2) + self.b2.unsqueeze(1))
+        w = rel[..., self.first_type :].transpose(1, 2).unsqueeze(-1)  # [B, t, E, 1]
+        msgs = (m * w).sum(1)  # [B, E, H]
         return edge2node(msgs, receivers, n)
 
 
