@@ -516,3 +516,23 @@ def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
     # cached: a second call does not train again
     monkeypatch.setattr(T, "train", lambda *a, **k: pytest.fail("trained twice"))
     assert E.train_run(E.Variant("linear"), 0, settings)["diverged"] == info["diverged"]
+
+
+def test_run_bench_is_cached_and_feeds_table_6(tmp_path: Path):
+    settings = E.ExperimentSettings(out=tmp_path, bench_repeats=3)
+    calls = []
+
+    def fake_bench(cmd):
+        calls.append(cmd)
+        path = Path(cmd[cmd.index("--json") + 1])
+        entry = {"model": "nri-rnn", "median_ms": 4.0}
+        path.write_text(json.dumps({"results": [entry], "machine": {"processor": "cpu X"}}))
+
+    bench = E.run_bench(settings, runner=fake_bench)
+    assert calls[0][1:3] == ["-m", "smgraph.bench"]
+    assert calls[0][calls[0].index("--repeats") + 1] == "3"
+    assert E.run_bench(settings, runner=fake_bench) == bench and len(calls) == 1
+    table = E.speed_table(bench)
+    nri = next(r for r in table["rows"] if r["key"] == "nri-rnn")
+    assert nri["cells"][0]["ours"]["mean"] == 4.0 and "cpu X" in table["caption"]
+    assert E.run_bench(E.ExperimentSettings(out=tmp_path / "new", bench=False)) is None
