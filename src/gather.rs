@@ -500,6 +500,46 @@ mod tests {
     }
 
     #[test]
+    fn windows_at_the_very_end_of_the_buffer() {
+        // The last window of the last sample ends at the end of `positions`:
+        // the D = 3 kernel must not read past it (checked against loops).
+        for nodes in [1usize, 2, 5] {
+            let layout = Layout {
+                samples: 2,
+                frames: 6,
+                nodes,
+                dim: 3,
+                features: 1,
+            };
+            let pos = data(2 * 6 * nodes * 3);
+            let act = data(2 * 6);
+            let (samples, starts) = (vec![1u32, 0, 1], vec![2u32, 2, 0]);
+            let perms = node_permutations(3, nodes, 9, 0, 0);
+            for p in [None, Some(&perms[..])] {
+                let mut out_p = vec![0.0f32; 3 * nodes * 4 * 3];
+                let mut out_a = vec![0.0f32; 3 * 4];
+                gather_windows(
+                    &pos, &act, &layout, &samples, &starts, 4, p, &mut out_p, &mut out_a,
+                )
+                .unwrap();
+                for k in 0..3 {
+                    for i in 0..nodes {
+                        let pi = p.map_or(i, |p| p[k * nodes + i] as usize);
+                        for l in 0..4 {
+                            for d in 0..3 {
+                                let t = starts[k] as usize + l;
+                                let want =
+                                    pos[((samples[k] as usize * 6 + t) * nodes + pi) * 3 + d];
+                                assert_eq!(out_p[((k * nodes + i) * 4 + l) * 3 + d], want);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn large_batches_split_across_threads_agree_with_one_thread() {
         let layout = Layout {
             samples: 40,

@@ -1,11 +1,14 @@
 """WindowLoader: coverage, resumability, seeding, permutations, context, bad input."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from smgraph import _native
 from smgraph.loader import Batch, WindowLoader
 
 
@@ -158,10 +161,15 @@ def test_permuted_batches_relabel_positions_edges_and_meta_together():
             assert torch.equal(b.edges[k], a.edges[k][p[k]][:, p[k]])
             for name in meta:
                 assert torch.equal(b.node_meta[name][k], a.node_meta[name][k][p[k]])
-    # Permutations differ between items and between epochs.
+    # Permutations differ between items, batches and epochs.
     b0, b1 = next(perm.epoch(0)), next(perm.epoch(1))
     assert len({tuple(r) for r in b0.permutation.tolist()}) > 1
     assert not torch.equal(b0.permutation, b1.permutation)
+    first, second = list(perm.epoch(0))[:2]
+    assert not torch.equal(first.permutation, second.permutation)
+    # ... and are those of the epoch's rows: batch k holds rows k*B, ...
+    want = _native.node_permutations(16, 9, 5, 0, first_row=16)
+    np.testing.assert_array_equal(second.permutation.numpy(), want)
 
 
 def test_context_is_the_fixed_window_with_the_same_permutation():
@@ -248,3 +256,33 @@ def test_bad_epoch_arguments():
         loader.epoch(-1)
     with pytest.raises(ValueError, match=rf"start_batch must be in 0\.\.={len(loader)}"):
         loader.epoch(0, start_batch=len(loader) + 1)
+
+
+def test_loader_bench_runs_and_reports(tmp_path):
+    from smgraph import loader_bench
+
+    out = tmp_path / "bench.json"
+    loader_bench.main(
+        ["--json", str(out), "--samples", "6", "--batch-sizes", "4", "16", "--repeats", "1"]
+    )
+    report = json.loads(out.read_text())
+    methods = {(r["method"], r["batch_size"], r["permute_nodes"]) for r in report["results"]}
+    assert ("dataloader", 16, False) in methods and ("native", 4, True) in methods
+    windows = 6 * (100 - 15 + 1)
+    for r in report["results"]:
+        assert r["batches"] == -(-windows // r["batch_size"]) and r["batches_per_s"] > 0
+    assert set(report["ratios"]) == {"B=4", "B=4,permuted", "B=16", "B=16,permuted"}
+
+
+def test_criterion_results_are_folded_in(tmp_path):
+    from smgraph.loader_bench import criterion_results
+
+    for name, ns in (("memcpy", 100.0), ("plain", 250.0)):
+        d = tmp_path / "gather" / name / "32" / "new"
+        d.mkdir(parents=True)
+        meta = {"full_id": f"gather/{name}/32", "throughput": {"Bytes": 1000}}
+        (d / "benchmark.json").write_text(json.dumps(meta))
+        (d / "estimates.json").write_text(json.dumps({"mean": {"point_estimate": ns}}))
+    got = criterion_results(tmp_path)
+    assert got["benchmarks"]["gather/memcpy/32"]["bytes_per_s"] == pytest.approx(1e10)
+    assert got["gather_over_memcpy"] == {"plain/B=32_over_memcpy": pytest.approx(0.4)}
