@@ -246,19 +246,19 @@ def machine() -> dict:
 
 
 def criterion_results(root: Path) -> dict:
-    """Mean time and throughput of every ``cargo bench`` result under ``root``, and the
-    gather/memcpy throughput ratios per batch size."""
+    """Every ``cargo bench`` result under ``root`` (median time per iteration, robust to a
+    busy machine, and the throughput at that median) and the gather/memcpy ratios."""
     benches = {}
     for path in sorted(root.glob("**/new/benchmark.json")):
         meta = json.loads(path.read_text())
         est = json.loads((path.parent / "estimates.json").read_text())
-        mean_ns = est["mean"]["point_estimate"]
-        entry = {"mean_ns": mean_ns}
+        median_ns = est["median"]["point_estimate"]
+        entry = {"median_ns": median_ns, "mean_ns": est["mean"]["point_estimate"]}
         throughput = meta.get("throughput") or {}
         if "Bytes" in throughput:
-            entry["bytes_per_s"] = throughput["Bytes"] / (mean_ns * 1e-9)
+            entry["bytes_per_s"] = throughput["Bytes"] / (median_ns * 1e-9)
         if "Elements" in throughput:
-            entry["elements_per_s"] = throughput["Elements"] / (mean_ns * 1e-9)
+            entry["elements_per_s"] = throughput["Elements"] / (median_ns * 1e-9)
         benches[meta["full_id"]] = entry
     ratios = {}
     for full_id, entry in benches.items():

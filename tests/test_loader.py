@@ -282,7 +282,9 @@ def test_criterion_results_are_folded_in(tmp_path):
         d.mkdir(parents=True)
         meta = {"full_id": f"gather/{name}/32", "throughput": {"Bytes": 1000}}
         (d / "benchmark.json").write_text(json.dumps(meta))
-        (d / "estimates.json").write_text(json.dumps({"mean": {"point_estimate": ns}}))
+        (d / "estimates.json").write_text(
+            json.dumps({"mean": {"point_estimate": 2 * ns}, "median": {"point_estimate": ns}})
+        )
     got = criterion_results(tmp_path)
     assert got["benchmarks"]["gather/memcpy/32"]["bytes_per_s"] == pytest.approx(1e10)
     assert got["gather_over_memcpy"] == {"plain/B=32_over_memcpy": pytest.approx(0.4)}
