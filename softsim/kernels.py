@@ -1,0 +1,287 @@
+"""Warp kernels of the batched finger solver: one kernel, one job.
+
+Batch layout: B fingers share one mesh (V vertices, E tets). Per-vertex state
+is flat, ``u[b * V + v]`` (displacements from the rest shape); per-element
+outputs are flat, ``[b * E + e]``; per-finger parameters are ``[b]``. Every
+kernel runs once per iteration for the whole batch. Gathers go through
+precomputed vertex-to-element tables (no atomics), so results are
+deterministic and independent of the batch.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+# The kernels work in float64: the residual's floor is what the implicit solve
+# converges to, and float32 singular value decompositions leave ~1e-6 errors
+# in the rotations, i.e. stresses of several Pa. The dense global products
+# (``rhs`` and ``step``) stay float32: they only precondition.
+real = wp.float64
+vec3 = wp.vec3d
+mat33 = wp.mat33d
+vec4 = wp.vec4d
+
+__all__ = [
+    "apply_step",
+    "corotated_element_forces",
+    "corotated_element_hessian",
+    "embedded_points",
+    "gather_residual",
+]
+
+
+@wp.kernel
+def corotated_element_forces(
+    u: wp.array(dtype=vec3),
+    u_prev: wp.array(dtype=vec3),
+    tets: wp.array(dtype=wp.vec4i),
+    dm_inv: wp.array(dtype=mat33),
+    rest_volume: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    lam: wp.array(dtype=real),
+    stiffness_damping: real,
+    num_tets: int,
+    num_vertices: int,
+    # outputs
+    corner_force: wp.array(dtype=vec3),
+    inverted: wp.array(dtype=wp.int32),
+):
+    """Elastic plus Rayleigh-stiffness forces of each tet on its 4 corners.
+
+    ``u`` holds displacements from the rest shape (F = I + dU Dm^-1 keeps
+    float32 exact at rest). Corotated linear elasticity,
+    P = 2 mu (F - R) + lam tr(R^T F - I) R; the damping stress is
+    ``stiffness_damping`` (= beta / h) times the corotated linear stress of
+    ``F - F_prev`` at the current rotation R. Writes the four corner forces
+    ``corner_force[4 * (b * E + e) + k]`` and flags a non-positive det F in
+    ``inverted[b]``.
+    """
+    tid = wp.tid()
+    b = tid // num_tets
+    e = tid - b * num_tets
+    off = b * num_vertices
+    t = tets[e]
+    u0 = u[off + t[0]]
+    du = wp.matrix_from_cols(u[off + t[1]] - u0, u[off + t[2]] - u0, u[off + t[3]] - u0)
+    p0 = u_prev[off + t[0]]
+    dup = wp.matrix_from_cols(
+        u_prev[off + t[1]] - p0, u_prev[off + t[2]] - p0, u_prev[off + t[3]] - p0
+    )
+    dmi = dm_inv[e]
+    eye = wp.identity(n=3, dtype=real)
+    f = eye + du * dmi
+    if wp.determinant(f) <= real(0.0):
+        inverted[b] = 1
+    ul, _sigma, vr = wp.svd3(f)
+    r = ul * wp.transpose(vr)
+    m = mu[b]
+    la = lam[b]
+    stress = real(2.0) * m * (f - r) + la * (wp.trace(wp.transpose(r) * f) - real(3.0)) * r
+    if stiffness_damping > real(0.0):
+        rfd = wp.transpose(r) * ((du - dup) * dmi)
+        sym = real(0.5) * (rfd + wp.transpose(rfd))
+        stress += stiffness_damping * (r * (real(2.0) * m * sym + la * wp.trace(rfd) * eye))
+    vol = rest_volume[e]
+    h = -vol * stress * wp.transpose(dmi)
+    f1 = vec3(h[0, 0], h[1, 0], h[2, 0])
+    f2 = vec3(h[0, 1], h[1, 1], h[2, 1])
+    f3 = vec3(h[0, 2], h[1, 2], h[2, 2])
+    corner_force[4 * tid + 0] = -(f1 + f2 + f3)
+    corner_force[4 * tid + 1] = f1
+    corner_force[4 * tid + 2] = f2
+    corner_force[4 * tid + 3] = f3
+
+
+@wp.func
+def shape_gradient(dmi: mat33, a: int) -> vec3:
+    """Gradient of the linear shape function of corner ``a`` (rows of Dm^-1)."""
+    if a == 0:
+        return -vec3(dmi[0, 0] + dmi[1, 0] + dmi[2, 0], dmi[0, 1] + dmi[1, 1] + dmi[2, 1],
+                     dmi[0, 2] + dmi[1, 2] + dmi[2, 2])  # fmt: skip
+    return vec3(dmi[a - 1, 0], dmi[a - 1, 1], dmi[a - 1, 2])
+
+
+@wp.func
+def twist(ul: mat33, vr: mat33, i: int, j: int) -> mat33:
+    """Unit rotation-gradient eigenmatrix U (e_i e_j^T - e_j e_i^T) V^T / sqrt(2)."""
+    ui = wp.vec3d(ul[0, i], ul[1, i], ul[2, i])
+    uj = wp.vec3d(ul[0, j], ul[1, j], ul[2, j])
+    vi = wp.vec3d(vr[0, i], vr[1, i], vr[2, i])
+    vj = wp.vec3d(vr[0, j], vr[1, j], vr[2, j])
+    return (wp.outer(ui, vj) - wp.outer(uj, vi)) / wp.sqrt(real(2.0))
+
+
+@wp.func
+def twist_weight(la: real, m: real, tr_s: real, s_a: real, s_b: real) -> real:
+    """Coefficient of one twist mode in the corotated Hessian, clamped so it stays PSD."""
+    gamma = (la * (tr_s - real(3.0)) - real(2.0) * m) * real(2.0) / wp.max(s_a + s_b, real(1.0e-6))
+    return wp.max(gamma, -real(2.0) * m)
+
+
+@wp.kernel
+def corotated_element_hessian(
+    u: wp.array(dtype=vec3),
+    tets: wp.array(dtype=wp.vec4i),
+    dm_inv: wp.array(dtype=mat33),
+    rest_volume: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    lam: wp.array(dtype=real),
+    stiffness_damping: real,
+    num_tets: int,
+    num_vertices: int,
+    # outputs
+    hessian: wp.array(dtype=real),
+):
+    """12 x 12 stiffness of each tet (elastic + Rayleigh), ``hessian[144 t + 12 p + q]``.
+
+    Elastic part: the exact Hessian of the corotated energy,
+    d2psi/dF2 = 2 mu I + lam vec(R) vec(R)^T + sum_t gamma_t vec(Q_t) vec(Q_t)^T
+    over the three twist modes Q_t (Kim and Eberle, Dynamic Deformables),
+    with gamma_t = (lam (tr S - 3) - 2 mu) 2 / (s_i + s_j) clamped at -2 mu
+    (projection onto positive semi-definite). Damping part: ``stiffness_damping``
+    times the corotated linear stiffness R K R^T. Row/column p = 3 a + i for
+    corner a and axis i.
+    """
+    tid = wp.tid()
+    b = tid // num_tets
+    e = tid - b * num_tets
+    off = b * num_vertices
+    t = tets[e]
+    u0 = u[off + t[0]]
+    du = wp.matrix_from_cols(u[off + t[1]] - u0, u[off + t[2]] - u0, u[off + t[3]] - u0)
+    dmi = dm_inv[e]
+    f = wp.identity(n=3, dtype=real) + du * dmi
+    ul, s, vr = wp.svd3(f)
+    r = ul * wp.transpose(vr)
+    m = mu[b]
+    la = lam[b]
+    cd = stiffness_damping
+    tr_s = s[0] + s[1] + s[2]
+    q0 = twist(ul, vr, 0, 1)
+    q1 = twist(ul, vr, 0, 2)
+    q2 = twist(ul, vr, 1, 2)
+    w0 = twist_weight(la, m, tr_s, s[0], s[1])
+    w1 = twist_weight(la, m, tr_s, s[0], s[2])
+    w2 = twist_weight(la, m, tr_s, s[1], s[2])
+    vol = rest_volume[e]
+    for a in range(4):
+        ga = shape_gradient(dmi, a)
+        rga = r * ga
+        q0a = q0 * ga
+        q1a = q1 * ga
+        q2a = q2 * ga
+        for c in range(4):
+            gc = shape_gradient(dmi, c)
+            rgc = r * gc
+            q0c = q0 * gc
+            q1c = q1 * gc
+            q2c = q2 * gc
+            lap = (real(2.0) + cd) * m * wp.dot(ga, gc)
+            for i in range(3):
+                for j in range(3):
+                    k = (la + cd * la) * rga[i] * rgc[j] + cd * m * rgc[i] * rga[j]
+                    k += w0 * q0a[i] * q0c[j] + w1 * q1a[i] * q1c[j] + w2 * q2a[i] * q2c[j]
+                    if i == j:
+                        k += lap
+                    hessian[144 * tid + 12 * (3 * a + i) + 3 * c + j] = vol * k
+
+
+@wp.kernel
+def gather_residual(
+    u: wp.array(dtype=vec3),
+    u_prev: wp.array(dtype=vec3),
+    v_prev: wp.array(dtype=vec3),
+    external_force: wp.array(dtype=vec3),
+    mass: wp.array(dtype=real),
+    gravity: vec3,
+    corner_force: wp.array(dtype=vec3),
+    adj_offsets: wp.array(dtype=wp.int32),
+    adj_corners: wp.array(dtype=wp.int32),
+    cable_grad: wp.array(dtype=vec3),
+    cable_offsets: wp.array(dtype=wp.int32),
+    cable_points: wp.array(dtype=wp.int32),
+    cable_weights: wp.array(dtype=real),
+    tension: wp.array(dtype=real),
+    free_index: wp.array(dtype=wp.int32),
+    inertia: real,
+    velocity_coeff: real,
+    mass_damping: real,
+    num_tets: int,
+    num_vertices: int,
+    num_points: int,
+    # outputs
+    rhs: wp.array3d(dtype=real),
+):
+    """Residual g of the implicit step and the cable gradient at each free vertex.
+
+    g = m (inertia (u - u_prev) - velocity_coeff v_prev) + m mass_damping (u - u_prev)
+        - sum of corner forces - m gravity - external + T dL/dx.
+    Writes g to ``rhs[b, 0, 3 f + k]`` and dL/dx to ``rhs[b, 1, 3 f + k]``
+    (f: the vertex's free index).
+    """
+    tid = wp.tid()
+    b = tid // num_vertices
+    vtx = tid - b * num_vertices
+    fi = free_index[vtx]
+    if fi < 0:
+        return
+    m = mass[vtx]
+    dx = u[tid] - u_prev[tid]
+    g = m * (inertia * dx - velocity_coeff * v_prev[tid] + mass_damping * dx - gravity)
+    g -= external_force[tid]
+    base = b * num_tets * 4
+    for j in range(adj_offsets[vtx], adj_offsets[vtx + 1]):
+        c = adj_corners[j]
+        g -= corner_force[base + c]
+    dl = vec3(real(0.0))
+    for j in range(cable_offsets[vtx], cable_offsets[vtx + 1]):
+        dl += cable_weights[j] * cable_grad[b * num_points + cable_points[j]]
+    g += tension[b] * dl
+    for k in range(3):
+        rhs[b, 0, 3 * fi + k] = g[k]
+        rhs[b, 1, 3 * fi + k] = dl[k]
+
+
+@wp.kernel
+def apply_step(
+    step: wp.array2d(dtype=real),
+    free_index: wp.array(dtype=wp.int32),
+    num_vertices: int,
+    # in/out
+    u: wp.array(dtype=vec3),
+):
+    """u_v -= step[b, 3 f : 3 f + 3] at every free vertex."""
+    tid = wp.tid()
+    b = tid // num_vertices
+    vtx = tid - b * num_vertices
+    fi = free_index[vtx]
+    if fi < 0:
+        return
+    s = vec3(step[b, 3 * fi], step[b, 3 * fi + 1], step[b, 3 * fi + 2])
+    u[tid] = u[tid] - s
+
+
+@wp.kernel
+def embedded_points(
+    u: wp.array(dtype=vec3),
+    rest: wp.array(dtype=vec3),
+    tets: wp.array(dtype=wp.vec4i),
+    point_tets: wp.array(dtype=wp.int32),
+    point_bary: wp.array(dtype=vec4),
+    num_points: int,
+    num_vertices: int,
+    frame: int,
+    # outputs
+    out: wp.array3d(dtype=vec3),
+):
+    """Embedded points (rest + displacement) of each finger: ``out[b, frame, i]``."""
+    tid = wp.tid()
+    b = tid // num_points
+    i = tid - b * num_points
+    off = b * num_vertices
+    t = tets[point_tets[i]]
+    w = point_bary[i]
+    p = vec3(real(0.0))
+    for k in range(4):
+        p += w[k] * (rest[t[k]] + u[off + t[k]])
+    out[b, frame, i] = p

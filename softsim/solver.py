@@ -1,0 +1,513 @@
+"""Batched implicit-Euler solver for cable-driven soft fingers.
+
+Each substep solves backward Euler with Rayleigh damping,
+
+    M (x - x_n - h v_n) / h^2 + alpha M (x - x_n) / h
+        = f_el(x) + f_damp(x) + M g + f_ext - T dL/dx,   L(x) <= L_0 - delta, T >= 0,
+
+by a fixed number of Newton iterations. The system matrix is assembled per
+finger from the exact (PSD-projected) Hessian of the corotated energy, the
+corotated Rayleigh stiffness, the lumped mass and the cable's geometric
+stiffness ``T d2L/dx2``; the cable is an exact unilateral constraint solved by
+a Schur complement in every iteration. Warp kernels do the element, cable and
+vertex work (``softsim.kernels``, ``softsim.cable``); the batched
+factorisation runs in torch on the same device.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import warp as wp
+
+from softsim import kernels
+from softsim.cable import cable_length_kernel, check_command
+from softsim.kernels import mat33, real, vec3, vec4
+from softsim.material import Material
+from softsim.mesh import TetMesh
+
+__all__ = ["FingerSimulator", "SimResult", "SimSettings"]
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Integrator settings shared by every finger of a batch."""
+
+    substeps: int = 4
+    """Implicit-Euler steps per output frame (h = 1 / (fps * substeps)), >= 1."""
+    iterations: int = 4
+    """Quasi-Newton iterations per step, >= 1."""
+    density: float = 1070.0
+    """Mass density [kg/m^3]."""
+    rayleigh_mass: float = 0.1
+    """Rayleigh mass damping alpha [1/s]."""
+    rayleigh_stiffness: float = 0.1
+    """Rayleigh stiffness damping beta [s]."""
+    gravity: float = 9.81
+    """Gravitational acceleration [m/s^2] along -z, >= 0."""
+    settle_iterations: int = 200
+    """Most iterations of the static solve that settles the rest state."""
+    settle_tolerance: float = 1e-9
+    """The settle stops when no vertex moves more than this [m] in an iteration."""
+
+    def __post_init__(self) -> None:
+        for name in ("substeps", "iterations", "settle_iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"SimSettings.{name} must be an integer >= 1, got {value!r}")
+        if not (math.isfinite(self.gravity) and self.gravity >= 0):
+            raise ValueError(f"SimSettings.gravity must be finite and >= 0, got {self.gravity!r}")
+        if not (math.isfinite(self.settle_tolerance) and self.settle_tolerance > 0):
+            raise ValueError(
+                f"SimSettings.settle_tolerance must be > 0 m, got {self.settle_tolerance!r}"
+            )
+        # density and damping are validated by Material.
+        self.material(6e5, 0.45)
+
+    def material(self, youngs_modulus: float, poisson_ratio: float) -> Material:
+        """The :class:`Material` of a finger with these settings' density and damping."""
+        return Material(
+            youngs_modulus=float(youngs_modulus),
+            poisson_ratio=float(poisson_ratio),
+            density=self.density,
+            rayleigh_mass=self.rayleigh_mass,
+            rayleigh_stiffness=self.rayleigh_stiffness,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """Trajectories of a batch of B fingers over T output frames (finger frame, SI units)."""
+
+    keypoints: np.ndarray
+    """float32 [B, T, 3, 3]: (trial, frame, phalanx proximal/middle/distal, xyz) [m]."""
+    tension: np.ndarray
+    """float32 [B, T]: cable tension [N], >= 0."""
+    vertices: np.ndarray | None
+    """float32 [B, T, V, 3] [m], or None unless ``record_vertices``."""
+    fps: float
+    """Output frame rate [Hz]; frame k is at time k / fps."""
+
+
+class FingerSimulator:
+    """Simulates batches of fingers of one mesh, each with its own material and cable signal.
+
+    ``device`` is a Warp device name ("cpu", "cuda", "cuda:0"); the same code
+    runs on both.
+    """
+
+    def __init__(self, mesh: TetMesh, settings: SimSettings | None = None, device: str = "cpu"):
+        if not isinstance(mesh, TetMesh):
+            raise TypeError(f"mesh must be a TetMesh, got {type(mesh)!r}")
+        self.mesh = mesh
+        self.settings = SimSettings() if settings is None else settings
+        if not isinstance(self.settings, SimSettings):
+            raise TypeError(f"settings must be SimSettings, got {type(self.settings)!r}")
+        wp.init()
+        self.device = wp.get_device(device)
+        self.torch_device = wp.device_to_torch(self.device)
+        self._setup_mesh()
+        self._settled: dict[tuple[float, float], np.ndarray] = {}
+        self._gravity_value = self.settings.gravity
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_mesh(self) -> None:
+        m = self.mesh
+        verts, tets = m.vertices, m.tets
+        nv, ne = m.num_vertices, m.num_tets
+        corners = verts[tets]
+        dm = np.transpose(corners[:, 1:] - corners[:, :1], (0, 2, 1))
+        dm_inv = np.linalg.inv(dm)  # [E, 3, 3]
+        vol = np.linalg.det(dm) / 6.0
+        grads = np.empty((ne, 4, 3))
+        grads[:, 1:] = dm_inv  # rows of Dm^-1 are the gradients of N_1..N_3
+        grads[:, 0] = -dm_inv.sum(1)
+        self._grads, self._vol = grads, vol
+        mass = np.zeros(nv)
+        np.add.at(mass, tets.ravel(), np.repeat(self.settings.density * vol / 4.0, 4))
+        self._mass = mass
+        free = ~m.fixed
+        free_index = np.full(nv, -1, dtype=np.int32)
+        free_index[free] = np.arange(free.sum(), dtype=np.int32)
+        self.num_free = int(free.sum())
+        self._free_dofs = (3 * np.flatnonzero(free)[:, None] + np.arange(3)).ravel()
+        # vertex -> (element corner) table
+        order = np.argsort(tets.ravel(), kind="stable")
+        counts = np.bincount(tets.ravel(), minlength=nv)
+        adj_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        adj_corners = order.astype(np.int32)  # flat index e * 4 + k
+        # vertex -> (cable point, weight) table
+        c = len(m.cable_tets)
+        cv = tets[m.cable_tets].ravel()
+        cp = np.repeat(np.arange(c), 4)
+        cw = m.cable_bary.ravel()
+        keep = cw > 0
+        cv, cp, cw = cv[keep], cp[keep], cw[keep]
+        order = np.argsort(cv, kind="stable")
+        ccounts = np.bincount(cv, minlength=nv)
+        dev = self.device
+        self._w = {
+            "tets": wp.array(tets, dtype=wp.vec4i, device=dev),
+            "rest": wp.array(verts, dtype=vec3, device=dev),
+            "dm_inv": wp.array(dm_inv, dtype=mat33, device=dev),
+            "vol": wp.array(vol.astype(np.float64), dtype=real, device=dev),
+            "mass": wp.array(mass.astype(np.float64), dtype=real, device=dev),
+            "free_index": wp.array(free_index, dtype=wp.int32, device=dev),
+            "adj_offsets": wp.array(adj_offsets, dtype=wp.int32, device=dev),
+            "adj_corners": wp.array(adj_corners, dtype=wp.int32, device=dev),
+            "cable_offsets": wp.array(
+                np.concatenate([[0], np.cumsum(ccounts)]).astype(np.int32),
+                dtype=wp.int32,
+                device=dev,
+            ),
+            "cable_points": wp.array(cp[order].astype(np.int32), dtype=wp.int32, device=dev),
+            "cable_weights": wp.array(cw[order].astype(np.float64), dtype=real, device=dev),
+            "cable_tets": wp.array(m.cable_tets, dtype=wp.int32, device=dev),
+            "cable_bary": wp.array(m.cable_bary, dtype=vec4, device=dev),
+            "key_tets": wp.array(m.keypoint_tets, dtype=wp.int32, device=dev),
+            "key_bary": wp.array(m.keypoint_bary, dtype=vec4, device=dev),
+        }
+        # Scatter index of the element Hessians into the dense free-dof matrix
+        # (fixed dofs go to a dump row/column n = 3F).
+        n = 3 * self.num_free
+        dof = np.where(
+            free_index[tets][:, :, None] >= 0,
+            3 * free_index[tets][:, :, None] + np.arange(3),
+            n,
+        ).reshape(ne, 12)
+        scatter = dof[:, :, None] * (n + 1) + dof[:, None, :]
+        self._t_scatter = torch.from_numpy(scatter.reshape(-1).astype(np.int64))
+        self._t_mass = torch.from_numpy(np.repeat(mass[free], 3))
+        # Cable map J [3C, 3F]: cable-point displacement = J @ free-vertex displacement.
+        ct_verts = tets[m.cable_tets]  # [C, 4]
+        jmap = np.zeros((3 * c, 3 * self.num_free))
+        for i in range(c):
+            for k in range(4):
+                fi = free_index[ct_verts[i, k]]
+                if fi >= 0:
+                    jmap[3 * i : 3 * i + 3, 3 * fi : 3 * fi + 3] += m.cable_bary[i, k] * np.eye(3)
+        tdev = self.torch_device
+        self._t_cable_map = torch.from_numpy(jmap).to(tdev)
+        self._t_cable_exit = torch.from_numpy(m.cable_exit).to(tdev)
+        self._t_scatter = self._t_scatter.to(tdev)
+        self._t_mass = self._t_mass.to(tdev)
+
+    # --------------------------------------------------------------- the solve
+    def _state(self, batch: int) -> dict:
+        dev, nv, ne = self.device, self.mesh.num_vertices, self.mesh.num_tets
+        c = len(self.mesh.cable_tets)
+        z3 = lambda n: wp.zeros(n, dtype=vec3, device=dev)  # noqa: E731
+        return {
+            "u": z3(batch * nv),
+            "u_prev": z3(batch * nv),
+            "v_prev": z3(batch * nv),
+            "f_ext": z3(batch * nv),
+            "corner_force": z3(batch * ne * 4),
+            "hessian": wp.zeros(batch * ne * 144, dtype=real, device=dev),
+            "inverted": wp.zeros(batch, dtype=wp.int32, device=dev),
+            "mu": wp.zeros(batch, dtype=real, device=dev),
+            "lam": wp.zeros(batch, dtype=real, device=dev),
+            "length": wp.zeros(batch, dtype=real, device=dev),
+            "point_grad": z3(batch * c),
+            "points": z3(batch * c),
+            "tension": wp.zeros(batch, dtype=real, device=dev),
+            "rhs": wp.zeros((batch, 2, 3 * self.num_free), dtype=real, device=dev),
+            "step": wp.zeros((batch, 3 * self.num_free), dtype=real, device=dev),
+        }
+
+    def _iterate(
+        self,
+        st: dict,
+        batch: int,
+        target: torch.Tensor,
+        coeffs: tuple[float, float, float, float],
+    ) -> None:
+        """One Newton iteration of the implicit step for the whole batch (in place on ``st``).
+
+        ``coeffs`` = (1/h^2, 1/h, alpha/h, beta/h), all 0 for a static solve.
+        """
+        inertia, velocity, mass_damping, stiffness_damping = coeffs
+        w, m, dev = self._w, self.mesh, self.device
+        nv, ne, c = m.num_vertices, m.num_tets, len(m.cable_tets)
+        wp.launch(
+            kernels.corotated_element_forces,
+            dim=batch * ne,
+            inputs=[
+                st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+                stiffness_damping, ne, nv,
+            ],
+            outputs=[st["corner_force"], st["inverted"]],
+            device=dev,
+        )  # fmt: skip
+        wp.launch(
+            kernels.corotated_element_hessian,
+            dim=batch * ne,
+            inputs=[
+                st["u"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+                stiffness_damping, ne, nv,
+            ],
+            outputs=[st["hessian"]],
+            device=dev,
+        )  # fmt: skip
+        wp.launch(
+            cable_length_kernel,
+            dim=batch,
+            inputs=[
+                st["u"], w["rest"], w["tets"], w["cable_tets"], w["cable_bary"],
+                vec3(*m.cable_exit), c, nv,
+            ],
+            outputs=[st["length"], st["point_grad"], st["points"]],
+            device=dev,
+        )  # fmt: skip
+        wp.launch(
+            kernels.gather_residual,
+            dim=batch * nv,
+            inputs=[
+                st["u"], st["u_prev"], st["v_prev"], st["f_ext"], w["mass"],
+                vec3(0.0, 0.0, -self._gravity_value), st["corner_force"],
+                w["adj_offsets"], w["adj_corners"], st["point_grad"], w["cable_offsets"],
+                w["cable_points"], w["cable_weights"], st["tension"], w["free_index"],
+                inertia, velocity, mass_damping, ne, nv, c,
+            ],
+            outputs=[st["rhs"]],
+            device=dev,
+        )  # fmt: skip
+        tension = wp.to_torch(st["tension"])
+        system = self._system(st, batch, tension, inertia + mass_damping)
+        chol, info = torch.linalg.cholesky_ex(system)
+        if bool((info != 0).any()):
+            raise FloatingPointError(
+                "the implicit step's system matrix is not positive definite (an element "
+                "collapsed); increase SimSettings.substeps or slow the cable"
+            )
+        rhs = wp.to_torch(st["rhs"])
+        z = torch.cholesky_solve(rhs.transpose(1, 2), chol).transpose(1, 2)  # [B, 2, n]
+        cable = rhs[:, 1]
+        a = (cable * z[:, 0]).sum(-1)
+        d = (cable * z[:, 1]).sum(-1).clamp_min(1e-30)
+        length = wp.to_torch(st["length"])
+        new_t = (tension + (length - target - a) / d).clamp_min(0.0)
+        step = wp.to_torch(st["step"])
+        torch.addcmul(z[:, 0], (new_t - tension)[:, None], z[:, 1], out=step)
+        tension.copy_(new_t)
+        wp.launch(
+            kernels.apply_step,
+            dim=batch * nv,
+            inputs=[st["step"], w["free_index"], nv],
+            outputs=[st["u"]],
+            device=dev,
+        )
+
+    def _system(
+        self, st: dict, batch: int, tension: torch.Tensor, mass_coeff: float
+    ) -> torch.Tensor:
+        """Dense system matrix [B, 3F, 3F]: element Hessians + mass + cable T d2L/dx2."""
+        n = 3 * self.num_free
+        hess = wp.to_torch(st["hessian"]).view(batch, -1)
+        full = torch.zeros(batch, (n + 1) * (n + 1), dtype=hess.dtype, device=hess.device)
+        full.index_add_(1, self._t_scatter, hess)
+        system = full.view(batch, n + 1, n + 1)[:, :n, :n]
+        if mass_coeff > 0.0:
+            system.diagonal(dim1=1, dim2=2).add_(mass_coeff * self._t_mass)
+        if bool((tension > 0).any()):
+            c = len(self.mesh.cable_tets)
+            pts = wp.to_torch(st["points"]).view(batch, c, 3)
+            prev = torch.cat([self._t_cable_exit.expand(batch, 1, 3), pts[:, :-1]], dim=1)
+            seg = pts - prev
+            ell = seg.norm(dim=-1).clamp_min(1e-12)  # [B, C]
+            dirs = seg / ell[..., None]
+            eye = torch.eye(3, dtype=seg.dtype, device=seg.device)
+            hs = (eye - dirs[..., :, None] * dirs[..., None, :]) * (tension[:, None] / ell)[
+                ..., None, None
+            ]  # [B, C, 3, 3]: T (I - d d^T) / l of the segment ending at point i
+            dmat = torch.zeros(batch, c, c, 3, 3, dtype=seg.dtype, device=seg.device)
+            idx = torch.arange(c, device=seg.device)
+            dmat[:, idx, idx] = hs
+            dmat[:, idx[:-1], idx[:-1]] += hs[:, 1:]
+            dmat[:, idx[1:], idx[:-1]] = -hs[:, 1:]
+            dmat[:, idx[:-1], idx[1:]] = -hs[:, 1:]
+            dmat = dmat.permute(0, 1, 3, 2, 4).reshape(batch, 3 * c, 3 * c)
+            jmap = self._t_cable_map
+            system = system + jmap.T @ dmat @ jmap
+        return system
+
+    def _prepare(self, youngs_modulus, poisson_ratio) -> tuple[list[Material], np.ndarray]:
+        e = np.atleast_1d(np.asarray(youngs_modulus, dtype=np.float64))
+        nu = np.atleast_1d(np.asarray(poisson_ratio, dtype=np.float64))
+        if e.ndim != 1 or nu.shape != e.shape or len(e) < 1:
+            raise ValueError(
+                "youngs_modulus and poisson_ratio must be 1-D arrays of the same length B >= 1, "
+                f"got shapes {e.shape} and {nu.shape}"
+            )
+        materials = [self.settings.material(a, b) for a, b in zip(e, nu, strict=True)]
+        perm = np.arange(len(materials))
+        return materials, perm
+
+    def _load(self, st: dict, materials: list[Material], perm: np.ndarray) -> None:
+        lame = np.array([materials[i].lame for i in perm], dtype=np.float64)
+        wp.to_torch(st["mu"]).copy_(torch.from_numpy(lame[:, 0]))
+        wp.to_torch(st["lam"]).copy_(torch.from_numpy(lame[:, 1]))
+
+    def _check(self, st: dict, materials, perm, where: str) -> None:
+        x = wp.to_torch(st["u"])
+        nv = self.mesh.num_vertices
+        bad_nan = ~torch.isfinite(x.view(len(perm), nv * 3)).all(1)
+        bad_inv = wp.to_torch(st["inverted"]) != 0
+        bad = (bad_nan | bad_inv).cpu().numpy()
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            q = materials[perm[i]]
+            kind = "non-finite positions" if bool(bad_nan[i]) else "an inverted element"
+            raise FloatingPointError(
+                f"finger {int(perm[i])} (youngs_modulus={q.youngs_modulus:g} Pa, "
+                f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}: {kind}. "
+                f"Increase SimSettings.substeps (now {self.settings.substeps}) or "
+                f"SimSettings.iterations (now {self.settings.iterations}), or slow the cable."
+            )
+
+    def static_equilibrium(
+        self,
+        youngs_modulus,
+        poisson_ratio,
+        external_force: np.ndarray | None = None,
+        gravity: bool = True,
+    ) -> np.ndarray:
+        """Static equilibrium shape under gravity and ``external_force`` [B, V, 3] N.
+
+        Returns float64 [B, V, 3] m. Raises ``FloatingPointError`` if the static
+        solve does not reach ``settings.settle_tolerance`` in
+        ``settings.settle_iterations`` iterations.
+        """
+        materials, perm = self._prepare(youngs_modulus, poisson_ratio)
+        batch, nv = len(perm), self.mesh.num_vertices
+        st = self._state(batch)
+        self._load(st, materials, perm)
+        x = wp.to_torch(st["u"]).view(batch, nv, 3)
+        if external_force is not None:
+            f = np.asarray(external_force, dtype=np.float64)
+            if f.shape != (batch, nv, 3) or not np.all(np.isfinite(f)):
+                raise ValueError(f"external_force must be finite [B={batch}, V={nv}, 3] N")
+            wp.to_torch(st["f_ext"]).view(batch, nv, 3).copy_(torch.from_numpy(f[perm]))
+        target = torch.full(
+            (batch,), 1e3, dtype=torch.float64, device=self.torch_device
+        )  # cable slack
+        self._gravity_value = self.settings.gravity if gravity else 0.0
+        step = wp.to_torch(st["step"])
+        for _ in range(self.settings.settle_iterations):
+            self._iterate(st, batch, target, (0.0, 0.0, 0.0, 0.0))
+            self._check(st, materials, perm, "in the static solve")
+            if float(step.abs().max()) < self.settings.settle_tolerance:
+                break
+        else:
+            raise FloatingPointError(
+                f"static solve did not converge to {self.settings.settle_tolerance:g} m in "
+                f"SimSettings.settle_iterations={self.settings.settle_iterations} iterations"
+            )
+        out = np.empty((batch, nv, 3))
+        out[perm] = x.cpu().numpy()
+        return out + self.mesh.vertices
+
+    def settled(self, youngs_modulus: float, poisson_ratio: float) -> np.ndarray:
+        """The gravity-settled rest shape [V, 3] (float64 m) of one material (cached)."""
+        key = (float(youngs_modulus), float(poisson_ratio))
+        if key not in self._settled:
+            self._settled[key] = self.static_equilibrium([key[0]], [key[1]])[0]
+        return self._settled[key]
+
+    def run(
+        self,
+        youngs_modulus,
+        poisson_ratio,
+        cable,
+        fps: float = 8.0,
+        record_vertices: bool = False,
+    ) -> SimResult:
+        """Simulate B fingers from their settled rest state.
+
+        ``youngs_modulus`` [B] Pa, ``poisson_ratio`` [B], ``cable`` [B, T]
+        shortening [m] at the output frames (linear in time between frames).
+        Frame k is the state at time k / fps; the cable ramps from 0 to
+        ``cable[:, 0]`` over one frame before frame 0 (a no-op when it is 0).
+        """
+        materials, perm = self._prepare(youngs_modulus, poisson_ratio)
+        batch, nv = len(perm), self.mesh.num_vertices
+        cmd = check_command(cable, batch)[perm]
+        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be finite and > 0 Hz, got {fps!r}")
+        frames = cmd.shape[1]
+        s = self.settings
+        h = 1.0 / (fps * s.substeps)
+        tdev = self.torch_device
+        w = self._w
+        st = self._state(batch)
+        self._load(st, materials, perm)
+        x = wp.to_torch(st["u"]).view(batch, nv, 3)
+        for i, j in enumerate(perm):
+            q = materials[j]
+            settled = self.settled(q.youngs_modulus, q.poisson_ratio) - self.mesh.vertices
+            x[i] = torch.from_numpy(settled)
+        wp.launch(
+            cable_length_kernel,
+            dim=batch,
+            inputs=[
+                st["u"], w["rest"], w["tets"], w["cable_tets"], w["cable_bary"],
+                vec3(*self.mesh.cable_exit), len(self.mesh.cable_tets), nv,
+            ],
+            outputs=[st["length"], st["point_grad"], st["points"]],
+            device=self.device,
+        )  # fmt: skip
+        rest_length = wp.to_torch(st["length"]).clone()
+        self._gravity_value = s.gravity
+        alpha = s.rayleigh_mass
+        coeffs = (1.0 / h**2, 1.0 / h, alpha / h, s.rayleigh_stiffness / h)
+        cmd_t = torch.from_numpy(cmd).to(tdev)
+        keypoints = wp.zeros((batch, frames, 3), dtype=vec3, device=self.device)
+        tension_out = torch.zeros((batch, frames), dtype=torch.float64, device=tdev)
+        verts_out = np.empty((batch, frames, nv, 3), dtype=np.float32) if record_vertices else None
+        xt, xp = wp.to_torch(st["u"]), wp.to_torch(st["u_prev"])
+        vp = wp.to_torch(st["v_prev"])
+        tension = wp.to_torch(st["tension"])
+        prev_cmd = torch.zeros(batch, dtype=torch.float64, device=tdev)
+        for frame in range(frames):
+            next_cmd = cmd_t[:, frame]
+            for sub in range(1, s.substeps + 1):
+                delta = prev_cmd + (next_cmd - prev_cmd) * (sub / s.substeps)
+                target = rest_length - delta
+                xp.copy_(xt)
+                xt.add_(vp, alpha=h)
+                for _ in range(s.iterations):
+                    self._iterate(st, batch, target, coeffs)
+                torch.sub(xt, xp, out=vp).mul_(1.0 / h)
+            self._check(st, materials, perm, f"at frame {frame}")
+            prev_cmd = next_cmd
+            wp.launch(
+                kernels.embedded_points,
+                dim=batch * 3,
+                inputs=[
+                    st["u"],
+                    w["rest"],
+                    w["tets"],
+                    w["key_tets"],
+                    self._w["key_bary"],
+                    3,
+                    nv,
+                    frame,
+                ],
+                outputs=[keypoints],
+                device=self.device,
+            )
+            tension_out[:, frame] = tension
+            if verts_out is not None:
+                verts_out[:, frame] = x.cpu().numpy() + self.mesh.vertices
+        inv = np.argsort(perm)
+        kp = keypoints.numpy()[inv].astype(np.float32)
+        tens = tension_out.cpu().numpy()[inv].astype(np.float32)
+        return SimResult(
+            keypoints=kp,
+            tension=tens,
+            vertices=None if verts_out is None else verts_out[inv],
+            fps=float(fps),
+        )
