@@ -73,6 +73,8 @@ class Linear(nn.Module):
         self.bias = nn.Parameter(ref.bias.detach().clone()) if bias else None
 
     def forward(self, x: Tensor) -> Tensor:
+        if x.ndim == 2:
+            return x @ self.weight if self.bias is None else torch.addmm(self.bias, x, self.weight)
         flat = x.reshape(-1, x.shape[-1])
         y = flat @ self.weight if self.bias is None else torch.addmm(self.bias, flat, self.weight)
         return y.view(*x.shape[:-1], self.weight.shape[1])
@@ -258,26 +260,47 @@ class EdgeMessages(nn.Module):
         receivers: Tensor,
         groups: EdgeGroups | None = None,
     ) -> Tensor:
+        """h [B, N, n_in] -> aggregated messages [B, N, n_hid]."""
         b, n, n_in = h.shape
+        return self.flat(h.reshape(b * n, n_in), b, n, rel, senders, receivers, groups).view(
+            b, n, self.n_hid
+        )
+
+    def flat(
+        self,
+        h: Tensor,
+        b: int,
+        n: int,
+        rel: Tensor,
+        senders: Tensor,
+        receivers: Tensor,
+        groups: EdgeGroups | None = None,
+    ) -> Tensor:
+        """:meth:`forward` on node-major flat features: h [B*N, n_in] -> [B*N, n_hid]."""
         t, hid = self.types, self.n_hid
-        both = h.reshape(b * n, n_in) @ self.w1  # [B*N, 2 * t * H]
+        both = h @ self.w1  # [B*N, 2 * t * H]
         if groups is not None:
             rows = both.view(-1, hid)  # row (f * 2 + half) * t + k
             a = rows.index_select(0, groups.rows_s) + rows.index_select(0, groups.rows_r)
-            a = self.drop(self.act(a + self.b1.index_select(0, groups.types)))
+            a = _dropout(self.drop, self.act(a + self.b1.index_select(0, groups.types)))
             parts = [torch.addmm(self.b2[k], a[lo:hi], self.w2[k]) for k, lo, hi in groups.bounds]
             agg = h.new_zeros(b * n, hid)
             if parts:
                 m = self.act(parts[0] if len(parts) == 1 else torch.cat(parts))
                 agg.index_add_(0, groups.receivers, m)
-            return agg.view(b, n, hid)
+            return agg
         both = both.view(b, n, 2, t, hid)
         a = both[:, :, 0].index_select(1, senders) + both[:, :, 1].index_select(1, receivers)
-        a = self.drop(self.act(a + self.b1))  # [B, E, t, H]
+        a = _dropout(self.drop, self.act(a + self.b1))  # [B, E, t, H]
         m = self.act(torch.matmul(a.transpose(1, 2), self.w2) + self.b2.unsqueeze(1))
         w = rel[..., self.first_type :].transpose(1, 2).unsqueeze(-1)  # [B, t, E, 1]
         msgs = (m * w).sum(1)  # [B, E, H]
-        return edge2node(msgs, receivers, n)
+        return edge2node(msgs, receivers, n).view(b * n, hid)
+
+
+def _dropout(drop: nn.Dropout, x: Tensor) -> Tensor:
+    """``drop(x)`` in training mode with p > 0; x itself otherwise (no call overhead)."""
+    return drop(x) if drop.training and drop.p > 0 else x
 
 
 class _OutMLP(nn.Module):
@@ -291,15 +314,16 @@ class _OutMLP(nn.Module):
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:
-        x = self.drop(F.relu(self.fc1(x)))
-        x = self.drop(F.relu(self.fc2(x)))
+        x = _dropout(self.drop, F.relu(self.fc1(x)))
+        x = _dropout(self.drop, F.relu(self.fc2(x)))
         return self.fc3(x)
 
 
 class MLPDecoder(nn.Module):
     """NRI MLP decoder (Markov): x_{t+1} = x_t + f([u_t, sum of messages of u_t]).
 
-    u_t = [x_t, (v_t), actions of the step]: [B, N, n_in]; returns the delta [B, N, D].
+    Node-major flat tensors: u_t = [x_t, (v_t), actions of the step] [B*N, n_in];
+    :meth:`step` returns the delta [B*N, D].
     """
 
     def __init__(self, cfg: ModelConfig, n_in: int) -> None:
@@ -308,16 +332,26 @@ class MLPDecoder(nn.Module):
         self.messages = EdgeMessages(n_in, h, cfg.edge_types, cfg.skip_first, "relu", cfg.dropout)
         self.out = _OutMLP(n_in + h, h, cfg.n_dims, cfg.dropout)
 
-    def step(self, u: Tensor, rel: Tensor, senders: Tensor, receivers: Tensor, groups) -> Tensor:
-        agg = self.messages(u, rel, senders, receivers, groups)
-        return self.out(torch.cat([u, agg], dim=-1))
+    def step(
+        self,
+        u: Tensor,
+        b: int,
+        n: int,
+        rel: Tensor,
+        senders: Tensor,
+        receivers: Tensor,
+        groups: EdgeGroups | None,
+    ) -> Tensor:
+        agg = self.messages.flat(u, b, n, rel, senders, receivers, groups)
+        return self.out(torch.cat([u, agg], dim=1))
 
 
 class RNNDecoder(nn.Module):
     """NRI recurrent decoder: messages of the hidden state drive a GRU update per node.
 
-    agg = sum of messages of h; r, z = sigmoid(W_u u + W_a agg); n = tanh(W_u u + r * W_a agg);
-    h' = (1 - z) n + z h; delta = f(h').  u: [B, N, n_in], h: [B, N, H].
+    agg = sum of messages of h; [r, z, n_u] = W u + b_u, [r_a, z_a, n_a] = U agg;
+    r, z = sigmoid(r + r_a), sigmoid(z + z_a); n = tanh(n_u + r * n_a);
+    h' = (1 - z) n + z h; delta = f(h'). Node-major flat tensors: u [B*N, n_in], h [B*N, H].
     """
 
     def __init__(self, cfg: ModelConfig, n_in: int) -> None:
@@ -331,22 +365,26 @@ class RNNDecoder(nn.Module):
 
     def step(
         self,
-        u: Tensor,
+        gi: Tensor,
         hidden: Tensor,
+        b: int,
+        n: int,
         rel: Tensor,
         senders: Tensor,
         receivers: Tensor,
-        groups,
+        groups: EdgeGroups | None,
         predict: bool = True,
     ) -> tuple[Tensor | None, Tensor]:
-        """One GRU step; returns (delta [B, N, D] or None when not ``predict``, new hidden)."""
-        agg = self.messages(hidden, rel, senders, receivers, groups)
-        ir, iz, in_ = self.input_gates(u).chunk(3, dim=-1)
-        hr, hz, hn = self.hidden_gates(agg).chunk(3, dim=-1)
-        r = torch.sigmoid(ir + hr)
-        z = torch.sigmoid(iz + hz)
-        n = torch.tanh(in_ + r * hn)
-        hidden = (1 - z) * n + z * hidden
+        """One GRU step from the input-gate pre-activations gi = input_gates(u) [B*N, 3H].
+
+        Returns (delta [B*N, D], or None when not ``predict``; new hidden [B*N, H]).
+        """
+        h = self.n_hid
+        agg = self.messages.flat(hidden, b, n, rel, senders, receivers, groups)
+        gh = agg @ self.hidden_gates.weight  # [B*N, 3H]
+        rz = torch.sigmoid(gi[:, : 2 * h] + gh[:, : 2 * h])
+        cand = torch.tanh(torch.addcmul(gi[:, 2 * h :], rz[:, :h], gh[:, 2 * h :]))
+        hidden = torch.lerp(cand, hidden, rz[:, h:])  # (1 - z) * cand + z * hidden
         return (self.out(hidden) if predict else None), hidden
 
 
@@ -440,41 +478,56 @@ class NRIModel(DynamicsModel):
         preds = self._rollout(pos, inp.actions, rel, senders, receivers, groups, steps)
         return ModelOutput(predictions=preds, edge_logits=logits, edge_prob=prob)
 
-    def _inputs(self, x: Tensor, prev: Tensor | None, actions: Tensor, t: int) -> Tensor:
-        """Decoder node input u_t [B, N, S + A*F] for the step from frame t to t+1."""
-        parts = [x]
-        if self.cfg.use_velocity:
-            parts.append(torch.zeros_like(x) if prev is None else x - prev)
-        a = step_actions(actions, t, self.cfg.action_frames)
-        parts.append(a.unsqueeze(1).expand(-1, x.shape[1], -1))
-        return torch.cat(parts, dim=-1)
+    def _step_actions(self, actions: Tensor, t0: int, count: int, n: int) -> Tensor:
+        """Actions of the steps from frames t0 .. t0+count-1, per node: [count, B*N, A*F]."""
+        a = torch.stack(
+            [step_actions(actions, t, self.cfg.action_frames) for t in range(t0, t0 + count)]
+        )
+        c, b, af = a.shape
+        return a.unsqueeze(2).expand(c, b, n, af).reshape(c, b * n, af)
 
     def _rollout(self, pos, actions, rel, senders, receivers, groups, steps: int) -> Tensor:
-        bi = self.burn_in
+        """Burn-in + autoregressive rollout on node-major flat tensors -> [B, N, steps, D]."""
+        bi, vel = self.burn_in, self.cfg.use_velocity
+        b, n, _, d = pos.shape
+        frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, b * n, d)  # [bi, B*N, D]
+        dec = self.decoder
         preds = []
-        if isinstance(self.decoder, RNNDecoder):
-            b, n = pos.shape[:2]
-            hidden = pos.new_zeros(b, n, self.decoder.n_hid)
+        if isinstance(dec, RNNDecoder):
+            s_dim = self.state_dim
+            w = dec.input_gates.weight  # rows: state features, then actions
+            acts = self._step_actions(actions, 0, bi - 1 + steps, n)
+            gi_act = torch.addmm(
+                dec.input_gates.bias, acts.reshape(-1, acts.shape[-1]), w[s_dim:]
+            ).view(acts.shape[0], b * n, -1)
+            w_state = w[:s_dim]
+            hidden = pos.new_zeros(b * n, dec.n_hid)
             prev = None
-            for t in range(bi - 1):  # teacher-forced warm-up of the hidden state
-                x = pos[:, :, t]
-                u = self._inputs(x, prev, actions, t)
-                _, hidden = self.decoder.step(
-                    u, hidden, rel, senders, receivers, groups, predict=False
+            for t in range(bi - 1 + steps):
+                x = frames[t] if t < bi else preds[-1]
+                if vel:
+                    v = x - prev if prev is not None else torch.zeros_like(x)
+                    st = torch.cat([x, v], dim=1)
+                else:
+                    st = x
+                gi = torch.addmm(gi_act[t], st, w_state)
+                predict = t >= bi - 1
+                delta, hidden = dec.step(
+                    gi, hidden, b, n, rel, senders, receivers, groups, predict=predict
                 )
+                if predict:
+                    preds.append(x + delta)
                 prev = x
-            x = pos[:, :, bi - 1]
-            for s in range(steps):
-                u = self._inputs(x, prev, actions, bi - 1 + s)
-                delta, hidden = self.decoder.step(u, hidden, rel, senders, receivers, groups)
-                prev, x = x, x + delta
-                preds.append(x)
         else:
-            x = pos[:, :, bi - 1]
-            prev = pos[:, :, bi - 2] if bi >= 2 else None
+            acts = self._step_actions(actions, bi - 1, steps, n)
+            x = frames[bi - 1]
+            prev = frames[bi - 2] if bi >= 2 else None
             for s in range(steps):
-                u = self._inputs(x, prev, actions, bi - 1 + s)
-                delta = self.decoder.step(u, rel, senders, receivers, groups)
+                parts = [x]
+                if vel:
+                    parts.append(x - prev if prev is not None else torch.zeros_like(x))
+                parts.append(acts[s])
+                delta = dec.step(torch.cat(parts, dim=1), b, n, rel, senders, receivers, groups)
                 prev, x = x, x + delta
                 preds.append(x)
-        return torch.stack(preds, dim=2)
+        return torch.stack(preds, dim=1).view(b, n, steps, d)
