@@ -137,8 +137,9 @@ def edge_targets(inp: ModelInput) -> torch.Tensor:
 
 def loss_terms(
     cfg: TrainConfig, model: DynamicsModel, inp: ModelInput, prior: torch.Tensor | None
-) -> tuple[torch.Tensor, dict[str, float], ModelOutput]:
-    """The training objective of one batch and its parts (floats, for logging)."""
+) -> tuple[torch.Tensor, dict[str, torch.Tensor], ModelOutput]:
+    """The training objective of one batch and its parts (detached scalar tensors, for
+    logging; read with ``.item()`` once per epoch so a GPU is not synchronised per part)."""
     from smgraph.losses import edge_cross_entropy, kl_categorical, nll_gaussian
 
     steps = cfg.prediction_steps
@@ -149,19 +150,19 @@ def loss_terms(
         nll = nll_gaussian(out.predictions, target, cfg.variance)
         ce = edge_cross_entropy(out.edge_logits, edge_targets(inp))
         loss = nll + ce
-        parts = {"nll": nll.item(), "edge_ce": ce.item()}
+        parts = {"nll": nll.detach(), "edge_ce": ce.detach()}
     elif cfg.is_nri:
         out = model(inp, steps, edge_source="inferred")
         nll = nll_gaussian(out.predictions, target, cfg.variance)
         kl = kl_categorical(out.edge_prob, prior, inp.positions.shape[1])
         loss = nll + kl
-        parts = {"nll": nll.item(), "kl": kl.item()}
+        parts = {"nll": nll.detach(), "kl": kl.detach()}
     else:
         out = model(inp, steps, edge_source="inferred")
         loss = nll_gaussian(out.predictions, target, cfg.variance)
-        parts = {"nll": loss.item()}
+        parts = {"nll": loss.detach()}
     with torch.no_grad():
-        parts["mse"] = torch.mean((out.predictions - target) ** 2).item()
+        parts["mse"] = torch.mean((out.predictions - target) ** 2)
     return loss, parts, out
 
 
@@ -385,7 +386,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             break
         tic = time.perf_counter()
         model.train()
-        sums: dict[str, float] = {}
+        sums: dict[str, torch.Tensor] = {}
         seen = 0
         bar = tqdm(
             total=n_batches,
@@ -399,12 +400,14 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                 break
             inp = batch_to_input(batch, cfg.edge_types, device)
             loss, parts, _ = loss_terms(cfg, model, inp, prior)
-            if not math.isfinite(loss.item()):
+            value = loss.item()
+            if not math.isfinite(value):
                 bar.close()
                 kept = f"{last_path} (epoch {start_epoch_done(last_path)})"
+                values = {k: v.item() for k, v in parts.items()}
                 raise TrainingDiverged(
-                    f"non-finite training loss {loss.item()} at epoch {epoch} batch {i} "
-                    f"(parts {parts}); stopped without saving, the last good checkpoint "
+                    f"non-finite training loss {value} at epoch {epoch} batch {i} "
+                    f"(parts {values}); stopped without saving, the last good checkpoint "
                     f"{kept} is kept; try a lower lr (now {cfg.lr})"
                 )
             if optimizer is not None:
@@ -413,16 +416,16 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                 optimizer.step()
             b = inp.positions.shape[0]
             seen += b
-            sums["loss"] = sums.get("loss", 0.0) + loss.item() * b
+            parts["loss"] = loss.detach()
             for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + v * b
+                sums[k] = sums.get(k, 0.0) + v.double() * b
             bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.4g}")
+            bar.set_postfix(loss=f"{value:.4g}")
         bar.close()
         if scheduler is not None:
             scheduler.step()
         record: dict[str, Any] = {"epoch": epoch}
-        record.update({f"train_{k}": v / max(seen, 1) for k, v in sums.items()})
+        record.update({f"train_{k}": float(v) / max(seen, 1) for k, v in sums.items()})
         record.update(validate(cfg, model, valid_loader, device))
         improved = record["valid_mse"] < best_valid
         if improved:
