@@ -444,3 +444,32 @@ def test_bench_writes_a_report(tmp_path):
             assert r["paper_over_ours"] == pytest.approx(r["paper_ms"] / r["median_ms"], rel=1e-2)
     edges = hand_edges(12, 4)[0]
     assert torch.equal(edges, edges.T) and int(edges.sum()) == 16  # 4 chains of 3, both ways
+
+
+def test_unsupervised_nri_elbo_fits_a_tiny_dataset():
+    """End-to-end ELBO (Gaussian NLL + KL to the uniform prior) through soft Gumbel edges."""
+    from smgraph.losses import kl_categorical, nll_gaussian
+
+    model = make_model("nri-mlp", n_nodes=4)
+    steps, lc = 4, model.cfg.encoder_frames
+    pos, actions, _ = _driven_chain_data(8, 4, lc + model.burn_in + steps, seed=0)
+    inp = ModelInput(
+        pos[:, :, lc:],
+        actions[:, lc:],
+        context_positions=pos[:, :, :lc],
+        context_actions=actions[:, :lc],
+    )
+    target = inp.positions[:, :, model.burn_in :]
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    torch.manual_seed(0)
+    nlls = []
+    for _ in range(200):
+        out = model(inp, steps)
+        nll = nll_gaussian(out.predictions, target, variance=5e-5)
+        loss = nll + kl_categorical(out.edge_prob, None, 4)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        nlls.append(float(nll.detach()))
+    assert all(math.isfinite(v) for v in nlls)
+    assert sum(nlls[-10:]) / 10 < nlls[0] / 10
