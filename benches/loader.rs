@@ -4,15 +4,22 @@
 //! `gather/*` reports bytes written per second beside `memcpy` of the same
 //! number of bytes (one contiguous copy: the physical limit), with and without
 //! node permutations, on rayon's default pool and on one thread. Results land
-//! in `target/criterion/*/new/estimates.json`; `python -m smgraph.loader_bench
-//! --criterion target/criterion` folds them into its JSON report.
+//! in `target/criterion/*/new/estimates.json`.
+//!
+//! Before criterion runs, a side-by-side pass times memcpy and the gathers
+//! call by call, interleaved round after round, and keeps each one's fastest
+//! and median call: on a shared, busy machine the fastest call is the honest
+//! estimate of the code's speed, and interleaving exposes every variant to the
+//! same load. It writes `target/criterion/side_by_side.json`;
+//! `python -m smgraph.loader_bench --criterion target/criterion` folds both
+//! into its JSON report.
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use criterion::{criterion_group, BenchmarkId, Criterion, Throughput};
 use smgraph_native::gather::{gather_windows, Layout};
 use smgraph_native::shuffle::{epoch_order, node_permutations, Pcg64};
 use smgraph_native::windows::windows;
 use std::hint::black_box;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 const S: usize = 1080;
 const T: usize = 100;
@@ -128,5 +135,132 @@ fn bench_shuffle(c: &mut Criterion) {
     g.finish();
 }
 
+/// Fastest and median seconds of single calls of each closure, interleaved.
+fn interleaved(
+    fs: &mut [(&str, Box<dyn FnMut() + Send + '_>)],
+    rounds: usize,
+    calls: usize,
+) -> Vec<(f64, f64)> {
+    let mut samples: Vec<Vec<f64>> = vec![Vec::with_capacity(rounds * calls); fs.len()];
+    for _ in 0..rounds {
+        for (k, (_, f)) in fs.iter_mut().enumerate() {
+            for _ in 0..calls {
+                let t0 = Instant::now();
+                f();
+                samples[k].push(t0.elapsed().as_secs_f64());
+            }
+        }
+    }
+    samples
+        .into_iter()
+        .map(|mut v| {
+            v.sort_by(f64::total_cmp);
+            (v[0], v[v.len() / 2])
+        })
+        .collect()
+}
+
+fn side_by_side() {
+    let (pos, act) = data();
+    let layout = Layout {
+        samples: S,
+        frames: T,
+        nodes: N,
+        dim: D,
+        features: F,
+    };
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let mut rows = Vec::new();
+    for b in BATCHES {
+        let (samples, starts) = batch(b);
+        let perms = node_permutations(b, N, 2, 0, 0);
+        let (np, na) = (b * N * L * D, b * L * F);
+        let bytes = ((np + na) * 4) as f64;
+        let (pos, act, layout) = (&pos, &act, &layout);
+        let (samples, starts, perms) = (&samples, &starts, &perms);
+        let variants = || -> Vec<(&str, Box<dyn FnMut() + Send + '_>)> {
+            let gather = move |p: Option<&[u32]>, op: &mut [f32], oa: &mut [f32]| {
+                gather_windows(pos, act, layout, samples, starts, L, p, op, oa).unwrap()
+            };
+            let (mut dst, mut win) = (vec![0.0f32; np + na], vec![0.0f32; np + na]);
+            let (mut op, mut oa) = (vec![0.0f32; np], vec![0.0f32; na]);
+            let (mut op2, mut oa2) = (vec![0.0f32; np], vec![0.0f32; na]);
+            vec![
+                // One contiguous copy of the output's size: the physical limit.
+                (
+                    "memcpy",
+                    Box::new(move || dst.copy_from_slice(black_box(&pos[..np + na]))),
+                ),
+                // The same source bytes copied window by window, without relabelling
+                // or transposing: the memory-access limit of this access pattern.
+                (
+                    "window_memcpy",
+                    Box::new(move || {
+                        let (wp, wa) = win.split_at_mut(np);
+                        for k in 0..b {
+                            let (s, t) = (samples[k] as usize, starts[k] as usize);
+                            let from = (s * T + t) * N * D;
+                            wp[k * N * L * D..(k + 1) * N * L * D]
+                                .copy_from_slice(&pos[from..from + N * L * D]);
+                            let from = (s * T + t) * F;
+                            wa[k * L * F..(k + 1) * L * F]
+                                .copy_from_slice(&act[from..from + L * F]);
+                        }
+                    }),
+                ),
+                ("plain", Box::new(move || gather(None, &mut op, &mut oa))),
+                (
+                    "permuted",
+                    Box::new(move || gather(Some(perms), &mut op2, &mut oa2)),
+                ),
+            ]
+        };
+        let calls = (20_000 / b).max(10);
+        let pools = [("default", None), ("1thread", Some(&one_thread))];
+        for (pool_name, pool) in pools {
+            let mut fs = variants();
+            let times = match pool {
+                None => interleaved(&mut fs, 20, calls),
+                Some(pool) => pool.install(|| interleaved(&mut fs, 20, calls)),
+            };
+            let memcpy_best = times[0].0;
+            for ((name, _), (best, median)) in fs.iter().zip(&times) {
+                println!(
+                    "side_by_side B={b:5} {pool_name:8} {name:14} best {:9.2} us {:7.2} GB/s \
+                     {:.2}x memcpy (median {:9.2} us)",
+                    best * 1e6,
+                    bytes / best / 1e9,
+                    memcpy_best / best,
+                    median * 1e6
+                );
+                rows.push(format!(
+                    "{{\"batch_size\": {b}, \"pool\": \"{pool_name}\", \"name\": \"{name}\", \
+                     \"bytes\": {bytes}, \"best_s\": {best:e}, \"median_s\": {median:e}, \
+                     \"best_bytes_per_s\": {:e}, \"over_memcpy\": {:.4}}}",
+                    bytes / best,
+                    memcpy_best / best
+                ));
+            }
+        }
+    }
+    let dir = std::path::Path::new(&std::env::var("CARGO_TARGET_DIR").unwrap_or("target".into()))
+        .join("criterion");
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = format!(
+        "{{\"threads\": {}, \"rows\": [\n  {}\n]}}\n",
+        rayon::current_num_threads(),
+        rows.join(",\n  ")
+    );
+    std::fs::write(dir.join("side_by_side.json"), json).unwrap();
+}
+
 criterion_group!(benches, bench_gather, bench_windows, bench_shuffle);
-criterion_main!(benches);
+
+fn main() {
+    side_by_side();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -268,7 +268,11 @@ def criterion_results(root: Path) -> dict:
         memcpy = benches.get(f"gather/memcpy/{rest[0]}")
         if memcpy and "bytes_per_s" in entry:
             ratios[f"{name}/B={rest[0]}_over_memcpy"] = entry["bytes_per_s"] / memcpy["bytes_per_s"]
-    return {"benchmarks": benches, "gather_over_memcpy": ratios}
+    out = {"benchmarks": benches, "gather_over_memcpy": ratios}
+    side = root / "side_by_side.json"
+    if side.exists():
+        out["side_by_side"] = json.loads(side.read_text())
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -294,6 +298,11 @@ def main(argv: list[str] | None = None) -> None:
     print(json.dumps(report["ratios"], indent=2))
     if "criterion" in report:
         print(json.dumps(report["criterion"]["gather_over_memcpy"], indent=2))
+        for row in report["criterion"].get("side_by_side", {}).get("rows", []):
+            print(
+                f"side by side B={row['batch_size']:5d} {row['pool']:8s} {row['name']:14s} "
+                f"{row['best_bytes_per_s'] / 1e9:7.2f} GB/s {row['over_memcpy']:.2f}x memcpy"
+            )
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=2))
 

@@ -18,7 +18,7 @@ use crate::permute::{check_permutations, relabel_matrix};
 
 /// Items below this many output bytes per rayon task are not split further:
 /// small batches run on one thread instead of paying for the fork.
-const MIN_TASK_BYTES: usize = 64 * 1024;
+const MIN_TASK_BYTES: usize = 256 * 1024;
 
 /// The shape of the stored trajectories.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
