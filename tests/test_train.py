@@ -139,6 +139,25 @@ def test_checkpoint_round_trip(tmp_path: Path) -> None:
     assert state["normaliser"] == {"mode": "minmax"}
 
 
+def test_interrupted_save_keeps_the_previous_checkpoint(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import smgraph.checkpoint as ckpt
+
+    atomic_torch_save({"epoch": 1}, tmp_path / "c.pt")
+
+    def dies_half_way(obj, f):
+        f.write(b"partial bytes")
+        raise KeyboardInterrupt  # the process is killed while writing
+
+    monkeypatch.setattr(ckpt.torch, "save", dies_half_way)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_torch_save({"epoch": 2}, tmp_path / "c.pt")
+    monkeypatch.undo()
+    assert torch.load(tmp_path / "c.pt") == {"epoch": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.pt"]
+
+
 def test_load_checkpoint_errors(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         load_checkpoint(tmp_path / "missing.pt")
