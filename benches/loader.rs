@@ -135,12 +135,11 @@ fn bench_shuffle(c: &mut Criterion) {
     g.finish();
 }
 
+/// A named closure timed by the side-by-side pass.
+type Variant<'a> = (&'static str, Box<dyn FnMut() + Send + 'a>);
+
 /// Fastest and median seconds of single calls of each closure, interleaved.
-fn interleaved(
-    fs: &mut [(&str, Box<dyn FnMut() + Send + '_>)],
-    rounds: usize,
-    calls: usize,
-) -> Vec<(f64, f64)> {
+fn interleaved(fs: &mut [Variant<'_>], rounds: usize, calls: usize) -> Vec<(f64, f64)> {
     let mut samples: Vec<Vec<f64>> = vec![Vec::with_capacity(rounds * calls); fs.len()];
     for _ in 0..rounds {
         for (k, (_, f)) in fs.iter_mut().enumerate() {
@@ -181,7 +180,7 @@ fn side_by_side() {
         let bytes = ((np + na) * 4) as f64;
         let (pos, act, layout) = (&pos, &act, &layout);
         let (samples, starts, perms) = (&samples, &starts, &perms);
-        let variants = || -> Vec<(&str, Box<dyn FnMut() + Send + '_>)> {
+        let variants = || -> Vec<Variant<'_>> {
             let gather = move |p: Option<&[u32]>, op: &mut [f32], oa: &mut [f32]| {
                 gather_windows(pos, act, layout, samples, starts, L, p, op, oa).unwrap()
             };
