@@ -1099,6 +1099,7 @@ def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
     settings.out.mkdir(parents=True, exist_ok=True)
     tables = settings_plan(settings)
     generated = ensure_datasets(settings)
+    generation_seconds = time.perf_counter() - tic
     threads_before = None
     if settings.threads is not None:
         import torch
@@ -1106,7 +1107,7 @@ def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
         threads_before = torch.get_num_threads()
         torch.set_num_threads(settings.threads)
     try:
-        return _run_plan(settings, tables, started, tic, generated)
+        return _run_plan(settings, tables, started, tic, generated, generation_seconds)
     finally:
         if threads_before is not None:
             import torch
@@ -1120,6 +1121,7 @@ def _run_plan(
     started: datetime,
     tic: float,
     generated: list[str],
+    generation_seconds: float,
 ) -> dict[str, Any]:
     variants = plan_variants(tables)
     evaluations = plan_evaluations(tables)
@@ -1175,26 +1177,37 @@ def _run_plan(
         for r in runs.values()
     )
     wall = time.perf_counter() - tic
-    epochs = sorted({r["epochs_run"] for r in runs.values() if r["epochs_run"] is not None})
+    epochs = sorted(
+        {
+            r["epochs_run"]
+            for r in runs.values()
+            if r["epochs_run"] is not None and r["variant"]["model"] != "last"
+        }
+    )
     meta = {
         "mode": settings.mode(),
         "seeds": len(seeds),
         "device": settings.device,
         "machine": _machine(),
         "data": str(settings.data)
-        + (f" (generated now: {', '.join(generated)})" if generated else ""),
+        + (
+            f" (generated now in {generation_seconds:.0f} s: {', '.join(generated)})"
+            if generated
+            else ""
+        ),
         "datasets": dataset_sizes(settings.data),
         "training": training_summary(settings),
         "epochs": (
             "-"
             if not epochs
-            else f"epochs run per run: {epochs[0]}"
+            else f"epochs run per learning model: {epochs[0]}"
             + (f" to {epochs[-1]} (early stopping)" if epochs[-1] != epochs[0] else "")
         ),
         "started": started.isoformat(timespec="seconds"),
         "wall_time": f"{wall:.1f} s for this invocation; {compute:.1f} s of training and "
         "evaluation over all runs (cached ones included)",
         "wall_seconds": wall,
+        "generation_seconds": generation_seconds if generated else 0.0,
         "compute_seconds": compute,
         "n_runs": f"{len(runs)} trained runs ({len(variants)} configurations x {len(seeds)} "
         f"seeds), {sum(len(e) for e in evaluations.values()) * len(seeds)} evaluations",
