@@ -199,7 +199,7 @@ def embed_points(
                 f"{name}[{i}] = {p.tolist()} m lies outside the mesh (every point must be "
                 "inside a tetrahedron)"
             )
-        b = np.clip(bary[best], 0.0, None)
+        b = np.where(bary[best] > 1e-9, bary[best], 0.0)  # exact zeros on faces/edges
         out_t[i] = best
         out_b[i] = b / b.sum()
     return out_t, out_b
@@ -293,14 +293,15 @@ def finger_mesh(geometry: FingerGeometry | None = None, resolution: int = 1) -> 
     breaks = [0.0]
     for c in sorted(g.notch_positions):
         breaks += [c - half, c, c + half]
-    breaks.append(g.length)
+    breaks += [g.cable_anchor, g.length]
     z_nodes = _subdivide(sorted(set(breaks)), 0.005 / resolution)
     vertices, tets, fixed = _grid_mesh(
         g.palm_surface, g.length, g.width, g.thickness, 2 * resolution, resolution, z_nodes
     )
-    # Cable points where the cable enters and leaves each notch, and the anchor:
-    # within a phalanx the cable runs straight, like a cable in a channel.
-    stations = np.array([*sorted(breaks[1:-1]), g.cable_anchor])
+    # Cable points on every grid layer inside the material (not in the notches),
+    # up to the anchor: a point on a layer depends on that layer's vertices only,
+    # which keeps the cable's stiffness inside the matrix band.
+    stations = z_nodes[(z_nodes > 0) & (z_nodes <= g.cable_anchor + 1e-12)]
     stations = stations[g.palm_surface(stations) > g.cable_offset]
     return _finish(vertices, tets, fixed, g.keypoint_positions, stations, g.cable_offset)
 
@@ -330,7 +331,7 @@ def bar_mesh(
     z_nodes = np.linspace(0.0, length, nz + 1)
     top = lambda d: np.full_like(np.asarray(d, dtype=np.float64), thickness / 2)  # noqa: E731
     vertices, tets, fixed = _grid_mesh(top, length, width, thickness, nx, ny, z_nodes)
-    stations = np.linspace(0.0, 0.95 * length, 6)[1:]
+    stations = z_nodes[(z_nodes > 0) & (z_nodes <= 0.95 * length)]
     keys = (length / 3, 2 * length / 3, length)
     return _finish(vertices, tets, fixed, keys, stations, offset)
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from softsim import kernels
+from softsim import banded, kernels
 from softsim.cable import cable_length_kernel, check_command
 from softsim.kernels import mat33, real, vec3, vec4
 from softsim.material import Material
@@ -170,30 +170,26 @@ class FingerSimulator:
             "key_tets": wp.array(m.keypoint_tets, dtype=wp.int32, device=dev),
             "key_bary": wp.array(m.keypoint_bary, dtype=vec4, device=dev),
         }
-        # Scatter index of the element Hessians into the dense free-dof matrix
-        # (fixed dofs go to a dump row/column n = 3F).
-        n = 3 * self.num_free
-        dof = np.where(
-            free_index[tets][:, :, None] >= 0,
-            3 * free_index[tets][:, :, None] + np.arange(3),
-            n,
-        ).reshape(ne, 12)
-        scatter = dof[:, :, None] * (n + 1) + dof[:, None, :]
-        self._t_scatter = torch.from_numpy(scatter.reshape(-1).astype(np.int64))
-        self._t_mass = torch.from_numpy(np.repeat(mass[free], 3))
-        # Cable map J [3C, 3F]: cable-point displacement = J @ free-vertex displacement.
-        ct_verts = tets[m.cable_tets]  # [C, 4]
-        jmap = np.zeros((3 * c, 3 * self.num_free))
+        # Band of the system matrix: element couplings and cable-segment couplings.
+        fdof = free_index[tets]  # [E, 4]
+        fe = np.where(fdof >= 0, fdof, -1)
+        bw = 0
+        for a in range(4):
+            for c2 in range(4):
+                ok = (fe[:, a] >= 0) & (fe[:, c2] >= 0)
+                if ok.any():
+                    bw = max(bw, int(np.abs(fe[ok, a] - fe[ok, c2]).max()))
+        cverts = [
+            [free_index[v] for v, wgt in zip(tets[t], bary, strict=True) if wgt > 0]
+            for t, bary in zip(m.cable_tets, m.cable_bary, strict=True)
+        ]
         for i in range(c):
-            for k in range(4):
-                fi = free_index[ct_verts[i, k]]
-                if fi >= 0:
-                    jmap[3 * i : 3 * i + 3, 3 * fi : 3 * fi + 3] += m.cable_bary[i, k] * np.eye(3)
-        tdev = self.torch_device
-        self._t_cable_map = torch.from_numpy(jmap).to(tdev)
-        self._t_cable_exit = torch.from_numpy(m.cable_exit).to(tdev)
-        self._t_scatter = self._t_scatter.to(tdev)
-        self._t_mass = self._t_mass.to(tdev)
+            for j in (i - 1, i):
+                if j >= 0:
+                    pairs = [abs(p - q) for p in cverts[i] for q in cverts[j] if p >= 0 and q >= 0]
+                    bw = max(bw, *pairs, 0)
+        self.bandwidth = int(3 * bw + 2)
+        self._w["mass_dofs"] = wp.array(np.repeat(mass[free], 3), dtype=real, device=dev)
 
     # --------------------------------------------------------------- the solve
     def _state(self, batch: int) -> dict:
@@ -207,6 +203,11 @@ class FingerSimulator:
             "f_ext": z3(batch * nv),
             "corner_force": z3(batch * ne * 4),
             "hessian": wp.zeros(batch * ne * 144, dtype=real, device=dev),
+            "band": wp.zeros(
+                batch * 3 * self.num_free * (self.bandwidth + 1), dtype=real, device=dev
+            ),
+            "not_spd": wp.zeros(batch, dtype=wp.int32, device=dev),
+            "z": wp.zeros((batch, 2, 3 * self.num_free), dtype=real, device=dev),
             "inverted": wp.zeros(batch, dtype=wp.int32, device=dev),
             "mu": wp.zeros(batch, dtype=real, device=dev),
             "lam": wp.zeros(batch, dtype=real, device=dev),
@@ -275,16 +276,53 @@ class FingerSimulator:
             outputs=[st["rhs"]],
             device=dev,
         )  # fmt: skip
-        tension = wp.to_torch(st["tension"])
-        system = self._system(st, batch, tension, inertia + mass_damping)
-        chol, info = torch.linalg.cholesky_ex(system)
-        if bool((info != 0).any()):
-            raise FloatingPointError(
-                "the implicit step's system matrix is not positive definite (an element "
-                "collapsed); increase SimSettings.substeps or slow the cable"
+        n, bw = 3 * self.num_free, self.bandwidth
+        band = st["band"]
+        band.zero_()
+        wp.launch(
+            banded.add_element_hessians,
+            dim=batch * ne,
+            inputs=[st["hessian"], w["tets"], w["free_index"], ne, n, bw],
+            outputs=[band],
+            device=dev,
+        )
+        mass_coeff = inertia + mass_damping
+        if mass_coeff > 0.0:
+            wp.launch(
+                banded.add_diagonal,
+                dim=batch * n,
+                inputs=[w["mass_dofs"], mass_coeff, n, bw],
+                outputs=[band],
+                device=dev,
             )
+        wp.launch(
+            banded.add_cable_stiffness,
+            dim=batch,
+            inputs=[
+                st["points"], vec3(*m.cable_exit), st["tension"], w["tets"], w["cable_tets"],
+                w["cable_bary"], w["free_index"], c, n, bw,
+            ],
+            outputs=[band],
+            device=dev,
+        )  # fmt: skip
+        wp.launch(
+            banded.band_cholesky,
+            dim=batch,
+            inputs=[n, bw],
+            outputs=[band, st["not_spd"]],
+            device=dev,
+        )
+        wp.copy(st["z"], st["rhs"])
+        wp.launch(
+            banded.band_solve,
+            dim=batch * 2,
+            inputs=[band, n, bw, 2],
+            outputs=[st["z"]],
+            device=dev,
+        )
         rhs = wp.to_torch(st["rhs"])
-        z = torch.cholesky_solve(rhs.transpose(1, 2), chol).transpose(1, 2)  # [B, 2, n]
+        z = wp.to_torch(st["z"])
+        tension = wp.to_torch(st["tension"])
         cable = rhs[:, 1]
         a = (cable * z[:, 0]).sum(-1)
         d = (cable * z[:, 1]).sum(-1).clamp_min(1e-30)
@@ -300,39 +338,6 @@ class FingerSimulator:
             outputs=[st["u"]],
             device=dev,
         )
-
-    def _system(
-        self, st: dict, batch: int, tension: torch.Tensor, mass_coeff: float
-    ) -> torch.Tensor:
-        """Dense system matrix [B, 3F, 3F]: element Hessians + mass + cable T d2L/dx2."""
-        n = 3 * self.num_free
-        hess = wp.to_torch(st["hessian"]).view(batch, -1)
-        full = torch.zeros(batch, (n + 1) * (n + 1), dtype=hess.dtype, device=hess.device)
-        full.index_add_(1, self._t_scatter, hess)
-        system = full.view(batch, n + 1, n + 1)[:, :n, :n]
-        if mass_coeff > 0.0:
-            system.diagonal(dim1=1, dim2=2).add_(mass_coeff * self._t_mass)
-        if bool((tension > 0).any()):
-            c = len(self.mesh.cable_tets)
-            pts = wp.to_torch(st["points"]).view(batch, c, 3)
-            prev = torch.cat([self._t_cable_exit.expand(batch, 1, 3), pts[:, :-1]], dim=1)
-            seg = pts - prev
-            ell = seg.norm(dim=-1).clamp_min(1e-12)  # [B, C]
-            dirs = seg / ell[..., None]
-            eye = torch.eye(3, dtype=seg.dtype, device=seg.device)
-            hs = (eye - dirs[..., :, None] * dirs[..., None, :]) * (tension[:, None] / ell)[
-                ..., None, None
-            ]  # [B, C, 3, 3]: T (I - d d^T) / l of the segment ending at point i
-            dmat = torch.zeros(batch, c, c, 3, 3, dtype=seg.dtype, device=seg.device)
-            idx = torch.arange(c, device=seg.device)
-            dmat[:, idx, idx] = hs
-            dmat[:, idx[:-1], idx[:-1]] += hs[:, 1:]
-            dmat[:, idx[1:], idx[:-1]] = -hs[:, 1:]
-            dmat[:, idx[:-1], idx[1:]] = -hs[:, 1:]
-            dmat = dmat.permute(0, 1, 3, 2, 4).reshape(batch, 3 * c, 3 * c)
-            jmap = self._t_cable_map
-            system = system + jmap.T @ dmat @ jmap
-        return system
 
     def _prepare(self, youngs_modulus, poisson_ratio) -> tuple[list[Material], np.ndarray]:
         e = np.atleast_1d(np.asarray(youngs_modulus, dtype=np.float64))
@@ -355,12 +360,16 @@ class FingerSimulator:
         x = wp.to_torch(st["u"])
         nv = self.mesh.num_vertices
         bad_nan = ~torch.isfinite(x.view(len(perm), nv * 3)).all(1)
-        bad_inv = wp.to_torch(st["inverted"]) != 0
+        bad_inv = (wp.to_torch(st["inverted"]) != 0) | (wp.to_torch(st["not_spd"]) != 0)
         bad = (bad_nan | bad_inv).cpu().numpy()
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             q = materials[perm[i]]
-            kind = "non-finite positions" if bool(bad_nan[i]) else "an inverted element"
+            kind = (
+                "non-finite positions"
+                if bool(bad_nan[i])
+                else "an inverted element or a singular step matrix"
+            )
             raise FloatingPointError(
                 f"finger {int(perm[i])} (youngs_modulus={q.youngs_modulus:g} Pa, "
                 f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}: {kind}. "
