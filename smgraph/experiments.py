@@ -1127,6 +1127,12 @@ def _run_plan(
     evaluations = plan_evaluations(tables)
     seeds = settings.seed_list
     warnings: list[str] = []
+    if settings.quick:
+        warnings.append(
+            "quick mode: tiny data, tiny models and a few epochs. The numbers exercise every "
+            "table; they are not a reproduction of the paper, and the reading below says how "
+            "these particular numbers compare, nothing more."
+        )
 
     evals: dict[EvalKey, dict[str, Any]] = {}
     runs: dict[str, Any] = {}
