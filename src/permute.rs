@@ -20,6 +20,22 @@ pub fn check_permutations(
     n: usize,
 ) -> Result<(), PipelineError> {
     check_len(name, perms.len(), &[rows, n])?;
+    if n <= 64 {
+        // The common case (a hand has 9 or 12 nodes), branch-free: `n` values, all
+        // below `n`, whose bits cover `0..n` are exactly a bijection.
+        let full = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+        for (row, p) in perms.chunks(n.max(1)).enumerate().take(rows) {
+            let (mut mask, mut big) = (0u64, false);
+            for &v in p {
+                big |= v as usize >= n;
+                mask |= 1u64.wrapping_shl(v);
+            }
+            if big || mask != full {
+                return Err(PipelineError::NotAPermutation { name, row, n });
+            }
+        }
+        return Ok(());
+    }
     let mut seen = vec![u32::MAX; n];
     for (row, p) in perms.chunks(n.max(1)).enumerate().take(rows) {
         for &v in p {
@@ -168,6 +184,26 @@ mod tests {
         let mut out = vec![0.0f32; 6];
         assert!(permute_nodes(&[0.0f32; 6], [1, 1, 3, 2], &[0, 0, 1], &mut out).is_err());
         assert!(permute_nodes(&[0.0f32; 5], [1, 1, 3, 2], &[0, 2, 1], &mut out).is_err());
+    }
+
+    #[test]
+    fn checks_large_permutations_too() {
+        // n > 64 takes the table path; n <= 64 the bitmask path.
+        for n in [63usize, 64, 65, 200] {
+            let mut p = node_permutations(3, n, 1, 0, 0);
+            assert!(check_permutations("p", &p, 3, n).is_ok());
+            p[n + 5] = p[n + 6];
+            assert_eq!(
+                check_permutations("p", &p, 3, n),
+                Err(PipelineError::NotAPermutation {
+                    name: "p",
+                    row: 1,
+                    n
+                })
+            );
+            p[n + 5] = n as u32;
+            assert!(check_permutations("p", &p, 3, n).is_err());
+        }
     }
 
     #[test]
