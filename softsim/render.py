@@ -35,6 +35,7 @@ import numpy as np
 from matplotlib.animation import PillowWriter
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from softsim.hand import N_PHALANGES, PHALANX_NAMES, HandGeometry, place_fingers
@@ -402,10 +403,16 @@ def plot_keypoint_trajectories(
     for ax in axes:
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=6, ncol=max(1, n_fingers), loc="upper left", framealpha=0.7)
+    # Two short legends instead of one entry per node: colour = finger, dashes = phalanx.
+    handles = [
+        Line2D([], [], color=style.finger_colors[f % len(style.finger_colors)], lw=2)
+        for f in range(n_fingers)
+    ] + [Line2D([], [], color="0.3", ls=dashes[p], lw=1.3) for p in range(N_PHALANGES)]
+    labels = [f"finger {f}" for f in range(n_fingers)] + list(PHALANX_NAMES)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.04, 1.0, 1.0))
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7, frameon=False)
     return fig
 
 
