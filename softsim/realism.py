@@ -212,7 +212,9 @@ class RealismStats:
     """Keypoint statistics of a set of hand trials (unit of the input, mm in reports).
 
     Spacing and axis distance are means over samples, frames and fingers; sweeps
-    are means over samples and fingers; ``*_min``/``*_max`` give the spread.
+    are means over samples and fingers; ``*_min``/``*_max`` give the spread;
+    ``proximal_axis_distance_rest`` is the mean over samples and fingers at frame 0
+    (the rest state when a trial starts unactuated).
     """
 
     spacing_proximal_middle: float
@@ -227,6 +229,7 @@ class RealismStats:
     proximal_axis_distance: float
     proximal_axis_distance_min: float
     proximal_axis_distance_max: float
+    proximal_axis_distance_rest: float
     motion_median: float
     motion_p95: float
     motion_max: float
@@ -270,6 +273,7 @@ def realism_statistics(nodes: np.ndarray) -> RealismStats:
         proximal_axis_distance=float(radial.mean()),
         proximal_axis_distance_min=float(radial.min()),
         proximal_axis_distance_max=float(radial.max()),
+        proximal_axis_distance_rest=float(radial[:, 0].mean()),
         motion_median=float(np.median(motion)),
         motion_p95=float(np.percentile(motion, 95.0)),
         motion_max=float(motion.max()),
@@ -302,6 +306,10 @@ def markdown_table(
             lo, hi = spread[key]
             ours += f" ({lo:.2f}-{hi:.2f})"
         lines.append(f"| {_LABELS.get(key, key)} | {ours} | {ref} |")
+    lines.append(
+        f"| proximal keypoint to palm axis, frame 0 | {stats.proximal_axis_distance_rest:.2f} "
+        f"| {reference['proximal_axis_distance']} |"
+    )
     lines.append(
         f"| spacing, all frames (min-max) | {stats.spacing_min:.2f}-{stats.spacing_max:.2f} "
         f"| {reference['spacing_proximal_middle']} |"
@@ -422,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--poisson", default="0.40,0.45", help="Poisson ratios, comma-separated")
     parser.add_argument(
         "--frequencies",
-        default="0.1,0.2,0.3",
+        default="0.05,0.1,0.2",
         help="cable close-open frequencies, Hz, comma-separated (each trial reaches full pull)",
     )
     parser.add_argument("--frames", type=int, default=100, help="frames per trial")

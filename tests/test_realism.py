@@ -101,6 +101,7 @@ def test_statistics_of_a_synthetic_hand():
     assert stats.sweep_distal_min == pytest.approx(0.0, abs=1e-9)
     assert stats.sweep_distal_max == pytest.approx(4.0)
     assert stats.proximal_axis_distance == pytest.approx(31.0)
+    assert stats.proximal_axis_distance_rest == pytest.approx(31.0)
     # 6 nodes x 4 steps: 4 ones and 20 zeros.
     assert stats.motion_median == pytest.approx(0.0, abs=1e-9)
     assert stats.motion_p95 == pytest.approx(np.percentile([1.0] * 4 + [0.0] * 20, 95))
@@ -121,7 +122,7 @@ def test_markdown_table_lists_every_reference():
     table = markdown_table(realism_statistics(nodes))
     lines = table.splitlines()
     assert lines[0].startswith("| statistic (mm) | ours | original")
-    assert len(lines) == 2 + len(ORIGINAL) + 1
+    assert len(lines) == 2 + len(ORIGINAL) + 2
     assert "| sweep over a trial, distal | 42.00 (42.00-42.00) | 40-45 |" in table
     assert "~31" in table
 
@@ -195,3 +196,21 @@ def test_cli_measures_a_store(tmp_path, capsys):
     assert payload["statistics"]["sweep_distal_max"] == pytest.approx(10.0, rel=1e-6)
     assert payload["statistics"]["proximal_axis_distance"] == pytest.approx(31.0, rel=1e-6)
     assert payload["statistics"]["motion_max"] == pytest.approx(2.0, rel=1e-5)
+
+
+def test_cli_simulates_full_pulls(tmp_path, capsys):
+    """A tiny run with the real simulator: one 0.5 Hz trial of 9 frames reaches full pull."""
+    import json
+
+    out = tmp_path / "sim.json"
+    argv = ["--youngs", "6e5", "--poisson", "0.45", "--frequencies", "0.5", "--frames", "9"]
+    assert main([*argv, "--json", str(out)]) == 0
+    assert "| keypoint spacing, proximal-middle |" in capsys.readouterr().out
+    payload = json.loads(out.read_text())
+    stats, run = payload["statistics"], payload["run"]
+    assert run["trials"] == 1 and stats["n_frames"] == 9
+    # Fingers bend under a pull: the distal keypoint sweeps more than the proximal one.
+    assert stats["sweep_distal"] > stats["sweep_middle"] > stats["sweep_proximal"] >= 0.0
+    assert 20.0 < stats["spacing_proximal_middle"] < 35.0
+    with pytest.raises(SystemExit):
+        main(["--frequencies", "0.01", "--frames", "5"])  # never reaches full pull

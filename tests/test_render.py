@@ -171,7 +171,6 @@ def test_hand_trial_signals():
 
 
 def test_cli_writes_png_and_gif(tmp_path):
-    pytest.importorskip("softsim.solver")
     out = tmp_path / "img"
     assert main(["--out", str(out), "--frames", "3", "--resolution", "1", "--dpi", "30",
                  "--slots", "0,6"]) == 0  # fmt: skip
