@@ -6,6 +6,9 @@
 - ``dataloader``: a straightforward per-item :class:`torch.utils.data.Dataset`
   with :class:`torch.utils.data.DataLoader` (``num_workers=0``, default collate).
 
+Each method runs ``repeats`` epochs, round-robin with the others, and keeps its
+fastest: on a shared machine all methods then see the same load.
+
 Every method yields the same tensors (checked on the first batch) for each
 batch size, with and without node permutations; the report gives batches/s,
 windows/s, output bytes/s and the ratios native/dataloader and native/numpy,
@@ -189,13 +192,16 @@ def run(cfg: BenchConfig) -> dict:
             first_loader = next(methods["dataloader"]()) if "dataloader" in methods else None
             check_agreement(positions, cfg.window, first_native, first_numpy, first_loader)
 
+            # Round-robin repeats: on a shared machine every method sees the same load.
+            times: dict[str, list[float]] = {name: [] for name in methods}
+            counts: dict[str, int] = {}
+            for _ in range(cfg.repeats):
+                for name, make in methods.items():
+                    counts[name], seconds = time_epoch(make(), cfg.max_batches)
+                    times[name].append(seconds)
             rates = {}
-            for name, make in methods.items():
-                times, count = [], 0
-                for _ in range(cfg.repeats):
-                    count, seconds = time_epoch(make(), cfg.max_batches)
-                    times.append(seconds)
-                best = min(times)
+            for name in methods:
+                count, best = counts[name], min(times[name])
                 windows_done = min(count * b, len(order))
                 out_bytes = (
                     windows_done
@@ -210,7 +216,7 @@ def run(cfg: BenchConfig) -> dict:
                         "permute_nodes": permute,
                         "batches": count,
                         "seconds_best": best,
-                        "seconds_median": statistics.median(times),
+                        "seconds_median": statistics.median(times[name]),
                         "batches_per_s": count / best,
                         "windows_per_s": windows_done / best,
                         "output_bytes_per_s": out_bytes / best,
