@@ -33,7 +33,7 @@ __all__ = [
 #: it sweeps the distal keypoint about 42 mm, the middle one about 19 mm and
 #: the proximal one about 5 mm, as in the authors' SOFA data
 #: (``docs/simulator.md`` gives the measurement).
-MAX_PULL = 0.008
+MAX_PULL = 0.013
 
 
 def cable_length(mesh: TetMesh, positions: np.ndarray) -> np.ndarray:

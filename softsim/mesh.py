@@ -260,13 +260,17 @@ def _grid_mesh(
     cx, cy, cz = (
         a.ravel() for a in np.meshgrid(*(np.arange(n) for n in (nx, ny, nz)), indexing="ij")
     )
-    bits = _kuhn_tets()
+    bits = np.broadcast_to(_kuhn_tets(), (len(cx), 6, 4, 3)).copy()
+    # Mirror the split in the cells of the +y half, so the mesh (and the finger's
+    # bending) is symmetric about y = 0; the faces still conform at y = 0.
+    mirror = cy >= (ny + 1) // 2 if ny > 1 else np.zeros(len(cy), dtype=bool)
+    bits[mirror, :, :, 1] = 1 - bits[mirror, :, :, 1]
     tets = np.stack(
         [
             vid(
-                cx[:, None] + bits[None, :, k, 0],
-                cy[:, None] + bits[None, :, k, 1],
-                cz[:, None] + bits[None, :, k, 2],
+                cx[:, None] + bits[:, :, k, 0],
+                cy[:, None] + bits[:, :, k, 1],
+                cz[:, None] + bits[:, :, k, 2],
             )
             for k in range(4)
         ],
@@ -282,9 +286,9 @@ def _grid_mesh(
 def finger_mesh(geometry: FingerGeometry | None = None, resolution: int = 1) -> TetMesh:
     """The notched finger; ``resolution`` >= 1 scales the cells per direction.
 
-    ``resolution`` r gives 2r cells across the thickness (x), r across the
-    width (y) and cells of about 5/r mm along the finger, with grid lines at
-    every notch's apex and edges. r = 1: about 300 tetrahedra.
+    ``resolution`` r gives 2r cells across the thickness (x) and the width
+    (y) and cells of about 5/r mm along the finger, with grid lines at every
+    notch's apex and edges and at the cable anchor. r = 1: 576 tetrahedra.
     """
     g = FingerGeometry() if geometry is None else geometry
     if not isinstance(resolution, int) or isinstance(resolution, bool) or resolution < 1:
@@ -296,7 +300,7 @@ def finger_mesh(geometry: FingerGeometry | None = None, resolution: int = 1) -> 
     breaks += [g.cable_anchor, g.length]
     z_nodes = _subdivide(sorted(set(breaks)), 0.005 / resolution)
     vertices, tets, fixed = _grid_mesh(
-        g.palm_surface, g.length, g.width, g.thickness, 2 * resolution, resolution, z_nodes
+        g.palm_surface, g.length, g.width, g.thickness, 2 * resolution, 2 * resolution, z_nodes
     )
     # Cable points on every grid layer inside the material (not in the notches),
     # up to the anchor: a point on a layer depends on that layer's vertices only,
@@ -310,7 +314,7 @@ def bar_mesh(
     length: float = 0.103,
     width: float = 0.015,
     thickness: float = 0.015,
-    cells: tuple[int, int, int] = (2, 1, 21),
+    cells: tuple[int, int, int] = (2, 2, 21),
     cable_offset: float | None = None,
 ) -> TetMesh:
     """A straight bar without notches (same generator and frame as the finger).

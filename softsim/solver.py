@@ -1,17 +1,19 @@
-"""Batched implicit-Euler solver for cable-driven soft fingers.
+"""Batched implicit (BDF2) solver for cable-driven soft fingers.
 
-Each substep solves backward Euler with Rayleigh damping,
+Each substep solves the second-order backward differentiation formula with
+Rayleigh damping. With ``k = 2h/3``, ``x_r = (4 x_n - x_{n-1}) / 3`` and
+``v_r = (4 v_n - v_{n-1}) / 3`` it has the shape of a backward-Euler step,
 
-    M (x - x_n - h v_n) / h^2 + alpha M (x - x_n) / h
+    M (x - x_r - k v_r) / k^2 + alpha M (x - x_r) / k
         = f_el(x) + f_damp(x) + M g + f_ext - T dL/dx,   L(x) <= L_0 - delta, T >= 0,
 
-by a fixed number of Newton iterations. The system matrix is assembled per
-finger from the exact (PSD-projected) Hessian of the corotated energy, the
-corotated Rayleigh stiffness, the lumped mass and the cable's geometric
-stiffness ``T d2L/dx2``; the cable is an exact unilateral constraint solved by
-a Schur complement in every iteration. Warp kernels do the element, cable and
-vertex work (``softsim.kernels``, ``softsim.cable``); the batched
-factorisation runs in torch on the same device.
+(``v = (x - x_r) / k``), solved by a fixed number of Newton iterations. The
+system matrix is assembled per finger from the exact (PSD-projected) Hessian
+of the corotated energy, the corotated Rayleigh stiffness, the lumped mass
+and the cable's geometric stiffness ``T d2L/dx2``, and factored by a batched
+banded Cholesky (``softsim.banded``); the cable is an exact unilateral
+constraint solved by a Schur complement in every iteration. Warp kernels do
+all the element, cable, assembly and solve work on the CPU or a GPU.
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ class SimSettings:
     """Integrator settings shared by every finger of a batch."""
 
     substeps: int = 4
-    """Implicit-Euler steps per output frame (h = 1 / (fps * substeps)), >= 1."""
-    iterations: int = 4
-    """Quasi-Newton iterations per step, >= 1."""
+    """BDF2 steps per output frame (h = 1 / (fps * substeps)), >= 1."""
+    iterations: int = 2
+    """Newton iterations per step, >= 1 (the convergence test checks 4 x 2 against 16 x 8)."""
     density: float = 1070.0
     """Mass density [kg/m^3]."""
     rayleigh_mass: float = 0.1
@@ -244,16 +246,6 @@ class FingerSimulator:
             device=dev,
         )  # fmt: skip
         wp.launch(
-            kernels.corotated_element_hessian,
-            dim=batch * ne,
-            inputs=[
-                st["u"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-                stiffness_damping, ne, nv,
-            ],
-            outputs=[st["hessian"]],
-            device=dev,
-        )  # fmt: skip
-        wp.launch(
             cable_length_kernel,
             dim=batch,
             inputs=[
@@ -277,6 +269,53 @@ class FingerSimulator:
             device=dev,
         )  # fmt: skip
         n, bw = 3 * self.num_free, self.bandwidth
+        self._factor(st, batch, stiffness_damping, inertia + mass_damping)
+        wp.copy(st["z"], st["rhs"])
+        wp.launch(
+            banded.band_solve,
+            dim=batch * 2,
+            inputs=[st["band"], n, bw, 2],
+            outputs=[st["z"]],
+            device=dev,
+        )
+        rhs = wp.to_torch(st["rhs"])
+        z = wp.to_torch(st["z"])
+        tension = wp.to_torch(st["tension"])
+        cable = rhs[:, 1]
+        a = (cable * z[:, 0]).sum(-1)
+        d = (cable * z[:, 1]).sum(-1).clamp_min(1e-30)
+        length = wp.to_torch(st["length"])
+        new_t = (tension + (length - target - a) / d).clamp_min(0.0)
+        step = wp.to_torch(st["step"])
+        torch.addcmul(z[:, 0], (new_t - tension)[:, None], z[:, 1], out=step)
+        tension.copy_(new_t)
+        wp.launch(
+            kernels.apply_step,
+            dim=batch * nv,
+            inputs=[st["step"], w["free_index"], nv],
+            outputs=[st["u"]],
+            device=dev,
+        )
+
+    def _factor(self, st: dict, batch: int, stiffness_damping: float, mass_coeff: float) -> None:
+        """Assemble and factor every finger's banded system matrix at the current state.
+
+        Element Hessians + ``mass_coeff`` M + the cable's T d2L/dx2 (cable
+        points and tension as of this iteration).
+        """
+        w, m, dev = self._w, self.mesh, self.device
+        nv, ne, c = m.num_vertices, m.num_tets, len(m.cable_tets)
+        n, bw = 3 * self.num_free, self.bandwidth
+        wp.launch(
+            kernels.corotated_element_hessian,
+            dim=batch * ne,
+            inputs=[
+                st["u"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+                stiffness_damping, ne, nv,
+            ],
+            outputs=[st["hessian"]],
+            device=dev,
+        )  # fmt: skip
         band = st["band"]
         band.zero_()
         wp.launch(
@@ -286,7 +325,6 @@ class FingerSimulator:
             outputs=[band],
             device=dev,
         )
-        mass_coeff = inertia + mass_damping
         if mass_coeff > 0.0:
             wp.launch(
                 banded.add_diagonal,
@@ -310,32 +348,6 @@ class FingerSimulator:
             dim=batch,
             inputs=[n, bw],
             outputs=[band, st["not_spd"]],
-            device=dev,
-        )
-        wp.copy(st["z"], st["rhs"])
-        wp.launch(
-            banded.band_solve,
-            dim=batch * 2,
-            inputs=[band, n, bw, 2],
-            outputs=[st["z"]],
-            device=dev,
-        )
-        rhs = wp.to_torch(st["rhs"])
-        z = wp.to_torch(st["z"])
-        tension = wp.to_torch(st["tension"])
-        cable = rhs[:, 1]
-        a = (cable * z[:, 0]).sum(-1)
-        d = (cable * z[:, 1]).sum(-1).clamp_min(1e-30)
-        length = wp.to_torch(st["length"])
-        new_t = (tension + (length - target - a) / d).clamp_min(0.0)
-        step = wp.to_torch(st["step"])
-        torch.addcmul(z[:, 0], (new_t - tension)[:, None], z[:, 1], out=step)
-        tension.copy_(new_t)
-        wp.launch(
-            kernels.apply_step,
-            dim=batch * nv,
-            inputs=[st["step"], w["free_index"], nv],
-            outputs=[st["u"]],
             device=dev,
         )
 
@@ -471,13 +483,15 @@ class FingerSimulator:
         rest_length = wp.to_torch(st["length"]).clone()
         self._gravity_value = s.gravity
         alpha = s.rayleigh_mass
-        coeffs = (1.0 / h**2, 1.0 / h, alpha / h, s.rayleigh_stiffness / h)
+        hb = 2.0 * h / 3.0  # BDF2's effective step
+        coeffs = (1.0 / hb**2, 1.0 / hb, alpha / hb, s.rayleigh_stiffness / hb)
         cmd_t = torch.from_numpy(cmd).to(tdev)
         keypoints = wp.zeros((batch, frames, 3), dtype=vec3, device=self.device)
         tension_out = torch.zeros((batch, frames), dtype=torch.float64, device=tdev)
         verts_out = np.empty((batch, frames, nv, 3), dtype=np.float32) if record_vertices else None
         xt, xp = wp.to_torch(st["u"]), wp.to_torch(st["u_prev"])
         vp = wp.to_torch(st["v_prev"])
+        x_old, v_old = xt.clone(), vp.clone()  # x_{n-1}, v_{n-1}: a trial starts at rest
         tension = wp.to_torch(st["tension"])
         prev_cmd = torch.zeros(batch, dtype=torch.float64, device=tdev)
         for frame in range(frames):
@@ -485,11 +499,17 @@ class FingerSimulator:
             for sub in range(1, s.substeps + 1):
                 delta = prev_cmd + (next_cmd - prev_cmd) * (sub / s.substeps)
                 target = rest_length - delta
-                xp.copy_(xt)
-                xt.add_(vp, alpha=h)
+                # BDF2 as an implicit-Euler-shaped step: reference state
+                # x_ref = (4 x_n - x_{n-1}) / 3, v_ref = (4 v_n - v_{n-1}) / 3, step 2h/3.
+                torch.mul(xt, 4.0 / 3.0, out=xp).sub_(x_old, alpha=1.0 / 3.0)
+                x_old.copy_(xt)
+                v_cur = vp.clone()
+                vp.mul_(4.0 / 3.0).sub_(v_old, alpha=1.0 / 3.0)
+                v_old.copy_(v_cur)
+                xt.add_(v_cur, alpha=h)
                 for _ in range(s.iterations):
                     self._iterate(st, batch, target, coeffs)
-                torch.sub(xt, xp, out=vp).mul_(1.0 / h)
+                torch.sub(xt, xp, out=vp).mul_(1.0 / hb)
             self._check(st, materials, perm, f"at frame {frame}")
             prev_cmd = next_cmd
             wp.launch(
