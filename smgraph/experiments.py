@@ -814,7 +814,7 @@ def bench_command(settings: ExperimentSettings, path: Path) -> list[str]:
     """The ``python -m smgraph.bench`` command line writing its JSON to ``path``
     (fewer repeats in quick mode)."""
     cmd = [sys.executable, "-m", "smgraph.bench", "--json", str(path)]
-    repeats = settings.bench_repeats or (10 if settings.quick else None)
+    repeats = settings.bench_repeats or (5 if settings.quick else None)
     if repeats is not None:
         cmd += ["--repeats", str(repeats), "--warmup", str(min(5, max(1, repeats // 5)))]
     return cmd
