@@ -536,3 +536,14 @@ def test_run_bench_is_cached_and_feeds_table_6(tmp_path: Path):
     nri = next(r for r in table["rows"] if r["key"] == "nri-rnn")
     assert nri["cells"][0]["ours"]["mean"] == 4.0 and "cpu X" in table["caption"]
     assert E.run_bench(E.ExperimentSettings(out=tmp_path / "new", bench=False)) is None
+
+
+def test_table_6_from_the_real_benchmark(tmp_path: Path):
+    settings = E.ExperimentSettings(out=tmp_path, bench_repeats=1)
+    bench = E.run_bench(settings)
+    assert (tmp_path / E.BENCH_FILE).is_file()
+    table = E.speed_table(bench)
+    ours = {r["key"]: r["cells"][0]["ours"] for r in table["rows"]}
+    for model in E.SPEED_MODELS:
+        assert ours[model] is not None and ours[model]["mean"] > 0, model
+    assert "ours on" in table["caption"]
