@@ -547,3 +547,22 @@ def test_table_6_from_the_real_benchmark(tmp_path: Path):
     for model in E.SPEED_MODELS:
         assert ours[model] is not None and ours[model]["mean"] > 0, model
     assert "ours on" in table["caption"]
+
+
+def test_an_interrupted_run_is_resumed(tmp_path: Path, one_thread):
+    from smgraph.train import train
+
+    data = tmp_path / "data"
+    write_tiny_stores(data, samples=4)
+    settings = E.ExperimentSettings(
+        data=data, out=tmp_path / "out", quick=True, epochs=2, max_train_batches=2, hidden=8
+    )
+    v = E.Variant("mlp")
+    rdir = E.run_dir(settings, v, 0)
+    # one epoch finished, then the process died: last.pt but no done.json
+    train(E.train_config(v, 0, settings, rdir).replace(epochs=1), progress=False)
+    assert (rdir / "last.pt").is_file() and not (rdir / E.DONE_FILE).is_file()
+    info = E.train_run(v, 0, settings)
+    assert info["epochs_run"] == 2
+    lines = (rdir / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["epoch"] for line in lines] == [0, 1]
