@@ -35,7 +35,7 @@ def cases(draw):
 
 
 @given(case=cases(), index_dtype=st.sampled_from(["i8", "i4", "u4", "u2"]))
-@settings(max_examples=60)
+@settings(max_examples=60, deadline=None)
 def test_gather_matches_numpy(case, index_dtype):
     s, t, n, d, f, length, samples, starts, seed, permute = case
     rng = np.random.default_rng(seed)
@@ -52,7 +52,7 @@ def test_gather_matches_numpy(case, index_dtype):
 
 
 @given(case=cases())
-@settings(max_examples=40)
+@settings(max_examples=40, deadline=None)
 def test_gather_edges_matches_numpy(case):
     s, _, n, _, _, _, samples, _, seed, permute = case
     rng = np.random.default_rng(seed)

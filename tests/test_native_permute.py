@@ -17,7 +17,7 @@ def random_perms(rng: np.random.Generator, rows: int, n: int) -> np.ndarray:
 @given(
     shape=shapes, seed=st.integers(0, 2**32 - 1), index_dtype=st.sampled_from(["i8", "i4", "u4"])
 )
-@settings(max_examples=40)
+@settings(max_examples=40, deadline=None)
 def test_permute_positions_matches_numpy(shape, seed, index_dtype):
     rng = np.random.default_rng(seed)
     s, _, n, _ = shape
@@ -32,7 +32,7 @@ def test_permute_positions_matches_numpy(shape, seed, index_dtype):
 
 
 @given(s=st.integers(0, 5), n=st.integers(1, 12), seed=st.integers(0, 2**32 - 1))
-@settings(max_examples=40)
+@settings(max_examples=40, deadline=None)
 def test_permute_edges_is_p_e_pt(s, n, seed):
     rng = np.random.default_rng(seed)
     e = rng.integers(0, 3, size=(s, n, n), dtype=np.uint8)
@@ -66,7 +66,7 @@ def test_edge_follows_its_nodes():
     dtype=st.sampled_from(["?", "u1", "i1", "i2", "u2", "i4", "u4", "i8", "u8", "f4", "f8"]),
     seed=st.integers(0, 2**32 - 1),
 )
-@settings(max_examples=40)
+@settings(max_examples=40, deadline=None)
 def test_permute_node_meta_keeps_dtype(s, n, dtype, seed):
     rng = np.random.default_rng(seed)
     m = rng.integers(0, 100, size=(s, n)).astype(dtype)

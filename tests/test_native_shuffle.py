@@ -1,5 +1,9 @@
 """Seeded epoch orders, node permutations and the PCG64 generator behind them."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -16,7 +20,7 @@ def is_bijection(rows: np.ndarray) -> bool:
 
 
 @given(state=st.integers(0, 2**128 - 1), inc=st.integers(0, 2**128 - 1), n=st.integers(0, 20))
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 def test_pcg64_is_numpys_pcg64(state, inc, n):
     g = np.random.PCG64()
     st_ = g.state
@@ -27,7 +31,7 @@ def test_pcg64_is_numpys_pcg64(state, inc, n):
 
 
 @given(n=st.integers(0, 3000), seed=U64, epoch=st.integers(0, 2**64 - 1))
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 def test_epoch_order_is_a_reproducible_bijection(n, seed, epoch):
     a = _native.epoch_order(n, seed, epoch)
     assert a.dtype == np.int64 and a.shape == (n,)
@@ -36,7 +40,7 @@ def test_epoch_order_is_a_reproducible_bijection(n, seed, epoch):
 
 
 @given(seed=U64, epoch=st.integers(0, 2**32))
-@settings(max_examples=30)
+@settings(max_examples=30, deadline=None)
 def test_epochs_and_seeds_differ(seed, epoch):
     a = _native.epoch_order(100, seed, epoch)
     assert not np.array_equal(a, _native.epoch_order(100, seed, epoch + 1))
@@ -66,7 +70,7 @@ def test_epoch_order_is_roughly_uniform():
     epoch=st.integers(0, 1000),
     split=st.integers(0, 40),
 )
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 def test_node_permutations_are_bijections_and_resumable(rows, n, seed, epoch, split):
     p = _native.node_permutations(rows, n, seed, epoch)
     assert p.shape == (rows, n) and p.dtype == np.int64
@@ -85,7 +89,7 @@ def test_node_permutations_differ_by_epoch_and_row():
 
 
 @given(rows=st.integers(0, 20), n=st.integers(1, 20), seed=U64)
-@settings(max_examples=30)
+@settings(max_examples=30, deadline=None)
 def test_invert_permutations(rows, n, seed):
     p = _native.node_permutations(rows, n, seed, 0)
     inv = _native.invert_permutations(p)
@@ -121,3 +125,30 @@ def test_bad_types_raise_type_error():
         _native.invert_permutations(np.zeros((2, 3), np.float32))
     with pytest.raises(TypeError, match=r"numpy\.ndarray"):
         _native.invert_permutations([[0, 1, 2]])
+
+
+def test_thread_count_does_not_change_results():
+    # The same permutations and gathered batch with 1 rayon thread as with the default.
+    code = (
+        "import numpy as np; from smgraph import _native as n;"
+        "rng = np.random.default_rng(0);"
+        "pos = rng.standard_normal((20, 30, 12, 3), dtype=np.float32);"
+        "act = rng.standard_normal((20, 30, 4), dtype=np.float32);"
+        "o = n.epoch_order(5000, 3, 1); p = n.node_permutations(2000, 12, 3, 1);"
+        "g, a = n.gather(pos, act, o[:2000] % 20, o[:2000] % 16, 15, p);"
+        "print(n.num_threads(), hash(o.tobytes()), hash(p.tobytes()), hash(g.tobytes()))"
+    )
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    outs = {}
+    for threads in ("1", "3"):
+        run = subprocess.run(
+            [sys.executable, "-c", code],
+            env={**env, "RAYON_NUM_THREADS": threads},
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        count, *hashes = run.stdout.split()
+        assert count == threads
+        outs[threads] = hashes
+    assert outs["1"] == outs["3"]

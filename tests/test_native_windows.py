@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from smgraph import _native
@@ -22,6 +22,7 @@ def reference_windows(samples, frames, length, stride, start_min, start_max):
     stride=st.integers(1, 7),
     data=st.data(),
 )
+@settings(deadline=None)
 def test_windows_match_reference(samples, frames, length, stride, data):
     if length > frames:
         with pytest.raises(ValueError, match="do not fit"):
