@@ -422,9 +422,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.max_pull is None:
-            from softsim.cable import MAX_PULL
-
-            args.max_pull = MAX_PULL * 1e3
+            args.max_pull = ProtocolConfig().max_pull_mm
         protocol = ProtocolConfig(
             n_configs=args.configs,
             n_elasticities=args.elasticities,

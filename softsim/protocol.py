@@ -44,6 +44,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from softsim.cable import MAX_PULL
+
 __all__ = [
     "CONFIG_SPLIT_SEED",
     "ELASTICITIES_TRAIN",
@@ -260,7 +262,8 @@ class ProtocolConfig:
             ``test_config`` (>= 1).
         frames: frames per trial (>= 2); fps: frame rate (Hz, > 0).
         seed: the master seed.
-        max_pull_mm: the largest cable shortening (mm, > 0).
+        max_pull_mm: the largest cable shortening (mm, > 0; default
+            :data:`softsim.cable.MAX_PULL`).
         noise_std_mm: Gaussian position noise of ``test_motion`` (mm, >= 0).
         ramp_s: duration of the smooth start of every command (s, >= 0).
         motion: the ranges of amplitude and frequency.
@@ -272,7 +275,7 @@ class ProtocolConfig:
     frames: int = 100
     fps: float = 8.0
     seed: int = 0
-    max_pull_mm: float = 8.0  # softsim.cable.MAX_PULL
+    max_pull_mm: float = MAX_PULL * 1e3
     noise_std_mm: float = 0.1
     ramp_s: float = 1.5
     motion: MotionRanges = field(default_factory=MotionRanges)
