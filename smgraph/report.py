@@ -226,24 +226,27 @@ class Finding:
 
     text: str
     agrees: bool | None = None
+    resolved: bool | None = None  # the gap behind it exceeds the spread over seeds
 
     def prefixed(self, prefix: str) -> Finding:
-        return Finding(prefix + self.text, self.agrees)
+        return Finding(prefix + self.text, self.agrees, self.resolved)
 
 
 def _versus(
     label_a: str, a: Stat, label_b: str, b: Stat, scale: float | None, paper_a_lower: bool | None
 ) -> Finding:
     """One sentence: does a beat b here, and does the paper agree."""
-    lower, _ = compare(a, b)
+    lower, resolved = compare(a, b)
     verb = "beats" if lower else "does not beat"
     text = f"{label_a} {verb} {label_b} ({_fmt(a, scale)} vs {_fmt(b, scale)}){_spread_note(a, b)}"
     if paper_a_lower is None:
-        return Finding(text + ".")
+        return Finding(text + ".", None, resolved)
     agree = lower == paper_a_lower
     paper = "beats" if paper_a_lower else "does not beat"
     return Finding(
-        text + (", as in the paper." if agree else f"; in the paper it {paper} it."), agree
+        text + (", as in the paper." if agree else f"; in the paper it {paper} it."),
+        agree,
+        resolved,
     )
 
 
@@ -327,6 +330,9 @@ def _read_ablation(t: Mapping[str, Any]) -> list[Finding]:
             runner = min(others, key=lambda k: ours[k].mean)
             text += f", ahead of {label[runner]}{_spread_note(ours[w], ours[runner])}"
         agree: bool | None = None
+        resolved = None
+        if others:
+            resolved = compare(ours[w], ours[runner])[1]
         if pw is None:
             text += "; the paper has no number here."
         elif w == pw:
@@ -339,7 +345,7 @@ def _read_ablation(t: Mapping[str, Any]) -> list[Finding]:
         else:
             text += f"; in the paper {label[pw]} is best."
             agree = False
-        lines.append(Finding(text, agree))
+        lines.append(Finding(text, agree, resolved))
     return lines
 
 
@@ -605,10 +611,15 @@ def summary(tables: Sequence[Mapping[str, Any]]) -> list[str]:
     n = len(agree) + len(disagree)
     if n == 0:
         return []
+
+    def firm(items: list) -> int:
+        return sum(1 for _, f in items if f.resolved)
+
     out = ["## Summary", ""]
     out.append(
         f"Of {n} comparisons the paper makes and this run can check, {len(agree)} agree "
-        f"and {len(disagree)} do not."
+        f"({firm(agree)} by more than the spread over seeds) and {len(disagree)} do not "
+        f"({firm(disagree)} by more than the spread)."
     )
     if disagree:
         out += ["", "Where we differ from the paper:", ""]

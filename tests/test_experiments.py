@@ -566,3 +566,17 @@ def test_an_interrupted_run_is_resumed(tmp_path: Path, one_thread):
     assert info["epochs_run"] == 2
     lines = (rdir / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(line)["epoch"] for line in lines] == [0, 1]
+
+
+def test_summary_counts_the_findings():
+    plan = E.paper_plan()
+    seeds = [0, 1, 2]
+    tables = E.build_tables(plan, _fake_evals(plan, seeds), seeds)
+    found = [f for t in tables for f in R.findings(t) if f.agrees is not None]
+    n_agree = sum(f.agrees for f in found)
+    firm_agree = sum(1 for f in found if f.agrees and f.resolved)
+    line = R.summary(tables)[2]
+    assert line.startswith(f"Of {len(found)} comparisons") and f", {n_agree} agree" in line
+    assert f"({firm_agree} by more than the spread over seeds)" in line
+    # the synthetic NRI-mlp disagrees with the paper (it beats the best baseline here)
+    assert any("sup. NRI-mlp beats the best baseline" in line for line in R.summary(tables))
