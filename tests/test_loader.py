@@ -288,3 +288,14 @@ def test_criterion_results_are_folded_in(tmp_path):
     got = criterion_results(tmp_path)
     assert got["benchmarks"]["gather/memcpy/32"]["bytes_per_s"] == pytest.approx(1e10)
     assert got["gather_over_memcpy"] == {"plain/B=32_over_memcpy": pytest.approx(0.4)}
+
+
+def test_read_only_and_memory_mapped_inputs(tmp_path):
+    pos, act, edges, _ = make_data()
+    mapped = np.memmap(tmp_path / "pos.f32", dtype=np.float32, mode="w+", shape=pos.shape)
+    mapped[:] = pos
+    for arr in (pos, act, edges):
+        arr.flags.writeable = False
+    a = next(iter(WindowLoader(pos, act, 5, edges=edges, permute_nodes=True)))
+    b = next(iter(WindowLoader(mapped, act, 5, edges=edges, permute_nodes=True)))
+    assert batches_equal(a, b)
