@@ -1,0 +1,132 @@
+"""FingerSimulator: API contract, input validation, cable behaviour, robustness, batching."""
+
+import numpy as np
+import pytest
+
+from softsim.cable import MAX_PULL
+from softsim.mesh import finger_mesh
+from softsim.solver import FingerSimulator, SimResult, SimSettings
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return FingerSimulator(finger_mesh(resolution=1), SimSettings(), device="cpu")
+
+
+@pytest.fixture(scope="module")
+def held_pulls(sim):
+    """Four fingers, each pulled to a fraction of MAX_PULL over a frame and held 1.5 s."""
+    levels = np.array([0.25, 0.5, 0.75, 1.0]) * MAX_PULL
+    cable = np.repeat(levels[:, None], 12, axis=1)
+    return sim.run(np.full(4, 6e5), np.full(4, 0.45), cable)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"substeps": 0}, "substeps"),
+        ({"iterations": 0}, "iterations"),
+        ({"substeps": 2.5}, "substeps"),
+        ({"gravity": -1.0}, "gravity"),
+        ({"density": -5.0}, "density"),
+        ({"rayleigh_stiffness": -0.1}, "rayleigh_stiffness"),
+        ({"settle_tolerance": 0.0}, "settle_tolerance"),
+    ],
+)
+def test_settings_validation(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        SimSettings(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("e", "nu", "cable", "fps", "name"),
+    [
+        ([-6e5], [0.45], np.zeros((1, 2)), 8.0, "youngs_modulus"),
+        ([6e5], [0.5], np.zeros((1, 2)), 8.0, "poisson_ratio"),
+        ([6e5], [-1.2], np.zeros((1, 2)), 8.0, "poisson_ratio"),
+        ([6e5, 6e5], [0.45], np.zeros((2, 2)), 8.0, "poisson_ratio"),
+        ([6e5], [0.45], np.zeros((2, 2)), 8.0, "cable"),
+        ([6e5], [0.45], -np.ones((1, 2)) * 1e-3, 8.0, "cable"),
+        ([6e5], [0.45], np.full((1, 2), np.nan), 8.0, "cable"),
+        ([6e5], [0.45], np.zeros((1, 2)), 0.0, "fps"),
+    ],
+)
+def test_run_validation(sim, e, nu, cable, fps, name):
+    with pytest.raises(ValueError, match=name):
+        sim.run(e, nu, cable, fps=fps)
+
+
+def test_zero_command_is_the_settled_rest_shape(sim):
+    res = sim.run([6e5], [0.45], np.zeros((1, 4)), record_vertices=True)
+    assert isinstance(res, SimResult)
+    assert res.keypoints.shape == (1, 4, 3, 3) and res.keypoints.dtype == np.float32
+    assert res.tension.shape == (1, 4) and res.vertices.shape == (1, 4, sim.mesh.num_vertices, 3)
+    settled = sim.settled(6e5, 0.45)
+    np.testing.assert_allclose(
+        res.vertices[0], np.broadcast_to(settled, (4, *settled.shape)), atol=1e-7
+    )
+    np.testing.assert_array_equal(res.tension, 0.0)
+    # gravity (-z) stretches the hanging finger a little (the notches make it lean
+    # a fraction of a millimetre); nothing moves sideways
+    sag = sim.mesh.keypoints() - sim.mesh.keypoints(settled)
+    assert np.all(sag[:, 2] > 0) and sag[2, 2] < 1e-3
+    assert np.abs(sag[:, 0]).max() < 1e-3
+    np.testing.assert_allclose(sag[:, 1], 0.0, atol=1e-9)
+    # the keypoints are the vertices interpolated
+    np.testing.assert_allclose(res.keypoints[0], sim.mesh.keypoints(res.vertices[0]), atol=1e-7)
+
+
+def test_pull_bends_toward_the_palm_monotonically(held_pulls):
+    res = held_pulls
+    tip_x = res.keypoints[:, -1, 2, 0]
+    assert np.all(np.diff(tip_x) > 1e-3) and tip_x[0] > 0  # toward +x, more with more pull
+    assert np.all(res.tension >= 0)
+    assert np.all(np.diff(res.tension[:, -1]) > 0)
+    # symmetric finger, cable in its mid-plane: no sideways motion
+    np.testing.assert_allclose(res.keypoints[..., 1], 0.0, atol=1e-6)
+
+
+def test_full_pull_sweeps_like_the_sofa_data(sim, held_pulls):
+    """MAX_PULL moves the keypoints as far as in the authors' SOFA data (DESIGN.md section 2)."""
+    res = held_pulls
+    rest = sim.mesh.keypoints(sim.settled(6e5, 0.45))
+    sweep = np.linalg.norm(res.keypoints[-1, -1] - rest, axis=-1) * 1e3  # mm
+    assert 4.0 < sweep[0] < 6.0  # proximal, about 5 mm
+    assert 17.0 < sweep[1] < 21.0  # middle, about 18-20 mm
+    assert 40.0 < sweep[2] < 45.0  # distal, about 40-45 mm
+    spacing = np.linalg.norm(np.diff(rest, axis=0), axis=-1) * 1e3
+    assert np.all((spacing > 27) & (spacing < 30))
+
+
+def test_batch_invariance_and_determinism(sim):
+    rng = np.random.default_rng(7)
+    b, frames = 64, 1
+    e = rng.uniform(3e5, 1.2e6, b)
+    nu = rng.uniform(0.3, 0.49, b)
+    cable = rng.uniform(0, MAX_PULL / 2, (b, frames))
+    batch = sim.run(e, nu, cable)
+    for k in (0, 37, 63):
+        alone = sim.run(e[k : k + 1], nu[k : k + 1], cable[k : k + 1])
+        np.testing.assert_allclose(alone.keypoints[0], batch.keypoints[k], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(alone.tension[0], batch.tension[k], rtol=1e-5, atol=1e-6)
+    again = sim.run(e[:2], nu[:2], cable[:2])
+    np.testing.assert_array_equal(again.keypoints, sim.run(e[:2], nu[:2], cable[:2]).keypoints)
+
+
+def test_parameter_range_full_pull_at_1hz_is_stable(sim):
+    """Every elasticity corner, a full 1 Hz pull and a sudden release: finite, no inversion."""
+    e = np.array([3e5, 3e5, 1.2e6, 1.2e6])
+    nu = np.array([0.3, 0.49, 0.3, 0.49])
+    t = np.arange(14) / 8.0
+    pull = MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))
+    pull[9:] = 0.0  # released within one frame
+    res = sim.run(e, nu, np.repeat(pull[None], 4, axis=0))  # raises on NaN or inversion
+    assert np.all(np.isfinite(res.keypoints)) and np.all(res.tension >= 0)
+    assert np.all(res.keypoints[:, 4, 2, 0] > 0.02)  # bent at full pull
+    assert np.all(res.tension[:, 10:] == 0)  # a released cable goes slack
+
+
+def test_unstable_setting_names_the_parameter():
+    coarse = FingerSimulator(finger_mesh(), SimSettings(substeps=1, iterations=1))
+    with pytest.raises(FloatingPointError, match=r"SimSettings\.substeps"):
+        coarse.run([6e5], [0.45], np.full((1, 3), 3 * MAX_PULL))
