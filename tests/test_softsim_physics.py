@@ -1,0 +1,55 @@
+"""Physics checks: time-step convergence and Euler-Bernoulli beam theory."""
+
+import numpy as np
+import pytest
+
+from softsim.cable import MAX_PULL
+from softsim.mesh import bar_mesh, finger_mesh
+from softsim.solver import FingerSimulator, SimSettings
+
+
+@pytest.mark.slow
+def test_production_settings_are_converged():
+    """Production (4 BDF2 steps x 2 Newton iterations per frame) vs 4x finer step and 4x
+    iterations, on the fastest motion (a full 1 Hz pull) and the stiffest material corner."""
+    mesh = finger_mesh(resolution=1)
+    prod = SimSettings()
+    fine = SimSettings(substeps=4 * prod.substeps, iterations=4 * prod.iterations)
+    t = np.arange(8) / 8.0
+    cable = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 2)
+    e, nu = [6e5, 1.2e6], [0.45, 0.49]
+    a = FingerSimulator(mesh, prod).run(e, nu, cable)
+    b = FingerSimulator(mesh, fine).run(e, nu, cable)
+    travel = np.linalg.norm(b.keypoints[:, :, 2] - b.keypoints[:, :1, 2], axis=-1).max(1)
+    assert np.all(travel > 0.03)
+    err = np.linalg.norm(a.keypoints - b.keypoints, axis=-1).max(axis=(1, 2))
+    assert np.all(err < 0.02 * travel), err / travel
+    # an under-iterated step is measurably off: the check can fail
+    one = FingerSimulator(mesh, SimSettings(iterations=1)).run(e, nu, cable)
+    err1 = np.linalg.norm(one.keypoints - b.keypoints, axis=-1).max(axis=(1, 2))
+    assert np.all(err1 > err)
+
+
+def _tip_deflection_ratio(cells: tuple[int, int, int]) -> float:
+    """Static tip deflection of a clamped 100 x 10 x 10 mm bar / Euler-Bernoulli F L^3 / 3EI."""
+    length, side, e, nu, force = 0.1, 0.01, 1e6, 0.3, 2.5e-4
+    mesh = bar_mesh(length, side, side, cells=cells)
+    sim = FingerSimulator(mesh, SimSettings(settle_iterations=20, settle_tolerance=1e-12))
+    tip = np.isclose(mesh.vertices[:, 2], -length)
+    load = np.zeros((1, mesh.num_vertices, 3))
+    load[0, tip, 0] = force / tip.sum()
+    x = sim.static_equilibrium([e], [nu], external_force=load, gravity=False)[0]
+    deflection = (x - mesh.vertices)[tip, 0].mean()
+    inertia = side**4 / 12
+    return deflection / (force * length**3 / (3 * e * inertia))
+
+
+@pytest.mark.slow
+def test_cantilever_matches_euler_bernoulli_under_refinement():
+    """Slender bar (L/t = 10, shear correction < 1 %), Poisson ratio 0.3, tip load giving a
+    1e-3 L deflection, no gravity. Linear tets lock in bending, so the deflection approaches
+    beam theory from below as O(h^2); the extrapolated limit must be within 5 %."""
+    ratios = [_tip_deflection_ratio((n, n, 10 * n)) for n in (2, 3, 6)]
+    assert ratios[0] < ratios[1] < ratios[2] < 1.0  # monotone, from the stiff side
+    limit = (4 * ratios[2] - ratios[1]) / 3  # Richardson, h -> h/2, order 2
+    assert abs(limit - 1.0) < 0.05, (ratios, limit)
