@@ -63,8 +63,22 @@ pub fn check_windows(
     Ok(())
 }
 
-fn min_items(bytes_per_item: usize) -> usize {
-    (MIN_TASK_BYTES / bytes_per_item.max(1)).max(1)
+/// `f(k, chunk)` for every `item`-sized chunk `k` of `out`: on the calling thread
+/// when the buffer holds less than two tasks' worth (rayon would hand the one task
+/// to a pool thread and wait), else in parallel, tasks of at least `MIN_TASK_BYTES`.
+fn for_each_item<T: Send, F>(out: &mut [T], item: usize, f: F)
+where
+    F: Fn(usize, &mut [T]) + Sync + Send,
+{
+    let min = (MIN_TASK_BYTES / (item * std::mem::size_of::<T>()).max(1)).max(1);
+    if out.len() / item < 2 * min {
+        out.chunks_mut(item).enumerate().for_each(|(k, c)| f(k, c));
+    } else {
+        out.par_chunks_mut(item)
+            .with_min_len(min)
+            .enumerate()
+            .for_each(|(k, c)| f(k, c));
+    }
 }
 
 /// One item's positions for `D = 3`, the common case: `dst[i, l, :] =
@@ -196,22 +210,19 @@ pub fn gather_positions(
     if item == 0 {
         return Ok(());
     }
-    out.par_chunks_mut(item)
-        .with_min_len(min_items(item * 4))
-        .enumerate()
-        .for_each(|(k, dst)| {
-            let s = samples[k] as usize;
-            let src = &positions[s * traj..(s + 1) * traj];
-            let t = starts[k] as usize;
-            let p = perms.map(|p| &p[k * nodes..(k + 1) * nodes]);
-            match dim {
-                1 => gather_item_fixed::<1>(src, nodes, t, length, p, dst),
-                2 => gather_item_fixed::<2>(src, nodes, t, length, p, dst),
-                3 => gather_item_d3(positions, s * traj, nodes, t, length, p, dst),
-                4 => gather_item_fixed::<4>(src, nodes, t, length, p, dst),
-                _ => gather_item_dyn(src, nodes, dim, t, length, p, dst),
-            }
-        });
+    for_each_item(out, item, |k, dst| {
+        let s = samples[k] as usize;
+        let src = &positions[s * traj..(s + 1) * traj];
+        let t = starts[k] as usize;
+        let p = perms.map(|p| &p[k * nodes..(k + 1) * nodes]);
+        match dim {
+            1 => gather_item_fixed::<1>(src, nodes, t, length, p, dst),
+            2 => gather_item_fixed::<2>(src, nodes, t, length, p, dst),
+            3 => gather_item_d3(positions, s * traj, nodes, t, length, p, dst),
+            4 => gather_item_fixed::<4>(src, nodes, t, length, p, dst),
+            _ => gather_item_dyn(src, nodes, dim, t, length, p, dst),
+        }
+    });
     Ok(())
 }
 
@@ -238,13 +249,10 @@ pub fn gather_actions(
     if item == 0 {
         return Ok(());
     }
-    out.par_chunks_mut(item)
-        .with_min_len(min_items(item * 4))
-        .enumerate()
-        .for_each(|(k, dst)| {
-            let from = (samples[k] as usize * frames + starts[k] as usize) * features;
-            dst.copy_from_slice(&actions[from..from + item]);
-        });
+    for_each_item(out, item, |k, dst| {
+        let from = (samples[k] as usize * frames + starts[k] as usize) * features;
+        dst.copy_from_slice(&actions[from..from + item]);
+    });
     Ok(())
 }
 
@@ -315,18 +323,14 @@ pub fn gather_edges<T: Copy + Send + Sync>(
     if nn == 0 {
         return Ok(());
     }
-    let elem = std::mem::size_of::<T>().max(1);
-    out.par_chunks_mut(nn)
-        .with_min_len(min_items(nn * elem))
-        .enumerate()
-        .for_each(|(k, dst)| {
-            let s = samples[k] as usize;
-            let src = &edges[s * nn..(s + 1) * nn];
-            match perms {
-                Some(p) => relabel_matrix(src, nodes, &p[k * nodes..(k + 1) * nodes], dst),
-                None => dst.copy_from_slice(src),
-            }
-        });
+    for_each_item(out, nn, |k, dst| {
+        let s = samples[k] as usize;
+        let src = &edges[s * nn..(s + 1) * nn];
+        match perms {
+            Some(p) => relabel_matrix(src, nodes, &p[k * nodes..(k + 1) * nodes], dst),
+            None => dst.copy_from_slice(src),
+        }
+    });
     Ok(())
 }
 
