@@ -147,6 +147,27 @@ def add_cable_stiffness(
                                                     )  # fmt: skip
 
 
+@wp.func
+def band_dot(band: wp.array(dtype=real), a: int, b: int, count: int) -> real:
+    """sum_k band[a + k] * band[b + k] for k < count, with four partial sums (the
+    latency of one dependent chain, not the multiply-adds, bounds a scalar loop)."""
+    s0 = real(0.0)
+    s1 = real(0.0)
+    s2 = real(0.0)
+    s3 = real(0.0)
+    k = wp.int32(0)
+    while k + 4 <= count:
+        s0 += band[a + k] * band[b + k]
+        s1 += band[a + k + 1] * band[b + k + 1]
+        s2 += band[a + k + 2] * band[b + k + 2]
+        s3 += band[a + k + 3] * band[b + k + 3]
+        k += 4
+    while k < count:
+        s0 += band[a + k] * band[b + k]
+        k += 1
+    return (s0 + s1) + (s2 + s3)
+
+
 @wp.kernel
 def band_cholesky(
     n: int,
@@ -161,16 +182,14 @@ def band_cholesky(
     w = bw + 1
     for j in range(n):
         lo = wp.max(0, j - bw)
-        # off-diagonal entries L[j, i], i = lo .. j-1
+        # L[j, i] = (A[j, i] - sum_{k=lo}^{i-1} L[j, k] L[i, k]) / L[i, i], i = lo .. j-1;
+        # L[j, k] sits at w j + (j - k): k = i - 1, i - 2, ... are consecutive entries.
         for i in range(lo, j):
-            acc = band[base + w * j + (j - i)]
-            for k in range(lo, i):
-                acc -= band[base + w * j + (j - k)] * band[base + w * i + (i - k)]
+            acc = band[base + w * j + (j - i)] - band_dot(
+                band, base + w * j + (j - i) + 1, base + w * i + 1, i - lo
+            )
             band[base + w * j + (j - i)] = acc / band[base + w * i]
-        diag = band[base + w * j]
-        for k in range(lo, j):
-            v = band[base + w * j + (j - k)]
-            diag -= v * v
+        diag = band[base + w * j] - band_dot(band, base + w * j + 1, base + w * j + 1, j - lo)
         if diag <= real(0.0):
             failed[b] = 1
             diag = real(1.0e-300)

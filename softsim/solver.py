@@ -18,6 +18,7 @@ all the element, cable, assembly and solve work on the CPU or a GPU.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -389,6 +390,12 @@ class FingerSimulator:
                 f"SimSettings.iterations (now {self.settings.iterations}), or slow the cable."
             )
 
+    def _torch_stream(self):
+        """Run torch's ops on Warp's CUDA stream (kernels and tensor ops stay in order)."""
+        if self.device.is_cuda:
+            return torch.cuda.stream(wp.stream_to_torch(self.device))
+        return contextlib.nullcontext()
+
     def static_equilibrium(
         self,
         youngs_modulus,
@@ -398,10 +405,43 @@ class FingerSimulator:
     ) -> np.ndarray:
         """Static equilibrium shape under gravity and ``external_force`` [B, V, 3] N.
 
-        Returns float64 [B, V, 3] m. Raises ``FloatingPointError`` if the static
-        solve does not reach ``settings.settle_tolerance`` in
-        ``settings.settle_iterations`` iterations.
+        ``youngs_modulus`` [B] Pa, ``poisson_ratio`` [B]. Returns float64
+        [B, V, 3] m. Raises ``FloatingPointError`` if the static solve does not
+        reach ``settings.settle_tolerance`` in ``settings.settle_iterations``
+        Newton iterations.
         """
+        with self._torch_stream():
+            return self._static_equilibrium(youngs_modulus, poisson_ratio, external_force, gravity)
+
+    def run(
+        self,
+        youngs_modulus,
+        poisson_ratio,
+        cable,
+        fps: float = 8.0,
+        record_vertices: bool = False,
+    ) -> SimResult:
+        """Simulate B fingers from their settled (gravity-sagged) rest state.
+
+        ``youngs_modulus`` [B] Pa, ``poisson_ratio`` [B], ``cable`` [B, T]
+        shortening [m] at the output frames (linear in time between frames).
+        Frame k is the state at time k / fps; the cable ramps from 0 to
+        ``cable[:, 0]`` over one frame before frame 0 (a no-op when it is 0).
+        A finger's result does not depend on the rest of the batch. Raises
+        ``ValueError`` for bad inputs and ``FloatingPointError`` (naming the
+        finger, its material and the settings to change) if a finger becomes
+        unstable.
+        """
+        with self._torch_stream():
+            return self._run(youngs_modulus, poisson_ratio, cable, fps, record_vertices)
+
+    def _static_equilibrium(
+        self,
+        youngs_modulus,
+        poisson_ratio,
+        external_force: np.ndarray | None = None,
+        gravity: bool = True,
+    ) -> np.ndarray:
         materials, perm = self._prepare(youngs_modulus, poisson_ratio)
         batch, nv = len(perm), self.mesh.num_vertices
         st = self._state(batch)
@@ -438,7 +478,7 @@ class FingerSimulator:
             self._settled[key] = self.static_equilibrium([key[0]], [key[1]])[0]
         return self._settled[key]
 
-    def run(
+    def _run(
         self,
         youngs_modulus,
         poisson_ratio,
@@ -446,13 +486,6 @@ class FingerSimulator:
         fps: float = 8.0,
         record_vertices: bool = False,
     ) -> SimResult:
-        """Simulate B fingers from their settled rest state.
-
-        ``youngs_modulus`` [B] Pa, ``poisson_ratio`` [B], ``cable`` [B, T]
-        shortening [m] at the output frames (linear in time between frames).
-        Frame k is the state at time k / fps; the cable ramps from 0 to
-        ``cable[:, 0]`` over one frame before frame 0 (a no-op when it is 0).
-        """
         materials, perm = self._prepare(youngs_modulus, poisson_ratio)
         batch, nv = len(perm), self.mesh.num_vertices
         cmd = check_command(cable, batch)[perm]
