@@ -38,7 +38,13 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-from softsim.hand import N_PHALANGES, PHALANX_NAMES, HandGeometry, place_fingers
+from softsim.hand import (
+    N_PHALANGES,
+    PHALANX_NAMES,
+    HandGeometry,
+    place_fingers,
+    slot_transforms,
+)
 
 __all__ = [
     "RenderStyle",
@@ -466,11 +472,17 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.frames < 2:
         parser.error(f"--frames must be >= 2, got {args.frames}")
-    slots = _ints(args.slots)
+    if args.every < 1:
+        parser.error(f"--every must be >= 1, got {args.every}")
     geometry = HandGeometry()
-    if not slots:
-        parser.error("--slots needs at least one slot")
-    style = RenderStyle(dpi=args.dpi)
+    try:
+        slots = _ints(args.slots)
+        if not slots:
+            raise ValueError("--slots needs at least one slot")
+        slot_transforms(slots, geometry)  # validate before simulating
+        style = RenderStyle(dpi=args.dpi)
+    except (TypeError, ValueError) as err:
+        parser.error(str(err))
 
     from softsim.mesh import FingerGeometry, finger_mesh
     from softsim.realism import _default_max_pull

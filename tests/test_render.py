@@ -170,6 +170,21 @@ def test_hand_trial_signals():
         hand_trial_signals(3, 17, 8.0, period=0.0, max_pull=0.02)
 
 
+def test_cli_rejects_bad_arguments_before_simulating(tmp_path, capsys):
+    for argv, message in (
+        (["--slots", "0,12"], "slots must be in [0, 11]"),
+        (["--slots", "3,3"], "distinct"),
+        (["--slots", "a"], "invalid literal"),
+        (["--frames", "1"], "--frames must be >= 2"),
+        (["--every", "0"], "--every must be >= 1"),
+        (["--dpi", "5"], "dpi must be >= 20"),
+    ):
+        with pytest.raises(SystemExit):
+            main(["--out", str(tmp_path / "never"), *argv])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+
+
 def test_cli_writes_png_and_gif(tmp_path):
     out = tmp_path / "img"
     assert main(["--out", str(out), "--frames", "3", "--resolution", "1", "--dpi", "30",
