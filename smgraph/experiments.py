@@ -492,7 +492,8 @@ class ExperimentSettings:
     long_steps (the long test length), bench (time the models with ``smgraph.bench``),
     bench_repeats (timed passes per model), threads (torch intra-op threads for
     training and evaluation; quick mode: 1, tiny models run fastest on one), generate
-    (write missing stores).
+    (write missing stores), jobs (runs trained at once in separate processes; each
+    gets ``threads`` or one torch thread).
     """
 
     data: Path = Path("data")
@@ -513,6 +514,7 @@ class ExperimentSettings:
     bench: bool = True
     bench_repeats: int | None = None
     threads: int | None = None
+    jobs: int = 1
     generate: bool = True
 
     def __post_init__(self) -> None:
@@ -536,6 +538,7 @@ class ExperimentSettings:
             "draws",
             "bench_repeats",
             "threads",
+            "jobs",
         ):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
@@ -1115,6 +1118,54 @@ def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
             torch.set_num_threads(threads_before)
 
 
+def _train_and_evaluate(
+    variant: Variant, seed: int, evaluations: list[tuple[str, int]], settings: ExperimentSettings
+) -> bool:
+    """Worker of :func:`_run_parallel`: one run and its evaluations, into the cache.
+    Returns whether it trained (False: it was cached)."""
+    import torch
+
+    torch.set_num_threads(settings.threads or 1)
+    was_done = (run_dir(settings, variant, seed) / DONE_FILE).is_file()
+    info = train_run(variant, seed, settings)
+    if info.get("has_checkpoint") is not False:
+        for split, steps in evaluations:
+            evaluate_run(variant, seed, split, steps, settings)
+    return not was_done
+
+
+def _run_parallel(
+    settings: ExperimentSettings,
+    variants: Sequence[Variant],
+    evaluations: Mapping[Variant, list[tuple[str, int]]],
+    seeds: Sequence[int],
+) -> int:
+    """Train and evaluate every missing run in ``settings.jobs`` processes; returns how
+    many were trained. The results land in the cache, which the caller then reads."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    todo = [
+        (v, s)
+        for s in seeds
+        for v in variants
+        if not (run_dir(settings, v, s) / DONE_FILE).is_file()
+        or any(
+            not (run_dir(settings, v, s) / f"eval_{sp}_{k}.json").is_file()
+            for sp, k in evaluations[v]
+        )
+    ]
+    if not todo:
+        return 0
+    _log(f"{len(todo)} runs on {settings.jobs} processes")
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=settings.jobs, mp_context=ctx) as pool:
+        futures = [
+            pool.submit(_train_and_evaluate, v, s, evaluations[v], settings) for v, s in todo
+        ]
+        return sum(f.result() for f in futures)
+
+
 def _run_plan(
     settings: ExperimentSettings,
     tables: tuple[TableSpec, ...],
@@ -1134,9 +1185,12 @@ def _run_plan(
             "these particular numbers compare, nothing more."
         )
 
+    trained_now = 0
+    if settings.jobs > 1:
+        trained_now = _run_parallel(settings, variants, evaluations, seeds)
+
     evals: dict[EvalKey, dict[str, Any]] = {}
     runs: dict[str, Any] = {}
-    trained_now = 0
     total = len(variants) * len(seeds)
     i = 0
     for seed in seeds:
@@ -1274,6 +1328,9 @@ def parser() -> argparse.ArgumentParser:
             "--seeds", type=int, default=None, help="number of seeds (default 3, quick 1)"
         )
         sp.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+        sp.add_argument(
+            "--jobs", type=int, default=1, help="runs trained at once, one process each (default 1)"
+        )
         for name in (
             "epochs",
             "max-train-batches",
@@ -1311,6 +1368,7 @@ def settings_from_args(args: argparse.Namespace) -> ExperimentSettings:
         "bench": not args.no_bench,
         "bench_repeats": args.bench_repeats,
         "threads": args.threads,
+        "jobs": args.jobs,
         "generate": not args.no_generate,
     }
     for name in (

@@ -580,3 +580,20 @@ def test_summary_counts_the_findings():
     assert f"({firm_agree} by more than the spread over seeds)" in line
     # the synthetic NRI-mlp disagrees with the paper (it beats the best baseline here)
     assert any("sup. NRI-mlp beats the best baseline" in line for line in R.summary(tables))
+
+
+def test_parallel_runs_equal_sequential_ones(tmp_path: Path, one_thread):
+    data = tmp_path / "data"
+    write_tiny_stores(data, samples=4)
+    kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
+    par = E.ExperimentSettings(out=tmp_path / "par", jobs=2, **kw)
+    seq = E.ExperimentSettings(out=tmp_path / "seq", **kw)
+    variants = [E.Variant("linear")]
+    evaluations = {v: [("test_base", 10)] for v in variants}
+    assert E._run_parallel(par, variants, evaluations, [0]) == 1
+    assert E._run_parallel(par, variants, evaluations, [0]) == 0  # all cached
+    for v in variants:
+        E.train_run(v, 0, seq)
+        a = E.evaluate_run(v, 0, "test_base", 10, par)
+        b = E.evaluate_run(v, 0, "test_base", 10, seq)
+        assert a["mse"] == pytest.approx(b["mse"], rel=1e-5)
