@@ -1256,6 +1256,7 @@ def _run_plan(
             else ""
         ),
         "datasets": dataset_sizes(settings.data),
+        "test_sets": dict(P.SPLIT_DESCRIPTIONS),
         "training": training_summary(settings),
         "epochs": (
             "-"

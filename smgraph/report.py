@@ -669,6 +669,11 @@ def render_report(
         if "datasets" in meta:
             sizes = ", ".join(f"{k} {v}" for k, v in meta["datasets"].items())
             out.append(f"- **datasets** (samples): {sizes}")
+        if "test_sets" in meta:
+            sizes = meta.get("datasets", {})
+            out += ["", "| test set (paper Table I) | samples | what it varies |", "|---|---|---|"]
+            out += [f"| {k} | {sizes.get(k, '-')} | {v} |" for k, v in meta["test_sets"].items()]
+            out.append("")
         out.append("")
     out += summary(results.get("tables", []))
     for w in results.get("warnings", []):

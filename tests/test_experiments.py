@@ -485,6 +485,7 @@ def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path, one_thread):
     conn = _table(results["tables"], "connectivity")
     assert 0.0 <= _cell(conn, "supervised", "edge_f1")["ours"]["mean"] <= 1.0
     assert "wall_time" in text
+    assert "| test_config | 6 | unseen configurations" in text  # paper Table I, with sizes
     # a rerun trains nothing and reproduces the same numbers
     assert E.main(argv) == 0
     again = json.loads((out / "results.json").read_text())
