@@ -636,7 +636,7 @@ def generate_command(settings: ExperimentSettings, splits: Sequence[str] = SPLIT
 
 
 #: Dataset sizes of the quick mode (passed to softsim.generate).
-QUICK_DATA = {"configs": 4, "elasticities": 1, "draws": 1}
+QUICK_DATA = {"configs": 2, "elasticities": 1, "draws": 1}
 
 
 def ensure_datasets(

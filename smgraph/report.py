@@ -675,10 +675,10 @@ def render_report(
             out += [f"| {k} | {sizes.get(k, '-')} | {v} |" for k, v in meta["test_sets"].items()]
             out.append("")
         out.append("")
-    out += summary(results.get("tables", []))
     for w in results.get("warnings", []):
         out.append(f"> **Note**: {w}")
         out.append("")
+    out += summary(results.get("tables", []))
     for table in results.get("tables", []):
         ptab = table.get("paper_table")
         head = table["title"] + (f" (paper Table {ptab})" if ptab else "")
