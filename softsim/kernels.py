@@ -23,6 +23,10 @@ vec4 = wp.vec4d
 
 __all__ = [
     "apply_step",
+    "bdf2_begin",
+    "bdf2_end",
+    "cable_target",
+    "cable_tension_step",
     "corotated_element_forces",
     "corotated_element_hessian",
     "embedded_points",
@@ -285,3 +289,87 @@ def embedded_points(
     for k in range(4):
         p += w[k] * (rest[t[k]] + u[off + t[k]])
     out[b, frame, i] = p
+
+
+@wp.kernel
+def cable_tension_step(
+    rhs: wp.array3d(dtype=real),
+    z: wp.array3d(dtype=real),
+    length: wp.array(dtype=real),
+    target: wp.array(dtype=real),
+    n: int,
+    # in/out
+    tension: wp.array(dtype=real),
+    step: wp.array2d(dtype=real),
+):
+    """Schur complement of the pull-only cable for finger b (one thread per finger).
+
+    With z_u = K^-1 g and z_c = K^-1 dL/dx: the tension change making the
+    linearised length hit ``target``, dT = (L - target - dL.z_u) / (dL.z_c),
+    clamped so T >= 0; the Newton step is z_u + dT z_c.
+    """
+    b = wp.tid()
+    a = real(0.0)
+    d = real(0.0)
+    for i in range(n):
+        a += rhs[b, 1, i] * z[b, 0, i]
+        d += rhs[b, 1, i] * z[b, 1, i]
+    t_old = tension[b]
+    t_new = wp.max(t_old + (length[b] - target[b] - a) / wp.max(d, real(1.0e-30)), real(0.0))
+    tension[b] = t_new
+    dt = t_new - t_old
+    for i in range(n):
+        step[b, i] = z[b, 0, i] + dt * z[b, 1, i]
+
+
+@wp.kernel
+def bdf2_begin(
+    h: real,
+    # in/out
+    u: wp.array(dtype=vec3),
+    u_old: wp.array(dtype=vec3),
+    v: wp.array(dtype=vec3),
+    v_old: wp.array(dtype=vec3),
+    # outputs
+    u_ref: wp.array(dtype=vec3),
+    v_ref: wp.array(dtype=vec3),
+):
+    """Start a BDF2 step: u_ref = (4 u - u_old) / 3, v_ref = (4 v - v_old) / 3, shift the
+    history (u_old, v_old <- u, v) and predict u <- u + h v."""
+    i = wp.tid()
+    third = real(1.0) / real(3.0)
+    un = u[i]
+    vn = v[i]
+    u_ref[i] = real(4.0) * third * un - third * u_old[i]
+    v_ref[i] = real(4.0) * third * vn - third * v_old[i]
+    u_old[i] = un
+    v_old[i] = vn
+    u[i] = un + h * vn
+
+
+@wp.kernel
+def bdf2_end(
+    u: wp.array(dtype=vec3),
+    u_ref: wp.array(dtype=vec3),
+    inv_k: real,
+    # outputs
+    v: wp.array(dtype=vec3),
+):
+    """End a BDF2 step: v = (u - u_ref) / k with k = 2h/3."""
+    i = wp.tid()
+    v[i] = inv_k * (u[i] - u_ref[i])
+
+
+@wp.kernel
+def cable_target(
+    rest_length: wp.array(dtype=real),
+    command_from: wp.array(dtype=real),
+    command_to: wp.array(dtype=real),
+    fraction: real,
+    # outputs
+    target: wp.array(dtype=real),
+):
+    """Cable length to reach: rest length minus the command interpolated in time."""
+    b = wp.tid()
+    c0 = command_from[b]
+    target[b] = rest_length[b] - (c0 + fraction * (command_to[b] - c0))

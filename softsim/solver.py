@@ -51,6 +51,8 @@ class SimSettings:
     """Rayleigh stiffness damping beta [s]."""
     gravity: float = 9.81
     """Gravitational acceleration [m/s^2] along -z, >= 0."""
+    cuda_graph: bool = True
+    """On CUDA, capture each frame's substeps as a graph and replay it."""
     settle_iterations: int = 200
     """Most iterations of the static solve that settles the rest state."""
     settle_tolerance: float = 1e-9
@@ -226,7 +228,7 @@ class FingerSimulator:
         self,
         st: dict,
         batch: int,
-        target: torch.Tensor,
+        target: wp.array,
         coeffs: tuple[float, float, float, float],
     ) -> None:
         """One Newton iteration of the implicit step for the whole batch (in place on ``st``).
@@ -279,17 +281,13 @@ class FingerSimulator:
             outputs=[st["z"]],
             device=dev,
         )
-        rhs = wp.to_torch(st["rhs"])
-        z = wp.to_torch(st["z"])
-        tension = wp.to_torch(st["tension"])
-        cable = rhs[:, 1]
-        a = (cable * z[:, 0]).sum(-1)
-        d = (cable * z[:, 1]).sum(-1).clamp_min(1e-30)
-        length = wp.to_torch(st["length"])
-        new_t = (tension + (length - target - a) / d).clamp_min(0.0)
-        step = wp.to_torch(st["step"])
-        torch.addcmul(z[:, 0], (new_t - tension)[:, None], z[:, 1], out=step)
-        tension.copy_(new_t)
+        wp.launch(
+            kernels.cable_tension_step,
+            dim=batch,
+            inputs=[st["rhs"], st["z"], st["length"], target, n],
+            outputs=[st["tension"], st["step"]],
+            device=dev,
+        )
         wp.launch(
             kernels.apply_step,
             dim=batch * nv,
@@ -351,6 +349,36 @@ class FingerSimulator:
             outputs=[band, st["not_spd"]],
             device=dev,
         )
+
+    def _frame(self, st: dict, batch: int, h: float, coeffs) -> None:
+        """All substeps of one output frame (pure Warp launches: capturable as a graph)."""
+        s, nv = self.settings, self.mesh.num_vertices
+        k = 2.0 * h / 3.0
+        for sub in range(1, s.substeps + 1):
+            wp.launch(
+                kernels.cable_target,
+                dim=batch,
+                inputs=[st["rest_length"], st["cmd_from"], st["cmd_to"], sub / s.substeps],
+                outputs=[st["target"]],
+                device=self.device,
+            )
+            # BDF2 as an implicit-Euler-shaped step about u_ref, v_ref with k = 2h/3
+            wp.launch(
+                kernels.bdf2_begin,
+                dim=batch * nv,
+                inputs=[h, st["u"], st["u_old"], st["v_prev"], st["v_old"]],
+                outputs=[st["u_prev"], st["v_prev"]],
+                device=self.device,
+            )
+            for _ in range(s.iterations):
+                self._iterate(st, batch, st["target"], coeffs)
+            wp.launch(
+                kernels.bdf2_end,
+                dim=batch * nv,
+                inputs=[st["u"], st["u_prev"], 1.0 / k],
+                outputs=[st["v_prev"]],
+                device=self.device,
+            )
 
     def _prepare(self, youngs_modulus, poisson_ratio) -> tuple[list[Material], np.ndarray]:
         e = np.atleast_1d(np.asarray(youngs_modulus, dtype=np.float64))
@@ -452,9 +480,7 @@ class FingerSimulator:
             if f.shape != (batch, nv, 3) or not np.all(np.isfinite(f)):
                 raise ValueError(f"external_force must be finite [B={batch}, V={nv}, 3] N")
             wp.to_torch(st["f_ext"]).view(batch, nv, 3).copy_(torch.from_numpy(f[perm]))
-        target = torch.full(
-            (batch,), 1e3, dtype=torch.float64, device=self.torch_device
-        )  # cable slack
+        target = wp.full(batch, 1e3, dtype=real, device=self.device)  # cable slack
         self._gravity_value = self.settings.gravity if gravity else 0.0
         step = wp.to_torch(st["step"])
         for _ in range(self.settings.settle_iterations):
@@ -513,38 +539,34 @@ class FingerSimulator:
             outputs=[st["length"], st["point_grad"], st["points"]],
             device=self.device,
         )  # fmt: skip
-        rest_length = wp.to_torch(st["length"]).clone()
         self._gravity_value = s.gravity
         alpha = s.rayleigh_mass
         hb = 2.0 * h / 3.0  # BDF2's effective step
         coeffs = (1.0 / hb**2, 1.0 / hb, alpha / hb, s.rayleigh_stiffness / hb)
-        cmd_t = torch.from_numpy(cmd).to(tdev)
         keypoints = wp.zeros((batch, frames, 3), dtype=vec3, device=self.device)
         tension_out = torch.zeros((batch, frames), dtype=torch.float64, device=tdev)
         verts_out = np.empty((batch, frames, nv, 3), dtype=np.float32) if record_vertices else None
-        xt, xp = wp.to_torch(st["u"]), wp.to_torch(st["u_prev"])
-        vp = wp.to_torch(st["v_prev"])
-        x_old, v_old = xt.clone(), vp.clone()  # x_{n-1}, v_{n-1}: a trial starts at rest
         tension = wp.to_torch(st["tension"])
-        prev_cmd = torch.zeros(batch, dtype=torch.float64, device=tdev)
+        cmd_w = wp.array(np.ascontiguousarray(cmd.T), dtype=real, device=self.device)  # [T, B]
+        st["cmd_from"] = wp.zeros(batch, dtype=real, device=self.device)
+        st["cmd_to"] = wp.zeros(batch, dtype=real, device=self.device)
+        st["target"] = wp.zeros(batch, dtype=real, device=self.device)
+        st["rest_length"] = wp.clone(st["length"])
+        st["u_old"], st["v_old"] = wp.clone(st["u"]), wp.clone(st["v_prev"])  # at rest
+        frame_graph = None
         for frame in range(frames):
-            next_cmd = cmd_t[:, frame]
-            for sub in range(1, s.substeps + 1):
-                delta = prev_cmd + (next_cmd - prev_cmd) * (sub / s.substeps)
-                target = rest_length - delta
-                # BDF2 as an implicit-Euler-shaped step: reference state
-                # x_ref = (4 x_n - x_{n-1}) / 3, v_ref = (4 v_n - v_{n-1}) / 3, step 2h/3.
-                torch.mul(xt, 4.0 / 3.0, out=xp).sub_(x_old, alpha=1.0 / 3.0)
-                x_old.copy_(xt)
-                v_cur = vp.clone()
-                vp.mul_(4.0 / 3.0).sub_(v_old, alpha=1.0 / 3.0)
-                v_old.copy_(v_cur)
-                xt.add_(v_cur, alpha=h)
-                for _ in range(s.iterations):
-                    self._iterate(st, batch, target, coeffs)
-                torch.sub(xt, xp, out=vp).mul_(1.0 / hb)
+            wp.copy(st["cmd_to"], cmd_w, src_offset=frame * batch, count=batch)
+            if frame_graph is not None:
+                wp.capture_launch(frame_graph)
+            elif self.device.is_cuda and s.cuda_graph:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._frame(st, batch, h, coeffs)
+                frame_graph = capture.graph
+                wp.capture_launch(frame_graph)
+            else:
+                self._frame(st, batch, h, coeffs)
+            wp.copy(st["cmd_from"], st["cmd_to"])
             self._check(st, materials, perm, f"at frame {frame}")
-            prev_cmd = next_cmd
             wp.launch(
                 kernels.embedded_points,
                 dim=batch * 3,
