@@ -156,15 +156,23 @@ pub fn node_permutations(
     if n_nodes == 0 {
         return out;
     }
-    out.par_chunks_mut(n_nodes)
-        .with_min_len(64)
-        .enumerate()
-        .for_each(|(r, row)| {
-            for (k, v) in row.iter_mut().enumerate() {
-                *v = k as u32;
-            }
-            Pcg64::keyed(seed, DOMAIN_NODE_PERM, epoch, first_row + r as u64).shuffle(row);
-        });
+    let fill = |r: usize, row: &mut [u32]| {
+        for (k, v) in row.iter_mut().enumerate() {
+            *v = k as u32;
+        }
+        Pcg64::keyed(seed, DOMAIN_NODE_PERM, epoch, first_row + r as u64).shuffle(row);
+    };
+    // A row costs about 40 ns: below ~4096 rows a pool hand-off costs more than it saves.
+    if rows < 4096 {
+        out.chunks_mut(n_nodes)
+            .enumerate()
+            .for_each(|(r, row)| fill(r, row));
+    } else {
+        out.par_chunks_mut(n_nodes)
+            .with_min_len(1024)
+            .enumerate()
+            .for_each(|(r, row)| fill(r, row));
+    }
     out
 }
 
@@ -267,9 +275,11 @@ mod tests {
             .num_threads(4)
             .build()
             .unwrap();
-        let a = one.install(|| node_permutations(1000, 12, 5, 6, 0));
-        let b = four.install(|| node_permutations(1000, 12, 5, 6, 0));
+        let a = one.install(|| node_permutations(10_000, 12, 5, 6, 0));
+        let b = four.install(|| node_permutations(10_000, 12, 5, 6, 0));
         assert_eq!(a, b);
+        // The parallel path (>= 4096 rows) agrees row by row with the serial one.
+        assert_eq!(&a[12 * 9000..], &node_permutations(1000, 12, 5, 6, 9000)[..]);
     }
 
     proptest! {
