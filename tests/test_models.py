@@ -196,22 +196,30 @@ def test_action_frames_two_reads_the_previous_action_too():
     assert not torch.allclose(out[:, :, 0], model(inp, 4).predictions[:, :, 0])
 
 
-def test_shifted_actions_shift_the_mlp_decoder_step():
-    """Predicting frame burn_in with actions A equals predicting it with A shifted one frame
-    later when the shifted sequence has A[burn_in] at index burn_in + 1 and the state is the same
-    one frame later."""
+def test_shifting_actions_one_frame_later_shifts_what_the_step_reads():
+    """The first step (frame burn_in-1 -> burn_in) equals the decoder step computed by hand
+    from the last observed state and actions[:, burn_in]; with the actions shifted one frame
+    later it equals the hand-computed step with the original actions[:, burn_in - 1]."""
     model = make_model("nri-mlp", use_velocity=False).eval()
     inp = make_input(model, steps=1)
     bi = model.burn_in
-    first = model(inp, 1).predictions[:, :, 0]
-    pos = torch.cat([inp.positions[:, :, :1], inp.positions], dim=2)[:, :, : bi + 2]
-    acts = torch.cat([inp.actions[:, :1], inp.actions], dim=1)
-    shifted = replace(inp, positions=pos[:, :, 1:], actions=acts[:, 1:])
-    assert torch.equal(model(shifted, 1).predictions[:, :, 0], first)
-    # the same state with the action of one frame earlier gives a different prediction
-    early = inp.actions.clone()
-    early[:, bi] = inp.actions[:, bi - 1]
-    assert not torch.allclose(model(replace(inp, actions=early), 1).predictions[:, :, 0], first)
+    b, n = inp.positions.shape[:2]
+    s, r = fully_connected(n)
+    rel = torch.nn.functional.one_hot(edges_to_labels(inp.edges, s, r), 2).float()
+    groups = model.decoder.messages.groups(rel, s, r, n)
+    x = inp.positions[:, :, bi - 1].reshape(b * n, -1)
+
+    def by_hand(action):  # action [B, F] -> predicted frame [B, N, D]
+        u = torch.cat([x, action.repeat_interleave(n, dim=0)], dim=1)
+        return (x + model.decoder.step(u, b, n, rel, s, r, groups)).view(b, n, -1)
+
+    with torch.no_grad():
+        first = model(inp, 1, edge_source="true").predictions[:, :, 0]
+        later = torch.cat([inp.actions[:, :1], inp.actions[:, :-1]], dim=1)  # later[t] = a[t-1]
+        shifted = model(replace(inp, actions=later), 1, edge_source="true").predictions[:, :, 0]
+        assert torch.allclose(first, by_hand(inp.actions[:, bi]), atol=1e-6)
+        assert torch.allclose(shifted, by_hand(inp.actions[:, bi - 1]), atol=1e-6)
+        assert not torch.allclose(first, shifted)
 
 
 # ---------------------------------------------------------------- graph properties
