@@ -154,6 +154,17 @@ def test_input_validation_messages():
         model(replace(inp, edges=bad), 4, edge_source="true")
 
 
+def test_node_states_and_step_actions_by_hand():
+    from smgraph.models.base import node_states, step_actions
+
+    pos = torch.tensor([0.0, 1.0, 3.0]).view(1, 1, 3, 1)
+    assert node_states(pos, False) is pos
+    assert node_states(pos, True)[0, 0].tolist() == [[0.0, 0.0], [1.0, 1.0], [3.0, 2.0]]
+    acts = torch.arange(6.0).view(1, 3, 2)  # frame t holds [2t, 2t+1]
+    assert step_actions(acts, 1, 1).tolist() == [[4.0, 5.0]]
+    assert step_actions(acts, 1, 2).tolist() == [[2.0, 3.0, 4.0, 5.0]]
+
+
 # ---------------------------------------------------------------- action alignment
 
 
