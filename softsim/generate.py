@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
+import platform
 import sys
 import threading
 import time
@@ -54,7 +56,15 @@ from softsim.protocol import (
 )
 from softsim.store import StoreError, completed, create_store, write_samples
 
-__all__ = ["GenerateConfig", "SplitReport", "generate", "generate_split", "main", "simulate_chunk"]
+__all__ = [
+    "GenerateConfig",
+    "SplitReport",
+    "generate",
+    "generate_split",
+    "main",
+    "run_summary",
+    "simulate_chunk",
+]
 
 OPTIONAL = ("tension", "config_index", "elasticity_index", "draw", "noise_std")
 
@@ -414,6 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--overwrite", action="store_true", help="regenerate existing stores")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--report", type=Path, default=None, help="write the summary as JSON here")
     return p
 
 
@@ -454,18 +465,55 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
-    trial_s = protocol.frames / protocol.fps
-    trials = sum(r.finger_trials for r in reports)
+    summary = run_summary(reports, cfg, wall)
     print(f"{'split':<14}{'samples':>8}{'computed':>10}{'fingers':>9}{'wall s':>9}")
     for r in reports:
         print(f"{r.split:<14}{r.samples:>8}{r.computed:>10}{r.finger_trials:>9}{r.wall_s:>9.1f}")
-    rate = trials * trial_s / wall if wall > 0 else float("nan")
     print(
-        f"total: {sum(r.samples for r in reports)} samples, {trials} finger trials simulated, "
-        f"{wall:.1f} s wall, {rate:.1f} finger-seconds per second on {cfg.device} "
+        f"total: {summary['samples']} samples, {summary['finger_trials']} finger trials "
+        f"simulated, {wall:.1f} s wall, {summary['finger_seconds_per_second']:.1f} "
+        f"finger-seconds per second on {cfg.device} "
         f"({cfg.workers} worker{'s' if cfg.workers > 1 else ''})"
     )
+    if args.report is not None:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps(summary, indent=2) + "\n")
     return 0
+
+
+def run_summary(reports: Sequence[SplitReport], cfg: GenerateConfig, wall_s: float) -> dict:
+    """A JSON-ready summary of a run: per split and total samples, finger trials, times."""
+    trial_s = cfg.protocol.frames / cfg.protocol.fps
+    trials = sum(r.finger_trials for r in reports)
+    return {
+        "splits": [
+            {
+                "split": r.split,
+                "samples": r.samples,
+                "computed": r.computed,
+                "finger_trials": r.finger_trials,
+                "wall_s": r.wall_s,
+            }
+            for r in reports
+        ],
+        "samples": sum(r.samples for r in reports),
+        "finger_trials": trials,
+        "wall_s": wall_s,
+        "finger_seconds_per_second": trials * trial_s / wall_s if wall_s > 0 else float("nan"),
+        "frames": cfg.protocol.frames,
+        "fps": cfg.protocol.fps,
+        "device": cfg.device,
+        "workers": cfg.workers,
+        "chunk_samples": cfg.chunk_samples,
+        "batch_fingers": cfg.batch_fingers,
+        "resolution": cfg.resolution,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "load_average_1min": os.getloadavg()[0],
+        },
+    }
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -156,7 +157,11 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "seed: existing 5, requested 6" in err and "--overwrite" in err
     # the same arguments resume a complete store: nothing to compute
-    assert (
-        main(["--out", str(cfg.out), "--splits", "valid", "--chunk", str(CHUNK), *TINY_ARGS]) == 0
-    )
+    same = ["--out", str(cfg.out), "--splits", "valid", "--chunk", str(CHUNK), *TINY_ARGS]
+    assert main([*same, "--report", str(tmp_path / "run.json")]) == 0
     assert "0 finger trials simulated" in capsys.readouterr().out
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert summary["splits"][0] | {"wall_s": 0} == {
+        "split": "valid", "samples": 1, "computed": 0, "finger_trials": 0, "wall_s": 0,
+    }  # fmt: skip
+    assert summary["device"] == "cpu" and summary["machine"]["cpus"] >= 1
