@@ -79,13 +79,22 @@ fn check_ndim(arr: &Bound<'_, PyUntypedArray>, name: &str, axes: &str) -> PyResu
     Ok(())
 }
 
+fn check_aligned(arr: &Bound<'_, PyUntypedArray>, name: &str) -> PyResult<()> {
+    if !arr.is_aligned() {
+        return Err(PyValueError::new_err(format!(
+            "{name} is not aligned to its dtype (pass numpy.require({name}, requirements=\"CA\"))"
+        )));
+    }
+    Ok(())
+}
+
 fn check_contiguous(arr: &Bound<'_, PyUntypedArray>, name: &str) -> PyResult<()> {
     if !arr.is_c_contiguous() {
         return Err(PyValueError::new_err(format!(
             "{name} must be C-contiguous (pass numpy.ascontiguousarray({name}))"
         )));
     }
-    Ok(())
+    check_aligned(arr, name)
 }
 
 /// A C-contiguous `T` array of dimensions `axes` (e.g. `"S,T,N,D"`), borrowed read-only.
@@ -182,6 +191,7 @@ macro_rules! with_int_dtype {
 fn indices(obj: &Bound<'_, PyAny>, name: &str, axes: &str) -> PyResult<(Vec<u32>, Vec<usize>)> {
     let arr = untyped(obj, name)?;
     check_ndim(arr, name, axes)?;
+    check_aligned(arr, name)?;
     let shape = arr.shape().to_vec();
     let values = with_int_dtype!(arr, name, "an integer", |T| {
         let a = arr

@@ -219,3 +219,19 @@ def test_gather_edges_bad_input():
         _native.gather_edges(edges, np.array([3]))
     with pytest.raises(ValueError, match="not a permutation"):
         _native.gather_edges(edges, np.array([0]), np.array([[0, 0, 1, 2]]))
+
+
+def test_misaligned_arrays_are_rejected(data):
+    pos, act, samples, starts = data
+
+    def misaligned(a: np.ndarray) -> np.ndarray:
+        raw = np.zeros(a.nbytes + 1, np.uint8)
+        out = np.frombuffer(raw.data, dtype=a.dtype, count=a.size, offset=1).reshape(a.shape)
+        out[...] = a
+        assert not out.flags.aligned
+        return out
+
+    with pytest.raises(ValueError, match="positions is not aligned"):
+        _native.gather(misaligned(pos), act, samples, starts, 4)
+    with pytest.raises(ValueError, match="samples is not aligned"):
+        _native.gather(pos, act, misaligned(samples), starts, 4)
