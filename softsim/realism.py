@@ -347,18 +347,6 @@ def full_pull_signal(
     return max_pull * np.sin(np.pi * freq[:, None] * t[None, :]) ** 2
 
 
-def _default_max_pull() -> float:
-    from softsim import cable
-
-    for name in ("MAX_PULL", "FULL_PULL", "MAX_SHORTENING"):
-        value = getattr(cable, name, None)
-        if value is not None:
-            return float(value)
-    raise RuntimeError(
-        "softsim.cable defines no MAX_PULL; pass --max-pull (metres) to the realism check"
-    )
-
-
 def _floats(text: str) -> list[float]:
     return [float(v) for v in text.split(",") if v.strip()]
 
@@ -385,7 +373,9 @@ def simulate_full_pulls(
     from softsim.solver import FingerSimulator, SimSettings
 
     geometry = HandGeometry() if geometry is None else geometry
-    pull = _default_max_pull() if max_pull is None else float(max_pull)
+    from softsim.cable import MAX_PULL
+
+    pull = MAX_PULL if max_pull is None else float(max_pull)
     grid = [(e, nu, fr) for e in youngs for nu in poisson for fr in frequencies]
     e_arr = np.array([g[0] for g in grid])
     nu_arr = np.array([g[1] for g in grid])
@@ -435,7 +425,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--frames", type=int, default=100, help="frames per trial")
     parser.add_argument("--fps", type=float, default=8.0, help="frame rate, Hz")
-    parser.add_argument("--max-pull", type=float, default=None, help="full pull, metres")
+    parser.add_argument(
+        "--max-pull", type=float, default=None, help="full pull, metres (softsim.cable.MAX_PULL)"
+    )
     parser.add_argument("--resolution", type=int, default=None, help="finger mesh resolution")
     parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda")
     args = parser.parse_args(argv)

@@ -458,7 +458,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--youngs", type=float, default=6e5, help="Young's modulus, Pa")
     parser.add_argument("--poisson", type=float, default=0.45, help="Poisson ratio")
     parser.add_argument("--slots", default="0,3,6,9", help="hand slots, comma-separated")
-    parser.add_argument("--max-pull", type=float, default=None, help="full pull, metres")
+    parser.add_argument(
+        "--max-pull", type=float, default=None, help="full pull, metres (softsim.cable.MAX_PULL)"
+    )
     parser.add_argument(
         "--period",
         type=float,
@@ -484,13 +486,13 @@ def main(argv: list[str] | None = None) -> int:
     except (TypeError, ValueError) as err:
         parser.error(str(err))
 
+    from softsim.cable import MAX_PULL
     from softsim.mesh import FingerGeometry, finger_mesh
-    from softsim.realism import _default_max_pull
     from softsim.solver import FingerSimulator, SimSettings
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    pull = _default_max_pull() if args.max_pull is None else args.max_pull
+    pull = MAX_PULL if args.max_pull is None else args.max_pull
     period = args.period if args.period is not None else args.frames / args.fps
     cable = hand_trial_signals(len(slots), args.frames, args.fps, period, pull)
     mesh_kwargs = {} if args.resolution is None else {"resolution": args.resolution}
