@@ -71,6 +71,8 @@ class TrainConfig:
         seed: seeds the model initialisation, the loader shuffles and the Gumbel noise.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         max_train_batches, max_valid_batches: cap the batches per epoch (``None``: all).
+        threads: torch intra-op CPU threads (``None``: torch's default, one per core).
+            On a small, busy machine 1 can be several times faster than the default.
         extra: further :class:`~smgraph.models.base.ModelConfig` options passed to the
             model as they are (e.g. ``{"baseline_hidden": 64, "action_frames": 2}``); see
             :func:`extra_model_fields`.
@@ -108,6 +110,7 @@ class TrainConfig:
     device: str = "auto"
     max_train_batches: int | None = None
     max_valid_batches: int | None = None
+    threads: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -166,7 +169,7 @@ class TrainConfig:
             ("seed", 0),
         ):
             _check_int(name, getattr(self, name), low)
-        for name in ("burn_in", "patience", "max_train_batches", "max_valid_batches"):
+        for name in ("burn_in", "patience", "max_train_batches", "max_valid_batches", "threads"):
             if getattr(self, name) is not None:
                 _check_int(name, getattr(self, name), 1)
         for name in ("lr", "tau", "variance"):

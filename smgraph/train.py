@@ -61,6 +61,7 @@ RESUMABLE_FIELDS = (
     "device",
     "max_train_batches",
     "max_valid_batches",
+    "threads",
 )
 
 #: Models whose input is the flattened vector of all nodes: they take only their N.
@@ -304,6 +305,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             f"{run_dir} already holds a run; pass resume=True (--resume) or another out"
         )
     run_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
     _seed_everything(cfg.seed)
 
     raw_train = read_raw(cfg.data, "train")
@@ -510,6 +513,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", help="auto | cpu | cuda")
     p.add_argument("--max-train-batches", type=int)
     p.add_argument("--max-valid-batches", type=int)
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: one per core)")
     p.add_argument(
         "--extra", type=json.loads, help="model options as JSON, e.g. '{\"baseline_hidden\": 64}'"
     )
