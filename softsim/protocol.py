@@ -221,8 +221,8 @@ class MotionRanges:
     uniform in [0, 2 pi).
     """
 
-    amplitude: tuple[float, float] = (0.5, 1.0)
-    frequency: tuple[float, float] = (0.05, 0.2)
+    amplitude: tuple[float, float] = (0.7, 1.0)
+    frequency: tuple[float, float] = (0.04, 0.16)
 
     def __post_init__(self) -> None:
         lo, hi = self.amplitude

@@ -556,10 +556,17 @@ def create_store(
         else:
             raise StoreError(f"{path}: exists; pass resume=True to continue it or overwrite=True")
     path.parent.mkdir(parents=True, exist_ok=True)
-    group = zarr.open_group(str(path), mode="w-", zarr_format=3)
-    _create_arrays(group, sizes, REQUIRED_ARRAYS + optional, chunk_samples)
-    group.attrs.update(full)  # written last: a store without attrs is not a store
-    return group
+    # Built in a temporary sibling and renamed: an interrupted creation leaves no
+    # half-made store at ``path`` (only a hidden ``.<name>.*.tmp`` folder).
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        group = zarr.open_group(str(tmp / "store.zarr"), mode="w-", zarr_format=3)
+        _create_arrays(group, sizes, REQUIRED_ARRAYS + optional, chunk_samples)
+        group.attrs.update(full)
+        os.replace(tmp / "store.zarr", path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return zarr.open_group(str(path), mode="r+", zarr_format=3)
 
 
 def _check_same(

@@ -135,10 +135,11 @@ def test_samples_are_reproducible_and_independent_across_splits():
     other = split_plan("valid", cfg)
     assert not np.allclose(other[0].amplitude, a[0].amplitude)
     assert not np.allclose(split_plan("train", ProtocolConfig(seed=1))[0].phase, big[0].phase)
+    lo, hi = cfg.motion.frequency
     for p in a:
-        assert (p.amplitude >= 0.5 * cfg.max_pull_mm).all()
+        assert (p.amplitude >= cfg.motion.amplitude[0] * cfg.max_pull_mm).all()
         assert (p.amplitude <= cfg.max_pull_mm).all()
-        assert ((p.frequency >= 0.05) & (p.frequency <= 0.2)).all()
+        assert ((p.frequency >= lo) & (p.frequency <= hi)).all()
 
 
 def test_permute_sample_convention():
