@@ -3,7 +3,7 @@
 //! copy, or the caller's `out=` buffers).
 //!
 //! Accepted dtypes: trajectories and positions float32; edge labels uint8;
-//! node metadata any of bool, (u)int8/16/32/64, float32/64; index arrays
+//! node metadata any of (u)int8/16/32/64, float32/64; index arrays
 //! (samples, starts, permutations) any integer dtype with values in
 //! `0..2**32`. Large arrays must be C-contiguous. Wrong types raise
 //! `TypeError`, wrong shapes, contiguity or values `ValueError`; every check
@@ -127,8 +127,9 @@ fn output<'py, T: Element>(
     type_name: &str,
 ) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
     let Some(obj) = out else {
-        // SAFETY: every element is written by the kernel before the array is
-        // returned; on an error the array is dropped unseen.
+        // SAFETY: the output types (floats and integers) accept any bit pattern,
+        // and the kernel writes every element before the array is returned (on
+        // an error it is dropped unseen).
         return Ok(unsafe { PyArrayDyn::<T>::new(py, IxDyn(shape), false) });
     };
     let arr = untyped(obj, name)?;
@@ -398,16 +399,13 @@ macro_rules! with_meta_dtype {
         } else if d.is_equiv_to(&dtype::<f64>(py)) {
             type $t = f64;
             $body
-        } else if d.is_equiv_to(&dtype::<bool>(py)) {
-            type $t = bool;
-            $body
         } else {
-            with_int_dtype!($arr, $name, "a bool, integer or float", |$t| $body)
+            with_int_dtype!($arr, $name, "an integer or float", |$t| $body)
         }
     }};
 }
 
-/// Node metadata `[S, N]` (bool, integer or float) relabelled per sample:
+/// Node metadata `[S, N]` (integer or float) relabelled per sample:
 /// `out[s, i] = m[s, permutations[s, i]]`, same dtype.
 #[pyfunction]
 #[pyo3(signature = (meta, permutations, out=None))]

@@ -63,7 +63,7 @@ def test_edge_follows_its_nodes():
 @given(
     s=st.integers(0, 5),
     n=st.integers(1, 12),
-    dtype=st.sampled_from(["?", "u1", "i1", "i2", "u2", "i4", "u4", "i8", "u8", "f4", "f8"]),
+    dtype=st.sampled_from(["u1", "i1", "i2", "u2", "i4", "u4", "i8", "u8", "f4", "f8"]),
     seed=st.integers(0, 2**32 - 1),
 )
 @settings(max_examples=40, deadline=None)
@@ -119,5 +119,6 @@ def test_bad_input():
         _native.permute_edges(np.zeros((2, 4, 4), np.int64), p)
     with pytest.raises(ValueError, match="square"):
         _native.permute_edges(np.zeros((2, 4, 3), np.uint8), p)
-    with pytest.raises(TypeError, match="meta must be a bool, integer or float array"):
-        _native.permute_node_meta(np.zeros((2, 4), np.complex64), p)
+    for dtype in (np.complex64, np.bool_):
+        with pytest.raises(TypeError, match="meta must be an integer or float array"):
+            _native.permute_node_meta(np.zeros((2, 4), dtype), p)
