@@ -279,7 +279,10 @@ mod tests {
         let b = four.install(|| node_permutations(10_000, 12, 5, 6, 0));
         assert_eq!(a, b);
         // The parallel path (>= 4096 rows) agrees row by row with the serial one.
-        assert_eq!(&a[12 * 9000..], &node_permutations(1000, 12, 5, 6, 9000)[..]);
+        assert_eq!(
+            &a[12 * 9000..],
+            &node_permutations(1000, 12, 5, 6, 9000)[..]
+        );
     }
 
     proptest! {
