@@ -18,6 +18,7 @@ all the element, cable, assembly and solve work on the CPU or a GPU.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import math
 from dataclasses import dataclass
@@ -51,6 +52,8 @@ class SimSettings:
     """Rayleigh stiffness damping beta [s]."""
     gravity: float = 9.81
     """Gravitational acceleration [m/s^2] along -z, >= 0."""
+    cpu_threads: int = 2
+    """On the CPU, split a batch into this many chunks simulated in parallel threads."""
     cuda_graph: bool = True
     """On CUDA, capture each frame's substeps as a graph and replay it."""
     settle_iterations: int = 200
@@ -59,7 +62,7 @@ class SimSettings:
     """The settle stops when no vertex moves more than this [m] in an iteration."""
 
     def __post_init__(self) -> None:
-        for name in ("substeps", "iterations", "settle_iterations"):
+        for name in ("substeps", "iterations", "cpu_threads", "settle_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"SimSettings.{name} must be an integer >= 1, got {value!r}")
@@ -460,8 +463,31 @@ class FingerSimulator:
         finger, its material and the settings to change) if a finger becomes
         unstable.
         """
-        with self._torch_stream():
-            return self._run(youngs_modulus, poisson_ratio, cable, fps, record_vertices)
+        e = np.atleast_1d(np.asarray(youngs_modulus, dtype=np.float64))
+        nu = np.atleast_1d(np.asarray(poisson_ratio, dtype=np.float64))
+        threads = min(self.settings.cpu_threads, len(e)) if not self.device.is_cuda else 1
+        if threads <= 1 or e.shape != nu.shape or e.ndim != 1:
+            with self._torch_stream():
+                return self._run(e, nu, cable, fps, record_vertices)
+        # CPU: Warp runs a launch on one core; independent chunks of the batch in
+        # threads (launches release the GIL) use the others. Results are per finger.
+        cable = check_command(cable, len(e))
+        for a, b in zip(e, nu, strict=True):
+            self.settled(a, b)  # fill the cache before the threads read it
+        chunks = np.array_split(np.arange(len(e)), threads)
+        with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+            parts = list(
+                pool.map(
+                    lambda idx: self._run(e[idx], nu[idx], cable[idx], fps, record_vertices),
+                    chunks,
+                )
+            )
+        return SimResult(
+            keypoints=np.concatenate([p.keypoints for p in parts]),
+            tension=np.concatenate([p.tension for p in parts]),
+            vertices=None if not record_vertices else np.concatenate([p.vertices for p in parts]),
+            fps=parts[0].fps,
+        )
 
     def _static_equilibrium(
         self,
