@@ -36,14 +36,20 @@ def _recent_states(traj: Tensor, t: int, history: int, use_velocity: bool) -> Te
 class _FixedN(DynamicsModel):
     """A baseline whose weights are tied to ``cfg.n_nodes``."""
 
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        if not isinstance(cfg.n_nodes, int) or cfg.n_nodes < 2:
+            raise ValueError(f"{cfg.name!r} needs ModelConfig.n_nodes >= 2, got {cfg.n_nodes}")
+        self.n_nodes: int = cfg.n_nodes
+
     def check_input(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> None:
         super().check_input(inp, steps, edge_source)
         if edge_source != "inferred":
             raise ValueError(f"{self.name!r} uses no edges; edge_source must be 'inferred'")
         n = inp.positions.shape[1]
-        if n != self.cfg.n_nodes:
+        if n != self.n_nodes:
             raise ValueError(
-                f"{self.name!r} was built for n_nodes={self.cfg.n_nodes} and cannot take N={n} "
+                f"{self.name!r} was built for n_nodes={self.n_nodes} and cannot take N={n} "
                 "nodes; use a graph model (nri-mlp, nri-rnn) for another number of nodes"
             )
 
@@ -72,15 +78,14 @@ class LinearBaseline(_FixedN):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
-        assert cfg.n_nodes is not None  # guaranteed by ModelConfig
         self.burn_in = cfg.burn_in
         s = cfg.n_dims * (2 if cfg.use_velocity else 1)
         n_in = cfg.history * s + cfg.action_frames * cfg.n_actions
         bound = n_in**-0.5
         self.weight = nn.Parameter(
-            torch.empty(cfg.n_nodes, n_in, cfg.n_dims).uniform_(-bound, bound)
+            torch.empty(self.n_nodes, n_in, cfg.n_dims).uniform_(-bound, bound)
         )
-        self.bias = nn.Parameter(torch.empty(cfg.n_nodes, cfg.n_dims).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(self.n_nodes, cfg.n_dims).uniform_(-bound, bound))
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
@@ -108,10 +113,9 @@ class MLPBaseline(_FixedN):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
-        assert cfg.n_nodes is not None
         self.burn_in = cfg.burn_in
         s = cfg.n_dims * (2 if cfg.use_velocity else 1)
-        n_in = cfg.n_nodes * cfg.history * s + cfg.action_frames * cfg.n_actions
+        n_in = self.n_nodes * cfg.history * s + cfg.action_frames * cfg.n_actions
         h = cfg.baseline_hidden
         self.net = nn.Sequential(
             nn.Linear(n_in, h),
@@ -120,7 +124,7 @@ class MLPBaseline(_FixedN):
             nn.Linear(h, h),
             nn.ReLU(),
             nn.Dropout(cfg.dropout),
-            nn.Linear(h, cfg.n_nodes * cfg.n_dims),
+            nn.Linear(h, self.n_nodes * cfg.n_dims),
         )
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
@@ -149,10 +153,9 @@ class LSTMBaseline(_FixedN):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__(cfg)
-        assert cfg.n_nodes is not None
         self.burn_in = cfg.lstm_burn_in
         s = cfg.n_dims * (2 if cfg.use_velocity else 1)
-        n_in = cfg.n_nodes * s + cfg.action_frames * cfg.n_actions
+        n_in = self.n_nodes * s + cfg.action_frames * cfg.n_actions
         self.lstm = nn.LSTM(
             n_in,
             cfg.baseline_hidden,
@@ -161,7 +164,7 @@ class LSTMBaseline(_FixedN):
             dropout=cfg.dropout if cfg.lstm_layers > 1 else 0.0,
         )
         self.drop = nn.Dropout(cfg.dropout)
-        self.out = nn.Linear(cfg.baseline_hidden, cfg.n_nodes * cfg.n_dims)
+        self.out = nn.Linear(cfg.baseline_hidden, self.n_nodes * cfg.n_dims)
 
     def _step_inputs(self, states: Tensor, actions: Tensor, t0: int) -> Tensor:
         """[B, N, T, S] states of frames t0.. and actions -> LSTM inputs [B, T, N*S + A*F]."""
