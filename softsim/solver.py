@@ -383,7 +383,7 @@ class FingerSimulator:
                 device=self.device,
             )
 
-    def _prepare(self, youngs_modulus, poisson_ratio) -> tuple[list[Material], np.ndarray]:
+    def _prepare(self, youngs_modulus, poisson_ratio) -> list[Material]:
         e = np.atleast_1d(np.asarray(youngs_modulus, dtype=np.float64))
         nu = np.atleast_1d(np.asarray(poisson_ratio, dtype=np.float64))
         if e.ndim != 1 or nu.shape != e.shape or len(e) < 1:
@@ -392,30 +392,30 @@ class FingerSimulator:
                 f"got shapes {e.shape} and {nu.shape}"
             )
         materials = [self.settings.material(a, b) for a, b in zip(e, nu, strict=True)]
-        perm = np.arange(len(materials))
-        return materials, perm
+        return materials
 
-    def _load(self, st: dict, materials: list[Material], perm: np.ndarray) -> None:
-        lame = np.array([materials[i].lame for i in perm], dtype=np.float64)
+    def _load(self, st: dict, materials: list[Material]) -> None:
+        lame = np.array([q.lame for q in materials], dtype=np.float64)
         wp.to_torch(st["mu"]).copy_(torch.from_numpy(lame[:, 0]))
         wp.to_torch(st["lam"]).copy_(torch.from_numpy(lame[:, 1]))
 
-    def _check(self, st: dict, materials, perm, where: str) -> None:
+    def _check(self, st: dict, materials: list[Material], where: str, first: int = 0) -> None:
+        """Raise FloatingPointError for the first unstable finger (``first``: its batch offset)."""
         x = wp.to_torch(st["u"])
         nv = self.mesh.num_vertices
-        bad_nan = ~torch.isfinite(x.view(len(perm), nv * 3)).all(1)
+        bad_nan = ~torch.isfinite(x.view(len(materials), nv * 3)).all(1)
         bad_inv = (wp.to_torch(st["inverted"]) != 0) | (wp.to_torch(st["not_spd"]) != 0)
         bad = (bad_nan | bad_inv).cpu().numpy()
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            q = materials[perm[i]]
+            q = materials[i]
             kind = (
                 "non-finite positions"
                 if bool(bad_nan[i])
                 else "an inverted element or a singular step matrix"
             )
             raise FloatingPointError(
-                f"finger {int(perm[i])} (youngs_modulus={q.youngs_modulus:g} Pa, "
+                f"finger {first + i} (youngs_modulus={q.youngs_modulus:g} Pa, "
                 f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}: {kind}. "
                 f"Increase SimSettings.substeps (now {self.settings.substeps}) or "
                 f"SimSettings.iterations (now {self.settings.iterations}), or slow the cable."
@@ -478,7 +478,9 @@ class FingerSimulator:
         with concurrent.futures.ThreadPoolExecutor(threads) as pool:
             parts = list(
                 pool.map(
-                    lambda idx: self._run(e[idx], nu[idx], cable[idx], fps, record_vertices),
+                    lambda idx: self._run(
+                        e[idx], nu[idx], cable[idx], fps, record_vertices, int(idx[0])
+                    ),
                     chunks,
                 )
             )
@@ -496,22 +498,22 @@ class FingerSimulator:
         external_force: np.ndarray | None = None,
         gravity: bool = True,
     ) -> np.ndarray:
-        materials, perm = self._prepare(youngs_modulus, poisson_ratio)
-        batch, nv = len(perm), self.mesh.num_vertices
+        materials = self._prepare(youngs_modulus, poisson_ratio)
+        batch, nv = len(materials), self.mesh.num_vertices
         st = self._state(batch)
-        self._load(st, materials, perm)
+        self._load(st, materials)
         x = wp.to_torch(st["u"]).view(batch, nv, 3)
         if external_force is not None:
             f = np.asarray(external_force, dtype=np.float64)
             if f.shape != (batch, nv, 3) or not np.all(np.isfinite(f)):
                 raise ValueError(f"external_force must be finite [B={batch}, V={nv}, 3] N")
-            wp.to_torch(st["f_ext"]).view(batch, nv, 3).copy_(torch.from_numpy(f[perm]))
+            wp.to_torch(st["f_ext"]).view(batch, nv, 3).copy_(torch.from_numpy(f))
         target = wp.full(batch, 1e3, dtype=real, device=self.device)  # cable slack
         self._gravity_value = self.settings.gravity if gravity else 0.0
         step = wp.to_torch(st["step"])
         for _ in range(self.settings.settle_iterations):
             self._iterate(st, batch, target, (0.0, 0.0, 0.0, 0.0))
-            self._check(st, materials, perm, "in the static solve")
+            self._check(st, materials, "in the static solve")
             if float(step.abs().max()) < self.settings.settle_tolerance:
                 break
         else:
@@ -519,9 +521,7 @@ class FingerSimulator:
                 f"static solve did not converge to {self.settings.settle_tolerance:g} m in "
                 f"SimSettings.settle_iterations={self.settings.settle_iterations} iterations"
             )
-        out = np.empty((batch, nv, 3))
-        out[perm] = x.cpu().numpy()
-        return out + self.mesh.vertices
+        return x.cpu().numpy() + self.mesh.vertices
 
     def settled(self, youngs_modulus: float, poisson_ratio: float) -> np.ndarray:
         """The gravity-settled rest shape [V, 3] (float64 m) of one material (cached)."""
@@ -537,10 +537,11 @@ class FingerSimulator:
         cable,
         fps: float = 8.0,
         record_vertices: bool = False,
+        first: int = 0,
     ) -> SimResult:
-        materials, perm = self._prepare(youngs_modulus, poisson_ratio)
-        batch, nv = len(perm), self.mesh.num_vertices
-        cmd = check_command(cable, batch)[perm]
+        materials = self._prepare(youngs_modulus, poisson_ratio)
+        batch, nv = len(materials), self.mesh.num_vertices
+        cmd = check_command(cable, batch)
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be finite and > 0 Hz, got {fps!r}")
         frames = cmd.shape[1]
@@ -549,10 +550,9 @@ class FingerSimulator:
         tdev = self.torch_device
         w = self._w
         st = self._state(batch)
-        self._load(st, materials, perm)
+        self._load(st, materials)
         x = wp.to_torch(st["u"]).view(batch, nv, 3)
-        for i, j in enumerate(perm):
-            q = materials[j]
+        for i, q in enumerate(materials):
             settled = self.settled(q.youngs_modulus, q.poisson_ratio) - self.mesh.vertices
             x[i] = torch.from_numpy(settled)
         wp.launch(
@@ -592,7 +592,7 @@ class FingerSimulator:
             else:
                 self._frame(st, batch, h, coeffs)
             wp.copy(st["cmd_from"], st["cmd_to"])
-            self._check(st, materials, perm, f"at frame {frame}")
+            self._check(st, materials, f"at frame {frame}", first)
             wp.launch(
                 kernels.embedded_points,
                 dim=batch * 3,
@@ -612,12 +612,9 @@ class FingerSimulator:
             tension_out[:, frame] = tension
             if verts_out is not None:
                 verts_out[:, frame] = x.cpu().numpy() + self.mesh.vertices
-        inv = np.argsort(perm)
-        kp = keypoints.numpy()[inv].astype(np.float32)
-        tens = tension_out.cpu().numpy()[inv].astype(np.float32)
         return SimResult(
-            keypoints=kp,
-            tension=tens,
-            vertices=None if verts_out is None else verts_out[inv],
+            keypoints=keypoints.numpy().astype(np.float32),
+            tension=tension_out.cpu().numpy().astype(np.float32),
+            vertices=verts_out,
             fps=float(fps),
         )
