@@ -216,14 +216,16 @@ def _prior_tensor(cfg: TrainConfig, device: torch.device) -> torch.Tensor | None
 def validate(
     cfg: TrainConfig, model: DynamicsModel, loader: Any, device: torch.device
 ) -> dict[str, float]:
-    """Validation MSE (the early-stopping criterion) and, for NRI, edge accuracy."""
+    """Validation MSE (the early-stopping criterion) and, for NRI, edge accuracy over all
+    validation windows (one relabelling for the whole split when unsupervised)."""
     from smgraph.metrics import edge_accuracy
 
     model.eval()
     steps = cfg.prediction_steps
     burn = model.burn_in
     sq, count = 0.0, 0
-    acc_num, acc_den = 0.0, 0
+    pred_edges: list[torch.Tensor] = []
+    true_edges: list[torch.Tensor] = []
     for i, batch in enumerate(loader.epoch(0)):
         if cfg.max_valid_batches is not None and i >= cfg.max_valid_batches:
             break
@@ -233,17 +235,20 @@ def validate(
         sq += torch.sum((out.predictions - target) ** 2).item()
         count += target.numel()
         if cfg.is_nri and inp.edges is not None and out.edge_prob is not None:
-            pred = out.edge_prob.argmax(-1)
-            acc = edge_accuracy(
-                pred, edge_targets(inp), cfg.edge_types, relabel=cfg.edges == "unsupervised"
-            )
-            acc_num += float(acc) * pred.shape[0]
-            acc_den += pred.shape[0]
+            pred_edges.append(out.edge_prob.argmax(-1).cpu())
+            true_edges.append(edge_targets(inp).cpu())
     if count == 0:
         raise ValueError("the validation split yields no windows")
     result = {"valid_mse": sq / count}
-    if acc_den:
-        result["valid_edge_accuracy"] = acc_num / acc_den
+    if pred_edges:
+        result["valid_edge_accuracy"] = float(
+            edge_accuracy(
+                torch.cat(pred_edges),
+                torch.cat(true_edges),
+                cfg.edge_types,
+                relabel=cfg.edges == "unsupervised",
+            )
+        )
     return result
 
 
@@ -406,7 +411,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             value = loss.item()
             if not math.isfinite(value):
                 bar.close()
-                kept = f"{last_path} (epoch {start_epoch_done(last_path)})"
+                kept = f"{last_path} (epoch {_checkpoint_epoch(last_path)})"
                 values = {k: v.item() for k, v in parts.items()}
                 raise TrainingDiverged(
                     f"non-finite training loss {value} at epoch {epoch} batch {i} "
@@ -457,7 +462,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     return run_dir
 
 
-def start_epoch_done(path: Path) -> str:
+def _checkpoint_epoch(path: Path) -> str:
     """The last completed epoch stored in a checkpoint, for messages."""
     if not path.is_file():
         return "none yet"
