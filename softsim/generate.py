@@ -67,6 +67,9 @@ __all__ = [
 ]
 
 OPTIONAL = ("tension", "config_index", "elasticity_index", "draw", "noise_std")
+EXECUTION_SETTINGS = ("cpu_threads", "cuda_graph")
+"""SimSettings fields that change how fast, not what, is simulated (stored under
+``attrs["execution"]``, which a resume does not compare)."""
 
 
 @dataclass
@@ -205,8 +208,15 @@ def split_attrs(split: str, cfg: GenerateConfig, sims: _Simulators) -> dict[str,
                 "vertices": int(sims.mesh.num_vertices),
                 "tets": int(sims.mesh.num_tets),
             },
-            "simulator": sims.settings,
+            "simulator": {
+                k: v for k, v in _jsonable(sims.settings).items() if k not in EXECUTION_SETTINGS
+            },
             "device": cfg.device,
+            "execution": {
+                "workers": cfg.workers,
+                "batch_fingers": cfg.batch_fingers,
+                **{k: v for k, v in _jsonable(sims.settings).items() if k in EXECUTION_SETTINGS},
+            },
         }
     )
 
@@ -412,7 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=None,
-        help="chunks simulated at once (default: 2 on cpu, 1 on cuda)",
+        help="chunks simulated at once, a thread each (default 1: the simulator already "
+        "splits a CPU batch over SimSettings.cpu_threads)",
     )
     p.add_argument(
         "--sim",
@@ -445,7 +456,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             noise_std_mm=args.noise,
         )
         device = args.device or _default_device()
-        workers = args.workers or (1 if device.startswith("cuda") else min(2, os.cpu_count() or 1))
+        workers = args.workers or 1
         cfg = GenerateConfig(
             out=args.out,
             splits=tuple(args.splits),

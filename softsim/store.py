@@ -59,6 +59,7 @@ __all__ = [
     "OPTIONAL_ARRAYS",
     "REQUIRED_ARRAYS",
     "SCHEMA_VERSION",
+    "UNCOMPARED_ATTRS",
     "UNITS",
     "ArraySpec",
     "Dataset",
@@ -298,6 +299,11 @@ OPTIONAL_ARRAYS: tuple[str, ...] = (
 UNITS: dict[str, str] = {name: spec.units for name, spec in ARRAY_SPECS.items()}
 
 _RESERVED_ATTRS = ("schema_version", "frames", "units", "package_version")
+
+UNCOMPARED_ATTRS: tuple[str, ...] = ("package_version", "execution")
+"""Attributes that may differ when a store is resumed: the package version and
+``execution`` (how a store was made: threads, workers, batch sizes; nothing that
+changes its content)."""
 
 
 def _package_version() -> str:
@@ -592,8 +598,7 @@ def _check_same(
                 f"{where}: {name} has shape {tuple(group[name].shape)}, requested {shape}; "
                 "cannot resume"
             )
-    ignore = {"package_version"}
-    keys = (set(have) | set(attrs)) - ignore
+    keys = (set(have) | set(attrs)) - set(UNCOMPARED_ATTRS)
     diff = sorted(k for k in keys if have.get(k) != attrs.get(k))
     if diff:
         detail = "; ".join(

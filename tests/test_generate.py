@@ -156,8 +156,10 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     assert main(["--out", str(cfg.out), "--splits", "valid", "--chunk", str(CHUNK), *changed]) == 2
     err = capsys.readouterr().err
     assert "seed: existing 5, requested 6" in err and "--overwrite" in err
-    # the same arguments resume a complete store: nothing to compute
-    same = ["--out", str(cfg.out), "--splits", "valid", "--chunk", str(CHUNK), *TINY_ARGS]
+    # the same arguments resume a complete store (other workers and simulator threads
+    # are no change of content): nothing to compute
+    same = ["--out", str(cfg.out), "--splits", "valid", "--chunk", str(CHUNK), *TINY_ARGS,
+            "--workers", "2", "--sim", "cpu_threads=1"]  # fmt: skip
     assert main([*same, "--report", str(tmp_path / "run.json")]) == 0
     assert "0 finger trials simulated" in capsys.readouterr().out
     summary = json.loads((tmp_path / "run.json").read_text())

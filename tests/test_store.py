@@ -128,6 +128,8 @@ def test_resume_with_other_attrs_or_sizes_is_refused(tmp_path):
         create_store(path, S, T, N, F, {**ATTRS, "seed": 4}, chunk_samples=2)
     with pytest.raises(StoreError, match="positions has shape"):
         create_store(path, S + 1, T, N, F, ATTRS, chunk_samples=2)
+    # how a store is made (threads, workers) may change between runs
+    create_store(path, S, T, N, F, {**ATTRS, "execution": {"workers": 2}}, chunk_samples=2)
     with pytest.raises(StoreError, match="exists"):
         create_store(path, S, T, N, F, ATTRS, resume=False)
     create_store(path, S, T, N, F, {**ATTRS, "seed": 4}, chunk_samples=2, overwrite=True)
