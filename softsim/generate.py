@@ -322,7 +322,10 @@ def generate_split(split: str, cfg: GenerateConfig, sims: _Simulators) -> SplitR
 
     def work(chunk: tuple[int, int]) -> None:
         a, b = chunk
-        arrays = simulate_chunk(plan[a:b], cfg, sims.get())
+        try:
+            arrays = simulate_chunk(plan[a:b], cfg, sims.get())
+        except FloatingPointError as exc:
+            raise FloatingPointError(f"{split}, samples {a}..{b - 1}: {exc}") from exc
         with lock:
             write_samples(group, np.arange(a, b), arrays)
             if bar is not None:
@@ -475,6 +478,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError, StoreError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except FloatingPointError as exc:
+        print(f"error: the simulation became unstable in {exc}", file=sys.stderr)
+        return 3
     wall = time.perf_counter() - t0
     summary = run_summary(reports, cfg, wall)
     print(f"{'split':<14}{'samples':>8}{'computed':>10}{'fingers':>9}{'wall s':>9}")
