@@ -162,6 +162,15 @@ class _Simulators:
     def __init__(self, cfg: GenerateConfig) -> None:
         from softsim.mesh import FingerGeometry, finger_mesh
 
+        if cfg.device.startswith("cuda"):
+            import warp as wp
+
+            wp.init()
+            if not wp.is_cuda_available():
+                raise ValueError(
+                    f"device {cfg.device!r} requested but Warp finds no CUDA device; "
+                    "use --device cpu"
+                )
         self.settings = _sim_settings(cfg.sim_overrides)
         self.geometry = FingerGeometry()
         self.mesh = finger_mesh(self.geometry, resolution=cfg.resolution)

@@ -150,6 +150,8 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     assert main(["--configs", "31", "--out", str(tmp_path), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "43 configurations up to rotation" in err and "13 of them" in err
+    assert main(["--out", str(tmp_path), "--sim", "substeps=0", *TINY_ARGS]) == 2
+    assert "SimSettings.substeps must be an integer >= 1" in capsys.readouterr().err
     cfg, _ = tiny
     # the existing tiny store was made with seed 5: seed 6 must be refused
     changed = [a if a != "5" else "6" for a in TINY_ARGS]
