@@ -12,6 +12,9 @@ echo ">> cargo test"
 cargo test --locked
 
 echo ">> pytest"
+# Small test tensors: one intra-op thread is fastest and avoids oversubscribing
+# a busy 2-core machine.
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 status=0
 python -m pytest "$@" || status=$?
 if [ "$status" -eq 5 ]; then
