@@ -119,7 +119,6 @@ class FingerSimulator:
         self.torch_device = wp.device_to_torch(self.device)
         self._setup_mesh()
         self._settled: dict[tuple[float, float], np.ndarray] = {}
-        self._gravity_value = self.settings.gravity
 
     # ------------------------------------------------------------------ set-up
     def _setup_mesh(self) -> None:
@@ -266,7 +265,7 @@ class FingerSimulator:
             dim=batch * nv,
             inputs=[
                 st["u"], st["u_prev"], st["v_prev"], st["f_ext"], w["mass"],
-                vec3(0.0, 0.0, -self._gravity_value), st["corner_force"],
+                vec3(0.0, 0.0, -st["gravity"]), st["corner_force"],
                 w["adj_offsets"], w["adj_corners"], st["point_grad"], w["cable_offsets"],
                 w["cable_points"], w["cable_weights"], st["tension"], w["free_index"],
                 inertia, velocity, mass_damping, ne, nv, c,
@@ -509,7 +508,7 @@ class FingerSimulator:
                 raise ValueError(f"external_force must be finite [B={batch}, V={nv}, 3] N")
             wp.to_torch(st["f_ext"]).view(batch, nv, 3).copy_(torch.from_numpy(f))
         target = wp.full(batch, 1e3, dtype=real, device=self.device)  # cable slack
-        self._gravity_value = self.settings.gravity if gravity else 0.0
+        st["gravity"] = self.settings.gravity if gravity else 0.0
         step = wp.to_torch(st["step"])
         for _ in range(self.settings.settle_iterations):
             self._iterate(st, batch, target, (0.0, 0.0, 0.0, 0.0))
@@ -565,7 +564,7 @@ class FingerSimulator:
             outputs=[st["length"], st["point_grad"], st["points"]],
             device=self.device,
         )  # fmt: skip
-        self._gravity_value = s.gravity
+        st["gravity"] = s.gravity
         alpha = s.rayleigh_mass
         hb = 2.0 * h / 3.0  # BDF2's effective step
         coeffs = (1.0 / hb**2, 1.0 / hb, alpha / hb, s.rayleigh_stiffness / hb)
