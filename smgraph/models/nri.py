@@ -190,7 +190,8 @@ class EdgeGroups:
 
     rows_s / rows_r: [M] rows of the node-product table for the sender / receiver half;
     receivers: [M] flat receiver index b * N + j; types: [M] type index (0 = first sent type);
-    bounds: (type, start, stop) of each non-empty run of the sorted edges.
+    bounds: (type, start, stop) of each non-empty run of the sorted edges;
+    pairs: [2M] rows_s and rows_r interleaved, bags of two rows for ``F.embedding_bag``.
     """
 
     rows_s: Tensor
@@ -198,6 +199,12 @@ class EdgeGroups:
     receivers: Tensor
     types: Tensor
     bounds: list[tuple[int, int, int]]
+    pairs: Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if self.pairs is None:
+            self.pairs = torch.stack([self.rows_s, self.rows_r], dim=1).reshape(-1)
+        self.offsets = torch.arange(0, self.pairs.numel(), 2, device=self.pairs.device)
 
 
 class EdgeMessages(nn.Module):
@@ -230,6 +237,7 @@ class EdgeMessages(nn.Module):
         self.w2 = nn.Parameter(torch.empty(t, n_hid, n_hid).uniform_(-b2, b2))
         self.b2 = nn.Parameter(torch.empty(t, n_hid).uniform_(-b2, b2))
         self.act = torch.tanh if act == "tanh" else F.relu
+        self.act_ = torch.tanh_ if act == "tanh" else torch.relu_  # in place, no autograd
         self.drop = nn.Dropout(dropout)
 
     def groups(self, rel: Tensor, senders: Tensor, receivers: Tensor, n: int) -> EdgeGroups:
@@ -278,24 +286,64 @@ class EdgeMessages(nn.Module):
     ) -> Tensor:
         """:meth:`forward` on node-major flat features: h [B*N, n_in] -> [B*N, n_hid]."""
         t, hid = self.types, self.n_hid
-        both = h @ self.w1  # [B*N, 2 * t * H]
+        # b1 rides on the sender half: one addmm over N rows instead of an add over E rows
+        bias = torch.cat([self.b1.reshape(-1), self.b1.new_zeros(t * hid)])
+        both = torch.addmm(bias, h, self.w1)  # [B*N, 2 * t * H]
         if groups is not None:
             rows = both.view(-1, hid)  # row (f * 2 + half) * t + k
-            a = rows.index_select(0, groups.rows_s) + rows.index_select(0, groups.rows_r)
-            a = _dropout(self.drop, self.act(a + self.b1.index_select(0, groups.types)))
-            parts = [torch.addmm(self.b2[k], a[lo:hi], self.w2[k]) for k, lo, hi in groups.bounds]
             agg = h.new_zeros(b * n, hid)
-            if parts:
+            if not groups.bounds:
+                return agg
+            # a_e = rows[sender row] + rows[receiver row]: one fused gather-sum of two-row bags
+            a = F.embedding_bag(groups.pairs, rows, groups.offsets, mode="sum")
+            if torch.is_grad_enabled():
+                a = _dropout(self.drop, self.act(a))
+                parts = [
+                    torch.addmm(self.b2[k], a[lo:hi], self.w2[k]) for k, lo, hi in groups.bounds
+                ]
                 m = self.act(parts[0] if len(parts) == 1 else torch.cat(parts))
-                agg.index_add_(0, groups.receivers, m)
-            return agg
+            else:  # no autograd: in place, each type's product written into its rows
+                a = _dropout(self.drop, self.act_(a))
+                m = torch.empty_like(a)
+                for k, lo, hi in groups.bounds:
+                    torch.addmm(self.b2[k], a[lo:hi], self.w2[k], out=m[lo:hi])
+                m = self.act_(m)
+            return agg.index_add_(0, groups.receivers, m)
         both = both.view(b, n, 2, t, hid)
         a = both[:, :, 0].index_select(1, senders) + both[:, :, 1].index_select(1, receivers)
-        a = _dropout(self.drop, self.act(a + self.b1))  # [B, E, t, H]
+        a = _dropout(self.drop, self.act(a))  # [B, E, t, H]
         m = self.act(torch.matmul(a.transpose(1, 2), self.w2) + self.b2.unsqueeze(1))
         w = rel[..., self.first_type :].transpose(1, 2).unsqueeze(-1)  # [B, t, E, 1]
         msgs = (m * w).sum(1)  # [B, E, H]
         return edge2node(msgs, receivers, n).view(b * n, hid)
+
+    def zero_state_exact(self) -> bool:
+        """Whether :meth:`flat_zero` equals :meth:`flat` of a zero state (no dropout active)."""
+        return not (self.drop.training and self.drop.p > 0)
+
+    def flat_zero(
+        self,
+        b: int,
+        n: int,
+        rel: Tensor,
+        receivers: Tensor,
+        groups: EdgeGroups | None = None,
+    ) -> Tensor:
+        """:meth:`flat` of an all-zero state, [B*N, n_hid], without dropout.
+
+        With h = 0 every edge of type k carries the same message
+        m_k = act(W2_k act(b1_k) + b2_k), so the messages cost t rows instead of E
+        (the GRU decoder's first warm-up step starts from a zero hidden state).
+        """
+        m = self.act(torch.baddbmm(self.b2.unsqueeze(1), self.act(self.b1).unsqueeze(1), self.w2))
+        m = m.squeeze(1)  # [t, H]
+        if groups is not None:
+            agg = m.new_zeros(b * n, self.n_hid)
+            if groups.types.numel():
+                agg.index_add_(0, groups.receivers, m.index_select(0, groups.types))
+            return agg
+        msgs = rel[..., self.first_type :] @ m  # [B, E, H]
+        return edge2node(msgs, receivers, n).reshape(b * n, self.n_hid)
 
 
 def _dropout(drop: nn.Dropout, x: Tensor) -> Tensor:
@@ -374,13 +422,20 @@ class RNNDecoder(nn.Module):
         receivers: Tensor,
         groups: EdgeGroups | None,
         predict: bool = True,
+        zero_hidden: bool = False,
     ) -> tuple[Tensor | None, Tensor]:
         """One GRU step from the input-gate pre-activations gi = input_gates(u) [B*N, 3H].
 
+        ``zero_hidden`` asserts that ``hidden`` is all zeros (the first warm-up step):
+        its messages are then computed once per edge type (:meth:`EdgeMessages.flat_zero`).
         Returns (delta [B*N, D], or None when not ``predict``; new hidden [B*N, H]).
         """
         h = self.n_hid
-        agg = self.messages.flat(hidden, b, n, rel, senders, receivers, groups)
+        msg = self.messages
+        if zero_hidden and msg.zero_state_exact():
+            agg = msg.flat_zero(b, n, rel, receivers, groups)
+        else:
+            agg = msg.flat(hidden, b, n, rel, senders, receivers, groups)
         gh = agg @ self.hidden_gates.weight  # [B*N, 3H]
         rz = torch.sigmoid(gi[:, : 2 * h] + gh[:, : 2 * h])
         cand = torch.tanh(torch.addcmul(gi[:, 2 * h :], rz[:, :h], gh[:, 2 * h :]))
@@ -513,7 +568,16 @@ class NRIModel(DynamicsModel):
                 gi = torch.addmm(gi_act[t], st, w_state)
                 predict = t >= bi - 1
                 delta, hidden = dec.step(
-                    gi, hidden, b, n, rel, senders, receivers, groups, predict=predict
+                    gi,
+                    hidden,
+                    b,
+                    n,
+                    rel,
+                    senders,
+                    receivers,
+                    groups,
+                    predict=predict,
+                    zero_hidden=t == 0,
                 )
                 if predict:
                     preds.append(x + delta)
