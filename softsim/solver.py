@@ -18,6 +18,7 @@ all the element, cable, assembly and solve work on the CPU or a GPU.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import math
 from dataclasses import dataclass
@@ -51,6 +52,8 @@ class SimSettings:
     """Rayleigh stiffness damping beta [s]."""
     gravity: float = 9.81
     """Gravitational acceleration [m/s^2] along -z, >= 0."""
+    cpu_threads: int = 2
+    """On the CPU, split a batch into this many chunks simulated in parallel threads."""
     cuda_graph: bool = True
     """On CUDA, capture each frame's substeps as a graph and replay it."""
     settle_iterations: int = 200
@@ -59,7 +62,7 @@ class SimSettings:
     """The settle stops when no vertex moves more than this [m] in an iteration."""
 
     def __post_init__(self) -> None:
-        for name in ("substeps", "iterations", "settle_iterations"):
+        for name in ("substeps", "iterations", "cpu_threads", "settle_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"SimSettings.{name} must be an integer >= 1, got {value!r}")
@@ -395,8 +398,8 @@ class FingerSimulator:
         wp.to_torch(st["mu"]).copy_(torch.from_numpy(lame[:, 0]))
         wp.to_torch(st["lam"]).copy_(torch.from_numpy(lame[:, 1]))
 
-    def _check(self, st: dict, materials: list[Material], where: str) -> None:
-        """Raise FloatingPointError naming the first unstable finger of the batch."""
+    def _check(self, st: dict, materials: list[Material], where: str, first: int = 0) -> None:
+        """Raise FloatingPointError for the first unstable finger (``first``: its batch offset)."""
         x = wp.to_torch(st["u"])
         nv = self.mesh.num_vertices
         bad_nan = ~torch.isfinite(x.view(len(materials), nv * 3)).all(1)
@@ -411,7 +414,7 @@ class FingerSimulator:
                 else "an inverted element or a singular step matrix"
             )
             raise FloatingPointError(
-                f"finger {i} (youngs_modulus={q.youngs_modulus:g} Pa, "
+                f"finger {first + i} (youngs_modulus={q.youngs_modulus:g} Pa, "
                 f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}: {kind}. "
                 f"Increase SimSettings.substeps (now {self.settings.substeps}) or "
                 f"SimSettings.iterations (now {self.settings.iterations}), or slow the cable."
@@ -459,8 +462,33 @@ class FingerSimulator:
         finger, its material and the settings to change) if a finger becomes
         unstable.
         """
-        with self._torch_stream():
-            return self._run(youngs_modulus, poisson_ratio, cable, fps, record_vertices)
+        e = np.atleast_1d(np.asarray(youngs_modulus, dtype=np.float64))
+        nu = np.atleast_1d(np.asarray(poisson_ratio, dtype=np.float64))
+        threads = min(self.settings.cpu_threads, len(e)) if not self.device.is_cuda else 1
+        if threads <= 1 or e.shape != nu.shape or e.ndim != 1:
+            with self._torch_stream():
+                return self._run(e, nu, cable, fps, record_vertices)
+        # CPU: Warp runs a launch on one core; independent chunks of the batch in
+        # threads (launches release the GIL) use the others. Results are per finger.
+        cable = check_command(cable, len(e))
+        for a, b in zip(e, nu, strict=True):
+            self.settled(a, b)  # fill the cache before the threads read it
+        chunks = np.array_split(np.arange(len(e)), threads)
+        with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+            parts = list(
+                pool.map(
+                    lambda idx: self._run(
+                        e[idx], nu[idx], cable[idx], fps, record_vertices, int(idx[0])
+                    ),
+                    chunks,
+                )
+            )
+        return SimResult(
+            keypoints=np.concatenate([p.keypoints for p in parts]),
+            tension=np.concatenate([p.tension for p in parts]),
+            vertices=None if not record_vertices else np.concatenate([p.vertices for p in parts]),
+            fps=parts[0].fps,
+        )
 
     def _static_equilibrium(
         self,
@@ -508,6 +536,7 @@ class FingerSimulator:
         cable,
         fps: float = 8.0,
         record_vertices: bool = False,
+        first: int = 0,
     ) -> SimResult:
         materials = self._prepare(youngs_modulus, poisson_ratio)
         batch, nv = len(materials), self.mesh.num_vertices
@@ -562,7 +591,7 @@ class FingerSimulator:
             else:
                 self._frame(st, batch, h, coeffs)
             wp.copy(st["cmd_from"], st["cmd_to"])
-            self._check(st, materials, f"at frame {frame}")
+            self._check(st, materials, f"at frame {frame}", first)
             wp.launch(
                 kernels.embedded_points,
                 dim=batch * 3,
