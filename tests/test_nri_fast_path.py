@@ -194,3 +194,21 @@ def test_zero_state_messages_equal_full_messages(one_hot: bool) -> None:
     fast = msg.flat_zero(B, N, rel, r, groups)
     torch.testing.assert_close(fast, full, rtol=1e-12, atol=1e-12)
     assert fast.abs().sum() > 0
+
+
+@pytest.mark.parametrize("name", ["nri-rnn", "nri-mlp"])
+@pytest.mark.parametrize("training", [False, True])
+def test_sparse_true_graph_matches_reference(name: str, training: bool) -> None:
+    """Fewer message-carrying edges than nodes (the per-edge bias branch)."""
+    model = _model(name, skip_first=True).train(training)
+    inp = _input(model)
+    edges = torch.zeros(B, N, N, dtype=torch.long)
+    edges[0, 0, 1] = edges[0, 3, 2] = edges[1, 4, 0] = 1
+    inp = ModelInput(**{**vars(inp), "edges": edges})
+    s, r = fully_connected(N)
+    rel = F.one_hot(edges_to_labels(edges, s, r), model.cfg.edge_types).double()
+    with torch.set_grad_enabled(training):
+        out = model(inp, STEPS, edge_source="true")
+    with torch.no_grad():
+        ref = _ref_rollout(model, inp, rel)
+    torch.testing.assert_close(out.predictions.detach(), ref, rtol=1e-10, atol=1e-10)

@@ -190,8 +190,7 @@ class EdgeGroups:
 
     rows_s / rows_r: [M] rows of the node-product table for the sender / receiver half;
     receivers: [M] flat receiver index b * N + j; types: [M] type index (0 = first sent type);
-    bounds: (type, start, stop) of each non-empty run of the sorted edges;
-    pairs: [2M] rows_s and rows_r interleaved, bags of two rows for ``F.embedding_bag``.
+    bounds: (type, start, stop) of each non-empty run of the sorted edges.
     """
 
     rows_s: Tensor
@@ -199,12 +198,6 @@ class EdgeGroups:
     receivers: Tensor
     types: Tensor
     bounds: list[tuple[int, int, int]]
-    pairs: Tensor | None = None
-
-    def __post_init__(self) -> None:
-        if self.pairs is None:
-            self.pairs = torch.stack([self.rows_s, self.rows_r], dim=1).reshape(-1)
-        self.offsets = torch.arange(0, self.pairs.numel(), 2, device=self.pairs.device)
 
 
 class EdgeMessages(nn.Module):
@@ -286,23 +279,29 @@ class EdgeMessages(nn.Module):
     ) -> Tensor:
         """:meth:`forward` on node-major flat features: h [B*N, n_in] -> [B*N, n_hid]."""
         t, hid = self.types, self.n_hid
-        # b1 rides on the sender half: one addmm over N rows instead of an add over E rows
-        bias = torch.cat([self.b1.reshape(-1), self.b1.new_zeros(t * hid)])
-        both = torch.addmm(bias, h, self.w1)  # [B*N, 2 * t * H]
+        # b1 rides on the node products (an addmm bias over B*N x 2tH entries) unless
+        # fewer edges carry a message (sparse one-hot graphs): then it is added per edge
+        per_edge_bias = groups is not None and groups.types.numel() < 2 * t * h.shape[0]
+        if per_edge_bias:
+            both = h @ self.w1  # [B*N, 2 * t * H]
+        else:
+            bias = torch.cat([self.b1.reshape(-1), self.b1.new_zeros(t * hid)])
+            both = torch.addmm(bias, h, self.w1)
         if groups is not None:
             rows = both.view(-1, hid)  # row (f * 2 + half) * t + k
             agg = h.new_zeros(b * n, hid)
             if not groups.bounds:
                 return agg
-            # a_e = rows[sender row] + rows[receiver row]: one fused gather-sum of two-row bags
-            a = F.embedding_bag(groups.pairs, rows, groups.offsets, mode="sum")
-            if torch.is_grad_enabled():
+            a = rows.index_select(0, groups.rows_s) + rows.index_select(0, groups.rows_r)
+            if per_edge_bias:
+                a = a + self.b1.index_select(0, groups.types)
+            if torch.is_grad_enabled() or per_edge_bias:
                 a = _dropout(self.drop, self.act(a))
                 parts = [
                     torch.addmm(self.b2[k], a[lo:hi], self.w2[k]) for k, lo, hi in groups.bounds
                 ]
                 m = self.act(parts[0] if len(parts) == 1 else torch.cat(parts))
-            else:  # no autograd: in place, each type's product written into its rows
+            else:  # many edges, no autograd: in place, each type's product into its rows
                 a = _dropout(self.drop, self.act_(a))
                 m = torch.empty_like(a)
                 for k, lo, hi in groups.bounds:
