@@ -10,16 +10,23 @@ waits for a core on a shared machine) of ``repeats`` forward passes after
 Random weights: inference time does not depend on training. NRI variants are
 timed end to end (encoder + decoder, edges inferred) and decoder-only (edges
 given, as when a graph inferred once is reused for many rollouts).
+
+``--against PATH`` also times the NRI variants of another revision of
+``smgraph/models/nri.py`` (e.g. ``git show REV:smgraph/models/nri.py > old.py``)
+with the same weights, interleaved pass by pass in this process, and reports the
+largest relative difference of their predictions.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
 import os
 import platform
 import statistics
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +36,14 @@ import torch
 
 from smgraph.models import ModelConfig, ModelInput, build_model
 
-__all__ = ["PAPER_TABLE_VII_MS", "BenchConfig", "hand_edges", "main", "run_bench"]
+__all__ = [
+    "PAPER_TABLE_VII_MS",
+    "BenchConfig",
+    "hand_edges",
+    "main",
+    "run_against",
+    "run_bench",
+]
 
 # Iteration time (ms) of the paper's Table VII, one core of an i7 2.6 GHz.
 PAPER_TABLE_VII_MS: dict[str, float] = {
@@ -170,6 +184,74 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
     }
 
 
+def _bench_input(model, cfg: ModelConfig, edge_source: str, bc: BenchConfig) -> ModelInput:
+    g = torch.Generator().manual_seed(bc.seed)
+    length = model.burn_in + bc.steps
+    lc = cfg.encoder_frames
+    with_context = edge_source == "inferred" and model.uses_encoder
+    return ModelInput(
+        positions=torch.randn(1, bc.n_nodes, length, cfg.n_dims, generator=g),
+        actions=torch.randn(1, length, bc.n_actions, generator=g),
+        context_positions=(
+            torch.randn(1, bc.n_nodes, lc, cfg.n_dims, generator=g) if with_context else None
+        ),
+        context_actions=torch.randn(1, lc, bc.n_actions, generator=g) if with_context else None,
+        edges=hand_edges(bc.n_nodes, bc.n_actions) if edge_source == "true" else None,
+    )
+
+
+def run_against(reference: Path, bc: BenchConfig) -> list[dict[str, Any]]:
+    """NRI variants of ``reference`` (a copy of nri.py) vs this one, interleaved.
+
+    Both get the same weights and inputs; each repeat times one pass of each, in
+    alternating order. Returns per variant the median wall / CPU ms of both and the
+    largest |new - reference| / max |reference| of the predictions.
+    """
+    if not Path(reference).is_file():
+        raise ValueError(f"--against must name an existing nri.py copy, got {str(reference)!r}")
+    spec = importlib.util.spec_from_file_location("_nri_reference", reference)
+    if spec is None or spec.loader is None:
+        raise ValueError(f"--against must be a Python file, got {str(reference)!r}")
+    ref_mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = ref_mod  # dataclasses look their module up
+    spec.loader.exec_module(ref_mod)
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    rows = []
+    try:
+        for label, cfg, edge_source in _variants(bc):
+            if not cfg.name.startswith("nri"):
+                continue
+            torch.manual_seed(bc.seed)
+            new = build_model(cfg).eval()
+            ref = ref_mod.NRIModel(cfg).eval()
+            ref.load_state_dict(new.state_dict())
+            inp = _bench_input(new, cfg, edge_source, bc)
+            wall: dict[str, list[float]] = {"reference": [], "new": []}
+            cpu: dict[str, list[float]] = {"reference": [], "new": []}
+            with torch.inference_mode():
+                p_ref = ref(inp, bc.steps, edge_source=edge_source).predictions
+                p_new = new(inp, bc.steps, edge_source=edge_source).predictions
+                diff = ((p_new - p_ref).abs().max() / p_ref.abs().max()).item()
+                pair = [("reference", ref), ("new", new)]
+                for i in range(bc.warmup + bc.repeats):
+                    for key, model in pair if i % 2 else pair[::-1]:
+                        c0, t0 = time.thread_time(), time.perf_counter()
+                        model(inp, bc.steps, edge_source=edge_source)
+                        if i >= bc.warmup:
+                            wall[key].append((time.perf_counter() - t0) * 1e3)
+                            cpu[key].append((time.thread_time() - c0) * 1e3)
+            row: dict[str, Any] = {"model": label, "max_rel_diff": diff}
+            for key in ("reference", "new"):
+                row[f"{key}_median_ms"] = round(statistics.median(wall[key]), 4)
+                row[f"{key}_cpu_median_ms"] = round(statistics.median(cpu[key]), 4)
+            row["cpu_speedup"] = round(row["reference_cpu_median_ms"] / row["new_cpu_median_ms"], 3)
+            rows.append(row)
+    finally:
+        torch.set_num_threads(threads_before)
+    return rows
+
+
 def _loadavg() -> list[float] | None:
     try:
         return [round(x, 2) for x in os.getloadavg()]
@@ -208,6 +290,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--steps", type=int, default=BenchConfig.steps)
     parser.add_argument("--nodes", type=int, default=BenchConfig.n_nodes)
     parser.add_argument("--seed", type=int, default=BenchConfig.seed)
+    parser.add_argument(
+        "--against", type=Path, default=None, help="another nri.py to time side by side"
+    )
     args = parser.parse_args(argv)
     bc = BenchConfig(
         n_nodes=args.nodes,
@@ -217,10 +302,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         seed=args.seed,
     )
     report = run_bench(bc)
+    if args.against is not None:
+        report["against"] = {
+            "reference": str(args.against),
+            "results": run_against(args.against, bc),
+        }
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")
     print(_table(report))
+    for r in report.get("against", {}).get("results", []):
+        print(
+            f"{r['model']:48s} reference {r['reference_cpu_median_ms']:8.3f} cpu ms, "
+            f"new {r['new_cpu_median_ms']:8.3f}: {r['cpu_speedup']:.3f}x "
+            f"(max rel diff {r['max_rel_diff']:.1e})"
+        )
     return report
 
 
