@@ -11,7 +11,9 @@ After Kipf et al. (2018), with these differences:
   and the first layer of every pair MLP is factorised per node
   (W [h_s; h_r] = W_s h_s + W_r h_r), so a gather costs O(E H), not O(E N H);
 * with one-hot edges (eval, or true edges) messages are computed only on the
-  edges of each type (exactly equal to the dense sum, at 1/K of the cost).
+  edges of each type (exactly equal to the dense sum, at 1/K of the cost);
+* the GRU decoder's first step, from a zero hidden state, computes one message
+  per edge type instead of one per edge (:meth:`EdgeMessages.flat_zero`).
 """
 
 from __future__ import annotations
