@@ -40,7 +40,7 @@ import itertools
 import math
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -344,83 +344,38 @@ def split_spec(split: str, cfg: ProtocolConfig) -> SplitSpec:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     train_c, unseen_c = configuration_split()
     k = cfg.n_configs
-    el = ELASTICITIES_TRAIN[: cfg.n_elasticities]
-    common = {"n_fingers": 4, "elasticities": el, "noise": False, "shuffle": False}
-    if split == "train":
-        return SplitSpec(
-            split,
-            configs=tuple(train_c[:k]),
-            families=TRAIN_FAMILIES,
-            draws=cfg.draws,
-            family_cycle=False,
-            **common,
-        )
-    if split == "valid":
-        return SplitSpec(
-            split,
-            configs=tuple(train_c[:k]),
-            families=TRAIN_FAMILIES,
-            draws=1,
-            family_cycle=True,
-            **common,
-        )
-    if split == "test_base":
-        return SplitSpec(
-            split,
-            n_fingers=4,
-            configs=tuple(unseen_c[:k]),
-            elasticities=ELASTICITIES_UNSEEN[: cfg.n_elasticities],
-            families=BASE_FAMILIES,
-            draws=1,
-            family_cycle=False,
-            noise=False,
-            shuffle=False,
-            unseen_elasticities=True,
-        )
-    if split == "test_motion":
-        return SplitSpec(
-            split,
-            n_fingers=4,
-            configs=tuple(train_c[:k]),
-            elasticities=el,
-            families=MOTION_TEST_FAMILIES,
-            draws=1,
-            family_cycle=False,
-            noise=True,
-            shuffle=False,
-        )
-    if split == "test_config":
-        return SplitSpec(
-            split,
-            configs=tuple(unseen_c[:k]),
-            families=TRAIN_FAMILIES,
-            draws=cfg.draws,
-            family_cycle=False,
-            **common,
-        )
-    if split == "test_fingers":
-        return SplitSpec(
-            split,
-            n_fingers=3,
-            configs=tuple(configurations(3)[:k]),
-            elasticities=el,
-            families=TRAIN_FAMILIES,
-            draws=1,
-            family_cycle=False,
-            noise=False,
-            shuffle=False,
-        )
-    return SplitSpec(
+    # Every split is this one (seen configurations and elasticities, the training
+    # families, one draw, no noise, no shuffle) with a few fields changed.
+    base = SplitSpec(
         split,
         n_fingers=4,
         configs=tuple(train_c[:k]),
-        elasticities=el,
+        elasticities=ELASTICITIES_TRAIN[: cfg.n_elasticities],
         families=TRAIN_FAMILIES,
         draws=1,
         family_cycle=False,
         noise=False,
-        shuffle=True,
+        shuffle=False,
     )
+    if split == "train":
+        return replace(base, draws=cfg.draws)
+    if split == "valid":
+        return replace(base, family_cycle=True)
+    if split == "test_base":
+        return replace(
+            base,
+            configs=tuple(unseen_c[:k]),
+            elasticities=ELASTICITIES_UNSEEN[: cfg.n_elasticities],
+            families=BASE_FAMILIES,
+            unseen_elasticities=True,
+        )
+    if split == "test_motion":
+        return replace(base, families=MOTION_TEST_FAMILIES, noise=True)
+    if split == "test_config":
+        return replace(base, configs=tuple(unseen_c[:k]), draws=cfg.draws)
+    if split == "test_fingers":
+        return replace(base, n_fingers=3, configs=tuple(configurations(3)[:k]))
+    return replace(base, shuffle=True)
 
 
 def split_id(split: str) -> int:
