@@ -705,8 +705,9 @@ def run_dir(settings: ExperimentSettings, variant: Variant, seed: int) -> Path:
 
 
 DONE_FILE = "done.json"
-#: TrainConfig fields allowed to differ between a cached run and a rerun.
-_FREE_FIELDS = ("device", "num_workers", "data", "out")
+#: TrainConfig fields allowed to differ between a cached run and a rerun (where and how
+#: fast it ran, not what it computed).
+_FREE_FIELDS = ("device", "threads", "data", "out")
 
 
 def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict[str, Any]:

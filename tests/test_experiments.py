@@ -519,6 +519,29 @@ def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
     assert E.train_run(E.Variant("linear"), 0, settings)["diverged"] == info["diverged"]
 
 
+def test_a_cached_run_ignores_only_where_and_how_fast_it_ran(tmp_path: Path, monkeypatch):
+    import smgraph.train as T
+
+    def diverge(cfg, resume=False, progress=True):
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+        raise T.TrainingDiverged("non-finite training loss nan at epoch 0 batch 0")
+
+    monkeypatch.setattr(T, "train", diverge)
+    settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out", quick=True)
+    E.train_run(E.Variant("linear"), 0, settings)
+    done_path = E.run_dir(settings, E.Variant("linear"), 0) / E.DONE_FILE
+    monkeypatch.setattr(T, "train", lambda *a, **k: pytest.fail("trained twice"))
+    done = json.loads(done_path.read_text())
+    done["config"]["threads"] = 2
+    done["config"]["device"] = "cpu"
+    done_path.write_text(json.dumps(done))
+    assert E.train_run(E.Variant("linear"), 0, settings)["config"]["threads"] == 2
+    done["config"]["epochs"] = done["config"]["epochs"] + 1
+    done_path.write_text(json.dumps(done))
+    with pytest.raises(ValueError, match="epochs"):
+        E.train_run(E.Variant("linear"), 0, settings)
+
+
 def test_run_bench_is_cached_and_feeds_table_6(tmp_path: Path):
     settings = E.ExperimentSettings(out=tmp_path, bench_repeats=3)
     calls = []
