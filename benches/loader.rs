@@ -28,6 +28,21 @@ const D: usize = 3;
 const F: usize = 4;
 const L: usize = 15;
 const BATCHES: [usize; 4] = [32, 128, 512, 1024];
+const LAYOUT: Layout = Layout {
+    samples: S,
+    frames: T,
+    nodes: N,
+    dim: D,
+    features: F,
+};
+
+/// A rayon pool of one thread: the gathers' serial speed.
+fn one_thread_pool() -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+}
 
 fn data() -> (Vec<f32>, Vec<f32>) {
     let mut rng = Pcg64::keyed(0, 0, 0, 0);
@@ -51,17 +66,8 @@ fn batch(b: usize) -> (Vec<u32>, Vec<u32>) {
 
 fn bench_gather(c: &mut Criterion) {
     let (pos, act) = data();
-    let layout = Layout {
-        samples: S,
-        frames: T,
-        nodes: N,
-        dim: D,
-        features: F,
-    };
-    let one_thread = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap();
+    let layout = LAYOUT;
+    let one_thread = one_thread_pool();
     let mut g = c.benchmark_group("gather");
     g.measurement_time(Duration::from_secs(2))
         .warm_up_time(Duration::from_millis(500));
@@ -161,17 +167,8 @@ fn interleaved(fs: &mut [Variant<'_>], rounds: usize, calls: usize) -> Vec<(f64,
 
 fn side_by_side() {
     let (pos, act) = data();
-    let layout = Layout {
-        samples: S,
-        frames: T,
-        nodes: N,
-        dim: D,
-        features: F,
-    };
-    let one_thread = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap();
+    let layout = LAYOUT;
+    let one_thread = one_thread_pool();
     let mut rows = Vec::new();
     for b in BATCHES {
         let (samples, starts) = batch(b);
