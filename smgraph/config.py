@@ -253,6 +253,14 @@ def extra_model_fields() -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(ModelConfig) if f.name not in fixed | own)
 
 
+def differing_fields(
+    old: dict[str, Any], new: dict[str, Any], free: tuple[str, ...] = ()
+) -> list[str]:
+    """Sorted keys of two config dicts whose values differ (a key missing on one side
+    counts as ``None``), leaving out the ``free`` ones."""
+    return sorted(k for k in set(old) | set(new) if k not in free and old.get(k) != new.get(k))
+
+
 def _is_real(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 

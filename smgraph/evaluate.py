@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from smgraph.checkpoint import load_checkpoint
-from smgraph.config import TrainConfig
+from smgraph.config import TrainConfig, differing_fields
 from smgraph.data import (
     Normaliser,
     batch_to_input,
@@ -60,9 +60,7 @@ def load_run(
     state = load_checkpoint(run_dir / checkpoint, map_location=dev)
     saved = state["train_config"]
     now = cfg.to_dict()
-    diff = sorted(
-        k for k in set(saved) | set(now) if k not in RESUMABLE_FIELDS and saved.get(k) != now.get(k)
-    )
+    diff = differing_fields(saved, now, RESUMABLE_FIELDS)
     if diff:
         detail = ", ".join(
             f"{k}: checkpoint {saved.get(k)!r} vs config {now.get(k)!r}" for k in diff

@@ -718,6 +718,7 @@ def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict
     diverged (its best epoch so far, if any, is still evaluated). Raises ``ValueError``
     when the cached run was made with other settings.
     """
+    from smgraph.config import differing_fields
     from smgraph.train import BEST_FILE, LAST_FILE, TrainingDiverged, train
 
     rdir = run_dir(settings, variant, seed)
@@ -726,9 +727,7 @@ def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict
     if done.is_file():
         info = json.loads(done.read_text())
         old, new = info["config"], cfg.to_dict()
-        diff = sorted(
-            k for k in set(old) | set(new) if k not in _FREE_FIELDS and old.get(k) != new.get(k)
-        )
+        diff = differing_fields(old, new, _FREE_FIELDS)
         if diff:
             raise ValueError(
                 f"{rdir} holds a finished run with other settings ({', '.join(diff)}); "

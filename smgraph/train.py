@@ -39,7 +39,7 @@ from smgraph.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from smgraph.config import TrainConfig
+from smgraph.config import TrainConfig, differing_fields
 from smgraph.data import (
     Normaliser,
     SplitData,
@@ -259,9 +259,7 @@ def _seed_everything(seed: int) -> None:
 
 def _check_resumable(old: dict[str, Any], new: TrainConfig, where: Path) -> None:
     new_d = new.to_dict()
-    diff = sorted(
-        k for k in set(old) | set(new_d) if k not in RESUMABLE_FIELDS and old.get(k) != new_d.get(k)
-    )
+    diff = differing_fields(old, new_d, RESUMABLE_FIELDS)
     if diff:
         detail = ", ".join(f"{k}: {old.get(k)!r} -> {new_d.get(k)!r}" for k in diff)
         raise ValueError(

@@ -14,7 +14,7 @@ from test_data import write_tiny_stores
 
 import smgraph.train as train_mod
 from smgraph.checkpoint import atomic_torch_save, load_checkpoint, save_checkpoint
-from smgraph.config import TrainConfig
+from smgraph.config import TrainConfig, differing_fields
 from smgraph.train import TrainingDiverged, train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -102,6 +102,17 @@ def test_config_type_errors_and_unknown_fields() -> None:
         TrainConfig(skip_first=1)
     with pytest.raises(ValueError, match="unknown TrainConfig field"):
         TrainConfig.from_dict({"modle": "mlp"})
+
+
+def test_differing_fields() -> None:
+    old = TrainConfig().to_dict()
+    new = TrainConfig(epochs=7, lr=3e-4, threads=2).to_dict()
+    assert differing_fields(old, new) == ["epochs", "lr", "threads"]
+    assert differing_fields(old, new, ("epochs", "threads")) == ["lr"]
+    assert differing_fields(old, dict(old)) == []
+    # a key on one side only differs unless its value there is None
+    assert differing_fields({"a": 1}, {}) == ["a"]
+    assert differing_fields({"a": None}, {}) == []
 
 
 # -- checkpoints -----------------------------------------------------------------------
