@@ -649,8 +649,8 @@ def write_samples(
         value = np.asarray(arrays[name])
         if value.shape != target:
             raise ValueError(f"arrays[{name!r}] must have shape {target}, got {value.shape}")
-        _check_values(name, value.astype(spec.dtype, copy=False), group[name].shape, str(name))
         prepared[name] = value.astype(spec.dtype, copy=False)
+        _check_values(name, prepared[name], group[name].shape, str(name))
     contiguous = bool(np.all(np.diff(idx) == 1))
     for name in names:
         if contiguous:
@@ -820,11 +820,13 @@ def _validate(group: zarr.Group, require_complete: bool) -> dict[str, np.ndarray
         raise StoreError(
             f"{where}: incomplete: {int(complete.sum())} of {complete.size} samples written"
         )
+    # Boolean indexing copies: only an unfinished store needs it.
+    done = complete.all()
     for name, value in data.items():
         if name == "complete":
             continue
-        _check_values(name, value[complete], group[name].shape, where)
-    nf = data["node_finger"][complete]
+        _check_values(name, value if done else value[complete], group[name].shape, where)
+    nf = data["node_finger"] if done else data["node_finger"][complete]
     if nf.size and (nf.min() < 0 or nf.max() >= sizes["F"]):
         raise StoreError(f"{where}: node_finger outside 0..{sizes['F'] - 1}")
     return data
