@@ -505,7 +505,9 @@ class FingerSimulator:
         if external_force is not None:
             f = np.asarray(external_force, dtype=np.float64)
             if f.shape != (batch, nv, 3) or not np.all(np.isfinite(f)):
-                raise ValueError(f"external_force must be finite [B={batch}, V={nv}, 3] N")
+                raise ValueError(
+                    f"external_force must be finite [B={batch}, V={nv}, 3] N, got shape {f.shape}"
+                )
             wp.to_torch(st["f_ext"]).view(batch, nv, 3).copy_(torch.from_numpy(f))
         target = wp.full(batch, 1e3, dtype=real, device=self.device)  # cable slack
         st["gravity"] = self.settings.gravity if gravity else 0.0
