@@ -223,7 +223,8 @@ def validate(
     model.eval()
     steps = cfg.prediction_steps
     burn = model.burn_in
-    sq, count = 0.0, 0
+    sq = torch.zeros((), dtype=torch.float64, device=device)  # read once, after the loop
+    count = 0
     pred_edges: list[torch.Tensor] = []
     true_edges: list[torch.Tensor] = []
     for i, batch in enumerate(loader.epoch(0)):
@@ -232,14 +233,14 @@ def validate(
         inp = batch_to_input(batch, cfg.edge_types, device)
         out = model(inp, steps, edge_source="inferred")
         target = inp.positions[:, :, burn : burn + steps]
-        sq += torch.sum((out.predictions - target) ** 2).item()
+        sq += torch.sum((out.predictions - target) ** 2).double()
         count += target.numel()
         if cfg.is_nri and inp.edges is not None and out.edge_prob is not None:
             pred_edges.append(out.edge_prob.argmax(-1).cpu())
             true_edges.append(edge_targets(inp).cpu())
     if count == 0:
         raise ValueError("the validation split yields no windows")
-    result = {"valid_mse": sq / count}
+    result = {"valid_mse": sq.item() / count}
     if pred_edges:
         result["valid_edge_accuracy"] = float(
             edge_accuracy(
