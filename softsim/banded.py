@@ -6,7 +6,10 @@ is banded: ``A[p, q] = 0`` for ``|p - q| > bw``. The lower band of finger b is
 stored as ``band[b * bs + (bw + 1) * p + (p - q)]`` (``bs = n (bw + 1)``), so
 factorisation costs ``n bw^2 / 2`` multiply-adds instead of ``n^3 / 6``.
 One thread factors or solves one finger; assembly runs one thread per
-element. Everything is float64.
+element and adds into the band with atomics (elements share entries). On CPU a
+launch runs serially, so the sums are reproducible; on CUDA their order, and
+with it the last bits of the band, can change from run to run. Everything is
+float64.
 """
 
 from __future__ import annotations

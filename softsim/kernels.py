@@ -4,8 +4,9 @@ Batch layout: B fingers share one mesh (V vertices, E tets). Per-vertex state
 is flat, ``u[b * V + v]`` (displacements from the rest shape); per-element
 outputs are flat, ``[b * E + e]``; per-finger parameters are ``[b]``. Every
 kernel runs once per iteration for the whole batch. Gathers go through
-precomputed vertex-to-element tables (no atomics), so results are
-deterministic and independent of the batch.
+precomputed vertex-to-element tables (no atomics), so these kernels are
+deterministic and independent of the batch (the band assembly of
+:mod:`softsim.banded` does use atomics; see there).
 """
 
 from __future__ import annotations
