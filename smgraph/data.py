@@ -301,11 +301,6 @@ def eval_start(frames: int, burn_in: int, steps: int, t0: int) -> int:
     return t0 - burn_in
 
 
-def max_eval_steps(frames: int, t0: int) -> int:
-    """The most steps a window starting its predictions at ``t0`` can score."""
-    return frames - t0
-
-
 def context_window(cfg: TrainConfig, frames: int) -> tuple[int, int] | None:
     """The encoder's observation ``(0, encoder_frames)`` for NRI models, else None."""
     if not cfg.is_nri:

@@ -34,7 +34,6 @@ from smgraph.data import (
     eval_start,
     load_split,
     make_loader,
-    max_eval_steps,
     resolve_device,
 )
 from smgraph.models.base import ModelConfig
@@ -158,13 +157,8 @@ def evaluate(
     check_nodes(model_cfg, split_data.n_nodes, f"split {split!r}")
     frames = split_data.n_frames
     t0 = cfg.eval_t0
-    if steps > max_eval_steps(frames, t0):
-        raise ValueError(
-            f"steps must be in [1, {max_eval_steps(frames, t0)}] for t0={t0} and "
-            f"{frames} frames, got {steps}"
-        )
     burn = model.burn_in
-    start = eval_start(frames, burn, steps, t0)
+    start = eval_start(frames, burn, steps, t0)  # checks steps <= frames - t0
     with_edges = split_data.edges is not None
     if edge_source == "true" and not with_edges:
         raise ValueError(f"edge_source='true' but split {split!r} has no edges")
