@@ -442,17 +442,6 @@ TINY = [
 ]
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny tensors: one intra-op thread is fastest (and immune to a busy machine)."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path, one_thread):
     data, out = tmp_path / "data", tmp_path / "results"
     write_tiny_stores(data)

@@ -13,14 +13,7 @@ from smgraph.metrics import edge_accuracy, edge_f1
 from smgraph.models import MODEL_NAMES, ModelConfig, ModelInput, build_model
 from smgraph.models.nri import EdgeMessages, NRIModel
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models run fastest (and reproducibly) on one intra-op thread."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 SMALL = {"encoder_hidden": 32, "decoder_hidden": 32, "baseline_hidden": 32, "encoder_frames": 8}

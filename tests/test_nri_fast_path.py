@@ -19,12 +19,7 @@ SMALL = {"encoder_hidden": 16, "decoder_hidden": 24, "encoder_frames": 6}
 B, N, STEPS = 2, 5, 4
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _model(name: str, **kw) -> NRIModel:
