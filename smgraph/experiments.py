@@ -599,6 +599,36 @@ def _store_path(data: Path, split: str) -> Path:
     return Path(data) / f"{split}.zarr"
 
 
+def store_identity(data: Path, splits: Sequence[str]) -> dict[str, Any]:
+    """What the content of each present store depends on: its sample count, seed and
+    generation protocol (``{split: {...}}``; absent stores are left out). A cached run
+    or evaluation is reused only while these stay the same, wherever the stores live."""
+    import zarr
+
+    out: dict[str, Any] = {}
+    for split in splits:
+        path = _store_path(data, split)
+        if path.is_dir():
+            group = zarr.open_group(str(path), mode="r")
+            attrs = group.attrs
+            out[split] = {
+                "samples": int(group["positions"].shape[0]),
+                "seed": attrs.get("seed"),
+                "protocol": attrs.get("protocol"),
+            }
+    return out
+
+
+def _check_identity(where: Path, cached: dict[str, Any], identity: dict[str, Any]) -> None:
+    """Raise ``ValueError`` when ``cached`` (from a cache file) names stores that differ now."""
+    changed = sorted(s for s in cached if s in identity and cached[s] != identity[s])
+    if changed:
+        raise ValueError(
+            f"{where} was made from other {', '.join(changed)} data than --data holds now; "
+            "use another --out or delete it"
+        )
+
+
 def dataset_sizes(data: Path) -> dict[str, int]:
     """Samples per split store present under ``data``."""
     import zarr
@@ -708,6 +738,8 @@ DONE_FILE = "done.json"
 #: TrainConfig fields allowed to differ between a cached run and a rerun (where and how
 #: fast it ran, not what it computed).
 _FREE_FIELDS = ("device", "threads", "data", "out")
+#: The stores a training run reads (their identity is checked on a cache hit).
+TRAINING_SPLITS = ("train", "valid")
 
 
 def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict[str, Any]:
@@ -724,6 +756,7 @@ def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict
     rdir = run_dir(settings, variant, seed)
     cfg = train_config(variant, seed, settings, rdir)
     done = rdir / DONE_FILE
+    identity = store_identity(settings.data, TRAINING_SPLITS)
     if done.is_file():
         info = json.loads(done.read_text())
         old, new = info["config"], cfg.to_dict()
@@ -733,6 +766,7 @@ def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict
                 f"{rdir} holds a finished run with other settings ({', '.join(diff)}); "
                 "use another --out or delete that run"
             )
+        _check_identity(rdir, info.get("data", {}), identity)
         return info
     resume = (rdir / LAST_FILE).is_file()
     metrics = rdir / "metrics.jsonl"
@@ -756,6 +790,7 @@ def train_run(variant: Variant, seed: int, settings: ExperimentSettings) -> dict
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "diverged": diverged,
         "has_checkpoint": (rdir / BEST_FILE).is_file(),
+        "data": identity,
     }
     _write_json(done, info)
     return info
@@ -784,8 +819,11 @@ def evaluate_run(
 
     rdir = run_dir(settings, variant, seed)
     path = rdir / f"eval_{split}_{steps}.json"
+    identity = store_identity(settings.data, (split,))
     if path.is_file():
-        return json.loads(path.read_text())
+        cached = json.loads(path.read_text())
+        _check_identity(path, cached.get("data", {}), identity)
+        return cached
     tic = time.perf_counter()
     try:
         result = evaluate(
@@ -803,6 +841,7 @@ def evaluate_run(
         result = {"unsupported": str(exc), "split": split, "steps": steps}
     result = dict(result)
     result["eval_seconds"] = time.perf_counter() - tic
+    result["data"] = identity
     _write_json(path, result)
     return result
 

@@ -531,6 +531,45 @@ def test_a_cached_run_ignores_only_where_and_how_fast_it_ran(tmp_path: Path, mon
         E.train_run(E.Variant("linear"), 0, settings)
 
 
+def _fake_store(path: Path, samples: int, seed: int) -> None:
+    import numpy as np
+    import zarr
+
+    group = zarr.open_group(str(path), mode="w")
+    group.create_array("positions", data=np.zeros((samples, 2, 3, 3), np.float32))
+    group.attrs.update({"seed": seed, "protocol": {"n_configs": 2}})
+
+
+def test_a_cached_run_or_evaluation_is_not_reused_for_other_data(tmp_path: Path, monkeypatch):
+    import smgraph.evaluate as V
+    import smgraph.train as T
+
+    data = tmp_path / "data"
+    for split in ("train", "valid", "test_base"):
+        _fake_store(data / f"{split}.zarr", 4, seed=0)
+    monkeypatch.setattr(T, "train", lambda cfg, **k: Path(cfg.out).mkdir(parents=True))
+    monkeypatch.setattr(V, "evaluate", lambda *a, **k: {"mse": [1.0]})
+    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True)
+    v = E.Variant("linear")
+    assert E.train_run(v, 0, settings)["data"]["train"]["samples"] == 4
+    assert E.evaluate_run(v, 0, "test_base", 2, settings)["mse"] == [1.0]
+    # same stores moved elsewhere: both caches are reused
+    moved = tmp_path / "moved"
+    data.rename(moved)
+    settings = E.ExperimentSettings(data=moved, out=tmp_path / "out", quick=True)
+    monkeypatch.setattr(T, "train", lambda *a, **k: pytest.fail("trained twice"))
+    monkeypatch.setattr(V, "evaluate", lambda *a, **k: pytest.fail("evaluated twice"))
+    E.train_run(v, 0, settings)
+    E.evaluate_run(v, 0, "test_base", 2, settings)
+    # regenerated with another seed: refused, naming the store
+    _fake_store(moved / "train.zarr", 4, seed=1)
+    with pytest.raises(ValueError, match="other train data"):
+        E.train_run(v, 0, settings)
+    _fake_store(moved / "test_base.zarr", 5, seed=0)
+    with pytest.raises(ValueError, match="other test_base data"):
+        E.evaluate_run(v, 0, "test_base", 2, settings)
+
+
 def test_run_bench_is_cached_and_feeds_table_6(tmp_path: Path):
     settings = E.ExperimentSettings(out=tmp_path, bench_repeats=3)
     calls = []
