@@ -6,7 +6,10 @@ Input, for each split name ``X`` found in the directory:
 - ``vel_X{suffix}.npy``   float [S, T, C, N]  extra per-node channels; in the soft-hand
   data they hold the cable actuation of each node's finger
 - ``edges_X{suffix}.npy`` int [S, N, N] (or [S, N*N])  ground-truth edges, binary
-  (0/1) or already typed (0 none, 1 proximal-to-distal, 2 distal-to-proximal)
+  (0/1) or already typed (0 none, 1 proximal-to-distal, 2 distal-to-proximal), in
+  NRI's order: ``edges[s, i, j]`` labels the edge j -> i (NRI's ``rel_rec`` takes the
+  row, ``rel_send`` the column). Stores keep ``edges[s, i, j]`` for i -> j, so the
+  importer transposes (a no-op for the symmetric binary soft-hand edges).
 
 Output: one store per split (``OUT/<name>.zarr``, see :mod:`softsim.store`) with
 positions in millimetres ([S, T, N, 3]), per-finger actions [S, T, F] (the chosen
@@ -179,6 +182,7 @@ def load_nri_split(
         if not np.array_equal(edges, np.round(edges)):
             raise ValueError(f"{files['edges'].name}: edge labels must be integers")
         edges = edges.astype(np.int64)
+    edges = np.swapaxes(edges, 1, 2)  # NRI: row = receiver; store: row = sender
     finger, phalanx, n_fingers = _node_labels(n, cfg)
     positions = (np.transpose(loc, (0, 1, 3, 2)) * cfg.position_scale).astype(np.float32)
     node_act = np.asarray(vel[:, :, cfg.action_channel, :], dtype=np.float64) * cfg.action_scale

@@ -20,7 +20,8 @@ def _write_nri(directory, split="train", suffix="_softtt", binary=True, s=S):
     vel[:, :, 1, :] = np.repeat(pull, 3, axis=2)
     vel[:, :, 0, :] = rng.normal(size=(s, T, N))
     typed = hand_edges(N // 3)
-    edges = np.broadcast_to((typed > 0) if binary else typed, (s, N, N)).astype(np.int64)
+    # NRI's order: edges[s, i, j] labels j -> i, the transpose of the store's i -> j
+    edges = np.broadcast_to((typed > 0) if binary else typed.T, (s, N, N)).astype(np.int64)
     np.save(directory / f"loc_{split}{suffix}.npy", loc)
     np.save(directory / f"vel_{split}{suffix}.npy", vel)
     np.save(directory / f"edges_{split}{suffix}.npy", edges)
@@ -52,6 +53,15 @@ def test_typed_edges_kept_and_split_renamed(tmp_path):
     ds = open_store(path)
     assert ds.split == "test_base"
     np.testing.assert_array_equal(ds.edges[0], typed)
+
+
+def test_a_directed_nri_edge_becomes_the_same_edge_in_the_store(tmp_path):
+    _write_nri(tmp_path, split="train", binary=True, s=1)
+    edges = np.zeros((1, N, N), np.int64)
+    edges[0, 0, 1] = 1  # NRI: node 1 (middle) -> node 0 (proximal)
+    np.save(tmp_path / "edges_train_softtt.npy", edges)
+    ds = open_store(import_split(tmp_path, "train", tmp_path / "out", CFG))
+    assert ds.edges[0, 1, 0] == 2 and ds.edges.sum() == 2  # distal-to-proximal, 1 -> 0
 
 
 def test_command_line(tmp_path, capsys):
