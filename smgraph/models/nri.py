@@ -33,6 +33,7 @@ from smgraph.models.base import (
     node_states,
     step_actions,
 )
+from smgraph.models.nri_inference import RNNInference
 
 __all__ = [
     "EdgeGroups",
@@ -502,6 +503,16 @@ class NRIModel(DynamicsModel):
         x = torch.cat([states, acts], dim=-1).reshape(b, n, -1)
         senders, receivers = fully_connected(n, x.device)
         return self.encoder(x, senders, receivers)
+
+    def for_inference(self, precision: str = "fp32") -> RNNInference:
+        """Eval-mode rollout from a snapshot of these weights (nri-rnn with hard_eval only).
+
+        ``precision``: "fp32" (the same function, fused products), "bf16" (bfloat16
+        weights of the large products, oneDNN / AMX) or "int8" (dynamic int8); see
+        :mod:`smgraph.models.nri_inference`. Call it like the model:
+        ``fast(inp, steps, edge_source) -> ModelOutput``. Rebuild after training further.
+        """
+        return RNNInference(self, precision)
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)

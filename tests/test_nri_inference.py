@@ -1,0 +1,162 @@
+"""NRIModel.for_inference: the fused fp32 rollout is the model's function; bf16 / int8 are close."""
+
+import warnings
+
+import pytest
+import torch
+
+from smgraph.models import ModelConfig, ModelInput, build_model
+from smgraph.models.nri import NRIModel
+from smgraph.models.nri_inference import PRECISIONS, PackedLinear, bf16_supported
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+SMALL = {"encoder_hidden": 16, "decoder_hidden": 24, "encoder_frames": 6}
+B, N, STEPS = 2, 5, 4
+# largest |fast - fp32 model| / max |fp32 model| over the predictions
+TOLERANCE = {"fp32": 1e-5, "bf16": 2e-2, "int8": 3e-2}
+LOW = [
+    pytest.param(
+        "bf16", marks=pytest.mark.skipif(not bf16_supported(), reason="no oneDNN bf16 here")
+    ),
+    "int8",
+]
+
+
+def _model(**kw) -> NRIModel:
+    torch.manual_seed(0)
+    cfg = ModelConfig(name="nri-rnn", n_nodes=N, n_dims=2, n_actions=3, **{**SMALL, **kw})
+    model = build_model(cfg).eval()
+    assert isinstance(model, NRIModel)
+    return model
+
+
+def _input(model: NRIModel, seed: int = 1) -> ModelInput:
+    g = torch.Generator().manual_seed(seed)
+    cfg = model.cfg
+    length = model.burn_in + STEPS
+    lc = cfg.encoder_frames
+    edges = torch.randint(0, cfg.edge_types, (B, N, N), generator=g)
+    return ModelInput(
+        positions=torch.randn(B, N, length, cfg.n_dims, generator=g),
+        actions=torch.randn(B, length, cfg.n_actions, generator=g),
+        context_positions=torch.randn(B, N, lc, cfg.n_dims, generator=g),
+        context_actions=torch.randn(B, lc, cfg.n_actions, generator=g),
+        edges=edges * (1 - torch.eye(N, dtype=torch.long)),
+    )
+
+
+def _fast(model: NRIModel, precision: str):
+    with warnings.catch_warnings():  # int8: torch deprecates quantized tensor constructors
+        warnings.simplefilter("ignore", UserWarning)
+        return model.for_inference(precision)
+
+
+def _rel_diff(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a - b).abs().max() / b.abs().max())
+
+
+CONFIGS = [
+    {},
+    {"skip_first": True, "edge_types": 3},
+    {"use_velocity": True, "action_frames": 2},
+]
+
+
+@pytest.mark.parametrize("kw", CONFIGS)
+@pytest.mark.parametrize("edge_source", ["inferred", "true"])
+def test_fp32_rollout_equals_the_model(kw, edge_source):
+    model = _model(**kw)
+    inp = _input(model)
+    with torch.inference_mode():
+        ref = model(inp, STEPS, edge_source=edge_source)
+    out = _fast(model, "fp32")(inp, STEPS, edge_source)
+    assert out.predictions.shape == (B, N, STEPS, 2)
+    assert _rel_diff(out.predictions, ref.predictions) < TOLERANCE["fp32"]
+    assert torch.equal(out.edge_logits, ref.edge_logits)
+
+
+@pytest.mark.parametrize("precision", LOW)
+@pytest.mark.parametrize("kw", CONFIGS[:2])
+def test_low_precision_rollout_is_close_to_fp32(precision, kw):
+    model = _model(**kw)
+    inp = _input(model)
+    with torch.inference_mode():
+        ref = model(inp, STEPS).predictions
+    out = _fast(model, precision)(inp, STEPS).predictions
+    assert out.dtype == torch.float32
+    diff = _rel_diff(out, ref)
+    assert 0 < diff < TOLERANCE[precision], diff  # rounded, but close
+
+
+@pytest.mark.parametrize("precision", ["fp32", *LOW])
+def test_fast_rollout_is_permutation_equivariant(precision):
+    model = _model()
+    fast = _fast(model, precision)
+    inp = _input(model)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    permuted = ModelInput(
+        positions=inp.positions[:, perm],
+        actions=inp.actions,
+        context_positions=inp.context_positions[:, perm],
+        context_actions=inp.context_actions,
+        edges=inp.edges[:, perm][:, :, perm],
+    )
+    for source in ("inferred", "true"):
+        a = fast(inp, STEPS, source).predictions[:, perm]
+        b = fast(permuted, STEPS, source).predictions
+        assert _rel_diff(b, a) < 1e-5
+
+
+def test_snapshot_and_default_behaviour_unchanged():
+    model = _model()
+    inp = _input(model)
+    with torch.inference_mode():
+        before = model(inp, STEPS).predictions
+    fast = _fast(model, "fp32")
+    with torch.no_grad():
+        for p in model.decoder.parameters():
+            p.mul_(1.5)
+    with torch.inference_mode():
+        after = model(inp, STEPS).predictions
+    assert _rel_diff(fast(inp, STEPS).predictions, before) < 1e-5  # the old weights
+    assert _rel_diff(after, before) > 1e-3
+    assert model.decoder.messages.w1.dtype == torch.float32
+
+
+def test_for_inference_errors():
+    with pytest.raises(ValueError, match="precision must be one of"):
+        _model().for_inference("fp16")
+    torch.manual_seed(0)
+    mlp = build_model(ModelConfig(name="nri-mlp", n_dims=2, n_actions=3, **SMALL))
+    with pytest.raises(ValueError, match="needs an 'nri-rnn' model"):
+        mlp.for_inference()
+    with pytest.raises(ValueError, match="hard_eval=True"):
+        _model(hard_eval=False).for_inference()
+    model = _model()
+    inp = _input(model)
+    fast = _fast(model, "fp32")
+    with pytest.raises(ValueError, match="steps must be an int"):
+        fast(inp, 0)
+    no_context = ModelInput(inp.positions, inp.actions, edges=inp.edges)
+    with pytest.raises(ValueError, match=r"needs inp\.context_positions"):
+        fast(no_context, STEPS)
+    assert torch.isfinite(fast(no_context, STEPS, "true").predictions).all()
+    with pytest.raises(ValueError, match="act must be one of"):
+        PackedLinear(torch.ones(2, 2), None, "fp32", act="gelu")
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_packed_linear_matches_addmm(precision):
+    if precision == "bf16" and not bf16_supported():
+        pytest.skip("no oneDNN bf16 here")
+    g = torch.Generator().manual_seed(0)
+    w, b, x = (torch.randn(*s, generator=g) for s in ((40, 24), (24,), (7, 40)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        lin = PackedLinear(w, b, precision, act="relu")
+    with torch.inference_mode():
+        y = lin(x.to(lin.input_dtype)).float()
+    ref = torch.relu(x @ w + b)
+    assert y.shape == (7, 24)
+    assert _rel_diff(y, ref) < TOLERANCE[precision]
