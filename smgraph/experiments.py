@@ -1349,7 +1349,6 @@ def parser() -> argparse.ArgumentParser:
         description="Reproduce the Sensorimotor Graph paper's experiments with a generated report.",
     )
     sub = p.add_subparsers(dest="command", required=True)
-    hidden = argparse.SUPPRESS
 
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
@@ -1371,22 +1370,28 @@ def parser() -> argparse.ArgumentParser:
         sp.add_argument(
             "--jobs", type=int, default=1, help="runs trained at once, one process each (default 1)"
         )
-        for name in (
-            "epochs",
-            "max-train-batches",
-            "hidden",
-            "batch-size",
-            "patience",
-            "configs",
-            "elasticities",
-            "draws",
-            "long-steps",
-            "bench-repeats",
-            "threads",
-        ):
-            sp.add_argument(f"--{name}", type=int, default=None, help=hidden)
-        sp.add_argument("--prediction-steps", type=_ints, default=None, help=hidden)
-        sp.add_argument("--no-bench", action="store_true", help=hidden)
+        overrides = {
+            "epochs": "most epochs per run (default: the training default, 100; quick 3)",
+            "max-train-batches": "training batches per epoch at most (a budget; default all)",
+            "hidden": "every hidden width (default: the models' own)",
+            "batch-size": "training batch size (default 32)",
+            "patience": "early-stopping patience in epochs (default 20)",
+            "configs": "training configurations when generating (default 30)",
+            "elasticities": "training elasticities when generating (default 4)",
+            "draws": "motion draws when generating (default 3)",
+            "long-steps": "predicted steps of the long test (default 25)",
+            "bench-repeats": "timed passes per model in Table VI",
+            "threads": "torch threads for training and evaluation",
+        }
+        for name, text in overrides.items():
+            sp.add_argument(f"--{name}", type=int, default=None, help=text)
+        sp.add_argument(
+            "--prediction-steps",
+            type=_ints,
+            default=None,
+            help="Table V's training lengths, comma-separated (default 5,10,15,20,25)",
+        )
+        sp.add_argument("--no-bench", action="store_true", help="leave out Table VI")
         sp.add_argument(
             "--no-generate", action="store_true", help="fail instead of generating missing stores"
         )
