@@ -11,6 +11,13 @@ Random weights: inference time does not depend on training. NRI variants are
 timed end to end (encoder + decoder, edges inferred) and decoder-only (edges
 given, as when a graph inferred once is reused for many rollouts).
 
+``--inference`` adds the inference options of nri-rnn (``NRIModel.for_inference``:
+fused fp32, bf16, int8) beside the plain float32 model, interleaved pass by pass,
+with the relative difference of their predictions, on random weights and on a model
+trained for ``--trained-steps`` Adam steps on synthetic finger-chain windows
+(:func:`synthetic_hand_windows`); ``--compile`` also times ``torch.compile`` of the
+float32 model (inductor).
+
 ``--against PATH`` also times the NRI variants of another revision of
 ``smgraph/models/nri.py`` (e.g. ``git show REV:smgraph/models/nri.py > old.py``)
 with the same weights, interleaved pass by pass in this process, and reports the
@@ -35,6 +42,7 @@ from typing import Any
 import torch
 
 from smgraph.models import ModelConfig, ModelInput, build_model
+from smgraph.models.nri_inference import PRECISIONS, bf16_supported
 
 __all__ = [
     "PAPER_TABLE_VII_MS",
@@ -43,6 +51,8 @@ __all__ = [
     "main",
     "run_against",
     "run_bench",
+    "run_inference",
+    "synthetic_hand_windows",
 ]
 
 # Iteration time (ms) of the paper's Table VII, one core of an i7 2.6 GHz.
@@ -252,6 +262,227 @@ def run_against(reference: Path, bc: BenchConfig) -> list[dict[str, Any]]:
     return rows
 
 
+def synthetic_hand_windows(
+    b: int, n_nodes: int, n_fingers: int, length: int, seed: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Finger-chain windows: positions [B, N, L, 3], actions [B, L, F], edges [B, N, N].
+
+    Nodes are split into ``n_fingers`` chains (as :func:`hand_edges`); finger f bends by
+    a low-pass filtered copy of its action (a smoothed random walk), node k of the chain
+    sits at (k + 1) / per of the finger's length along the bent arc. Unit-scale values.
+    """
+    g = torch.Generator().manual_seed(seed)
+    actions = (torch.randn(b, length, n_fingers, generator=g) * 0.3).cumsum(1).tanh()
+    angle = torch.zeros(b, length, n_fingers)
+    for t in range(1, length):
+        angle[:, t] = 0.8 * angle[:, t - 1] + 0.2 * actions[:, t]
+    per = max(1, n_nodes // n_fingers)
+    finger = torch.clamp(torch.arange(n_nodes) // per, max=n_fingers - 1)
+    frac = ((torch.arange(n_nodes) % per) + 1).float() / per
+    base = torch.stack([finger.float() - (n_fingers - 1) / 2, torch.zeros(n_nodes)], dim=1)
+    th = angle[:, :, finger] * frac * 1.5  # [B, L, N]
+    pos = torch.stack(
+        [
+            base[:, 0].expand_as(th) + 0.1 * torch.sin(3 * th),
+            frac * torch.sin(th),
+            frac * torch.cos(th) + base[:, 1],
+        ],
+        dim=-1,
+    )  # [B, L, N, 3]
+    pos = pos + 0.01 * torch.randn(pos.shape, generator=g)
+    edges = hand_edges(n_nodes, n_fingers).expand(b, n_nodes, n_nodes).clone()
+    return pos.permute(0, 2, 1, 3).contiguous(), actions, edges
+
+
+def _windows_input(model, pos, actions, edges, steps: int) -> ModelInput:
+    """Split [B, N, Lc + burn_in + steps, 3] into the encoder context and the window."""
+    lc = model.cfg.encoder_frames
+    return ModelInput(
+        positions=pos[:, :, lc:],
+        actions=actions[:, lc:],
+        context_positions=pos[:, :, :lc],
+        context_actions=actions[:, :lc],
+        edges=edges,
+    )
+
+
+def _trained_nri_rnn(cfg: ModelConfig, bc: BenchConfig, train_steps: int, batch: int = 8):
+    """nri-rnn trained ``train_steps`` Adam steps (supervised edges + prediction MSE)."""
+    from smgraph.graph import edges_to_labels, fully_connected
+    from smgraph.losses import edge_cross_entropy
+
+    torch.manual_seed(bc.seed)
+    model = build_model(cfg)
+    length = cfg.encoder_frames + model.burn_in + bc.steps
+    pos, actions, edges = synthetic_hand_windows(256, bc.n_nodes, bc.n_actions, length, bc.seed)
+    s, r = fully_connected(bc.n_nodes)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    g = torch.Generator().manual_seed(bc.seed + 1)
+    losses = []
+    model.train()
+    for _ in range(train_steps):
+        idx = torch.randint(0, pos.shape[0], (batch,), generator=g)
+        inp = _windows_input(model, pos[idx], actions[idx], edges[idx], bc.steps)
+        out = model(inp, bc.steps, edge_source="true")
+        target = inp.positions[:, :, model.burn_in :]
+        mse = ((out.predictions - target) ** 2).mean()
+        ce = edge_cross_entropy(out.edge_logits, edges_to_labels(inp.edges, s, r))
+        loss = mse * 100 + ce
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(mse.detach()))
+    return model.eval(), losses
+
+
+def _diffs(pred: torch.Tensor, ref: torch.Tensor) -> dict[str, float]:
+    """Largest and mean |pred - ref| relative to max / mean |ref|."""
+    d = (pred - ref).abs()
+    return {
+        "max_rel_diff": float(f"{(d.max() / ref.abs().max()).item():.3g}"),
+        "mean_rel_diff": float(f"{(d.mean() / ref.abs().mean()).item():.3g}"),
+    }
+
+
+def _interleaved(calls: dict[str, Any], bc: BenchConfig) -> dict[str, tuple[list, list]]:
+    """Wall and CPU ms of each call, one pass of each per repeat, order rotated each repeat."""
+    keys = list(calls)
+    times: dict[str, tuple[list, list]] = {k: ([], []) for k in keys}
+    with torch.inference_mode():
+        for i in range(bc.warmup + bc.repeats):
+            shift = i % len(keys)
+            for key in keys[shift:] + keys[:shift]:
+                c0, t0 = time.thread_time(), time.perf_counter()
+                calls[key]()
+                if i >= bc.warmup:
+                    times[key][0].append((time.perf_counter() - t0) * 1e3)
+                    times[key][1].append((time.thread_time() - c0) * 1e3)
+    return times
+
+
+def run_inference(bc: BenchConfig, train_steps: int = 150, compile: bool = False) -> dict[str, Any]:
+    """nri-rnn (default config) as the float32 model and through ``for_inference``.
+
+    Per edge source (inferred end to end, given edges decoder-only) and precision: median
+    wall / CPU ms, the CPU ratio against the float32 model timed in the same loop, and the
+    relative difference of the predictions (random weights). Then the same differences
+    for a briefly trained model on synthetic finger-chain windows (batch of 16), with each
+    variant's RMSE to the true frames.
+    """
+    import warnings
+
+    precisions = [p for p in PRECISIONS if p != "bf16" or bf16_supported()]
+    cfg = ModelConfig(name="nri-rnn", n_nodes=bc.n_nodes, n_actions=bc.n_actions)
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    rows: list[dict[str, Any]] = []
+    try:
+        torch.manual_seed(bc.seed)
+        model = build_model(cfg).eval()
+        with warnings.catch_warnings():  # torch deprecates the quantized tensor constructors
+            warnings.simplefilter("ignore", UserWarning)
+            fast = {p: model.for_inference(p) for p in precisions}
+        for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
+            inp = _bench_input(model, cfg, source, bc)
+            calls: dict[str, Any] = {
+                "model fp32": lambda inp=inp, source=source: model(inp, bc.steps, source)
+            }
+            for p, f in fast.items():
+                calls[f"for_inference {p}"] = lambda f=f, inp=inp, source=source: f(
+                    inp, bc.steps, source
+                )
+            with torch.inference_mode():
+                ref = model(inp, bc.steps, edge_source=source).predictions
+                preds = {k: call().predictions for k, call in calls.items()}
+            times = _interleaved(calls, bc)
+            ref_cpu = statistics.median(times["model fp32"][1])
+            for key, (wall, cpu) in times.items():
+                cpu_ms = statistics.median(cpu)
+                rows.append(
+                    {
+                        "model": label,
+                        "variant": key,
+                        "edge_source": source,
+                        "median_ms": round(statistics.median(wall), 4),
+                        "cpu_median_ms": round(cpu_ms, 4),
+                        "cpu_min_ms": round(min(cpu), 4),
+                        "cpu_ratio_vs_fp32": round(ref_cpu / cpu_ms, 3),
+                        **_diffs(preds[key], ref),
+                    }
+                )
+        trained: dict[str, Any] = {"train_steps": train_steps}
+        if train_steps > 0:
+            tmodel, losses = _trained_nri_rnn(cfg, bc, train_steps)
+            length = cfg.encoder_frames + tmodel.burn_in + bc.steps
+            pos, actions, edges = synthetic_hand_windows(
+                16, bc.n_nodes, bc.n_actions, length, bc.seed + 7
+            )
+            inp = _windows_input(tmodel, pos, actions, edges, bc.steps)
+            target = inp.positions[:, :, tmodel.burn_in :]
+            trained["train_mse_first_last"] = [losses[0], losses[-1]]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                tfast = {p: tmodel.for_inference(p) for p in precisions}
+            for source in ("inferred", "true"):
+                with torch.inference_mode():
+                    out = tmodel(inp, bc.steps, edge_source=source)
+                ref = out.predictions
+                res: dict[str, Any] = {
+                    "model fp32": {"rmse_to_target": _rmse(ref, target)},
+                }
+                for p, f in tfast.items():
+                    pred = f(inp, bc.steps, source).predictions
+                    res[f"for_inference {p}"] = {
+                        **_diffs(pred, ref),
+                        "rmse_to_target": _rmse(pred, target),
+                    }
+                trained[source] = res
+        report: dict[str, Any] = {"results": rows, "trained": trained}
+        if compile:
+            report["compile"] = _compile_rows(model, cfg, bc)
+    finally:
+        torch.set_num_threads(threads_before)
+    return report
+
+
+def _rmse(pred: torch.Tensor, target: torch.Tensor) -> float:
+    return float(f"{((pred - target) ** 2).mean().sqrt().item():.4g}")
+
+
+def _compile_rows(model, cfg: ModelConfig, bc: BenchConfig) -> list[dict[str, Any]]:
+    """``torch.compile`` (inductor, static shapes) of the float32 model vs eager, interleaved."""
+    rows = []
+    for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
+        inp = _bench_input(model, cfg, source, bc)
+        compiled = torch.compile(model, dynamic=False)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            pred = compiled(inp, bc.steps, edge_source=source).predictions
+            ref = model(inp, bc.steps, edge_source=source).predictions
+        compile_s = time.perf_counter() - t0
+        times = _interleaved(
+            {
+                "eager": lambda inp=inp, source=source: model(inp, bc.steps, source),
+                "compiled": lambda c=compiled, inp=inp, source=source: c(inp, bc.steps, source),
+            },
+            bc,
+        )
+        eager_cpu = statistics.median(times["eager"][1])
+        cpu = statistics.median(times["compiled"][1])
+        rows.append(
+            {
+                "model": label,
+                "compile_s": round(compile_s, 1),
+                "eager_cpu_median_ms": round(eager_cpu, 4),
+                "compiled_cpu_median_ms": round(cpu, 4),
+                "compiled_median_ms": round(statistics.median(times["compiled"][0]), 4),
+                "cpu_ratio_vs_eager": round(eager_cpu / cpu, 3),
+                **_diffs(pred, ref),
+            }
+        )
+    return rows
+
+
 def _loadavg() -> list[float] | None:
     try:
         return [round(x, 2) for x in os.getloadavg()]
@@ -293,6 +524,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--against", type=Path, default=None, help="another nri.py to time side by side"
     )
+    parser.add_argument(
+        "--inference",
+        action="store_true",
+        help="also time nri-rnn through NRIModel.for_inference (fp32, bf16, int8)",
+    )
+    parser.add_argument(
+        "--trained-steps",
+        type=int,
+        default=150,
+        help="with --inference: Adam steps of the model whose accuracy is checked (0: none)",
+    )
+    parser.add_argument(
+        "--compile", action="store_true", help="with --inference: also time torch.compile"
+    )
     args = parser.parse_args(argv)
     bc = BenchConfig(
         n_nodes=args.nodes,
@@ -307,6 +552,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "reference": str(args.against),
             "results": run_against(args.against, bc),
         }
+    if args.trained_steps < 0:
+        parser.error(f"--trained-steps must be >= 0, got {args.trained_steps}")
+    if args.inference:
+        report["inference"] = run_inference(bc, args.trained_steps, compile=args.compile)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")
@@ -317,6 +566,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             f"new {r['new_cpu_median_ms']:8.3f}: {r['cpu_speedup']:.3f}x "
             f"(max rel diff {r['max_rel_diff']:.1e})"
         )
+    inference = report.get("inference")
+    if inference is not None:
+        for r in inference["results"]:
+            print(
+                f"{r['model'] + ' ' + r['variant']:48s} {r['median_ms']:10.3f} "
+                f"{r['cpu_median_ms']:8.3f}  x{r['cpu_ratio_vs_fp32']:.2f} vs fp32 "
+                f"(max rel diff {r['max_rel_diff']:.1e}, mean {r['mean_rel_diff']:.1e})"
+            )
+        for source in ("inferred", "true"):
+            for key, r in inference["trained"].get(source, {}).items():
+                diff = f", max rel diff {r['max_rel_diff']:.1e}" if "max_rel_diff" in r else ""
+                print(f"trained {source:8s} {key:24s} rmse {r['rmse_to_target']:.4g}{diff}")
+        for r in inference.get("compile", []):
+            print(
+                f"{r['model']:48s} compiled {r['compiled_cpu_median_ms']:8.3f} cpu ms, "
+                f"eager {r['eager_cpu_median_ms']:8.3f} (compile {r['compile_s']} s)"
+            )
     return report
 
 
