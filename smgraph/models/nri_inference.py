@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from smgraph.graph import edges_to_labels, fully_connected
-from smgraph.models.base import ModelInput, ModelOutput
+from smgraph.models.base import ModelInput, ModelOutput, step_actions
 
 if TYPE_CHECKING:
     from smgraph.models.nri import NRIModel
@@ -220,9 +220,17 @@ class RNNInference:
         bn = b * n
         frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, bn, d)
         s_dim = model.state_dim
-        acts = model._step_actions(actions, 0, bi - 1 + steps, n)
+        # the actions are the same for every node of a window: their part of the input
+        # gates is one [B, 3H] row per step, broadcast over the nodes
+        acts = torch.stack(
+            [step_actions(actions, s, model.cfg.action_frames) for s in range(bi - 1 + steps)]
+        )  # [steps', B, A*F]
         gi_act = torch.addmm(self.ig_b, acts.reshape(-1, acts.shape[-1]), self.ig_w[s_dim:])
-        gi_act = gi_act.view(acts.shape[0], bn, -1)
+        gi_act = gi_act.view(acts.shape[0], b, 1, -1)
+        if b > 1:
+            gi_act = gi_act.expand(-1, b, n, -1).reshape(acts.shape[0], bn, -1)
+        else:
+            gi_act = gi_act.view(acts.shape[0], -1)  # [steps', 3H], an addmm bias row
         w_state = self.ig_w[:s_dim]
         hidden = pos.new_zeros(bn, hid)
         agg = pos.new_zeros(bn, hid)
