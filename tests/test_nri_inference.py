@@ -160,3 +160,41 @@ def test_packed_linear_matches_addmm(precision):
     ref = torch.relu(x @ w + b)
     assert y.shape == (7, 24)
     assert _rel_diff(y, ref) < TOLERANCE[precision]
+
+
+def test_default_size_fp32_rollout_equals_the_model_to_1e5():
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(name="nri-rnn", n_nodes=12)).eval()
+    from smgraph.bench import BenchConfig, _bench_input
+
+    for source in ("inferred", "true"):
+        inp = _bench_input(model, model.cfg, source, BenchConfig())
+        with torch.inference_mode():
+            ref = model(inp, 10, edge_source=source).predictions
+        assert _rel_diff(_fast(model, "fp32")(inp, 10, source).predictions, ref) < 1e-5
+
+
+def test_bench_inference_section(tmp_path):
+    import json
+
+    from smgraph.bench import main, synthetic_hand_windows
+
+    out = tmp_path / "bench.json"
+    args = ["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"]
+    report = main([*args, "--nodes", "8", "--inference", "--trained-steps", "2"])
+    inference = json.loads(out.read_text())["inference"]
+    assert inference == report["inference"]
+    variants = {(r["model"], r["variant"]) for r in inference["results"]}
+    assert ("nri-rnn decoder-only", "for_inference int8") in variants
+    for r in inference["results"]:
+        assert r["cpu_median_ms"] > 0 and r["cpu_ratio_vs_fp32"] > 0
+        if r["variant"].endswith("fp32"):
+            assert r["max_rel_diff"] < 1e-5
+        else:
+            assert 0 < r["max_rel_diff"] < TOLERANCE[r["variant"].split()[-1]]
+    trained = inference["trained"]
+    assert trained["train_steps"] == 2 and len(trained["train_mse_first_last"]) == 2
+    assert trained["true"]["for_inference int8"]["rmse_to_target"] > 0
+    pos, actions, edges = synthetic_hand_windows(3, 8, 4, 20, seed=0)
+    assert pos.shape == (3, 8, 20, 3) and actions.shape == (3, 20, 4)
+    assert int(edges[0].sum()) == 8 and (pos[:, :, 1:] - pos[:, :, :-1]).abs().max() < 1
