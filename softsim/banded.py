@@ -10,13 +10,23 @@ element and adds into the band with atomics (elements share entries). On CPU a
 launch runs serially, so the sums are reproducible; on CUDA their order, and
 with it the last bits of the band, can change from run to run. Everything is
 float64.
+
+Two implementations of the factor and solve, same layout, same algorithm:
+:func:`band_cholesky` / :func:`band_solve` in Warp's kernel language (any
+device; the CUDA path and the reference), and :func:`band_cholesky_cpu` /
+:func:`band_solve_cpu`, the same loops as native C++ snippets for the CPU,
+where the compiler vectorises the inner products (``#pragma clang fp
+reassociate``; Warp builds CPU kernels with ``-march=native``) and keeps the
+rows in registers across both right-hand sides. They agree to rounding
+(tested to 1e-10 relative); the C++ ones are about 3x faster on an AVX-512
+Xeon (``docs/simulator.md``, Speed).
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from softsim.kernels import real, vec3, vec4
+from softsim.kernels import band_add, real, vec3, vec4
 
 # Keep the nested small loops rolled: unrolled, the cable kernel alone grows to
 # megabytes of C++ and takes minutes to compile.
@@ -27,17 +37,10 @@ __all__ = [
     "add_diagonal",
     "add_element_hessians",
     "band_cholesky",
+    "band_cholesky_cpu",
     "band_solve",
+    "band_solve_cpu",
 ]
-
-
-@wp.func
-def band_add(
-    band: wp.array(dtype=real), base: int, bw: int, p: int, q: int, value: real
-):  # fmt: skip
-    """Add ``value`` to A[p, q] if it lies in the stored lower band (p >= q)."""
-    if p >= q and p - q <= bw:
-        wp.atomic_add(band, base + (bw + 1) * p + (p - q), value)
 
 
 @wp.kernel
@@ -175,24 +178,32 @@ def band_dot(band: wp.array(dtype=real), a: int, b: int, count: int) -> real:
 def band_cholesky(
     n: int,
     bw: int,
+    row_start: wp.array(dtype=wp.int32),
     # in/out
     band: wp.array(dtype=real),
     failed: wp.array(dtype=wp.int32),
 ):
-    """In-place Cholesky A = L L^T of finger b's band; flags a non-positive pivot."""
+    """In-place Cholesky A = L L^T of finger b's band; flags a non-positive pivot.
+
+    ``row_start[p]`` (>= p - bw) is the first column of row p's envelope:
+    A[p, q] = 0 for q < row_start[p], and so is L[p, q] (Cholesky keeps the
+    envelope), so the inner products start there.
+    """
     b = wp.tid()
     base = b * n * (bw + 1)
     w = bw + 1
     for j in range(n):
-        lo = wp.max(0, j - bw)
-        # L[j, i] = (A[j, i] - sum_{k=lo}^{i-1} L[j, k] L[i, k]) / L[i, i], i = lo .. j-1;
-        # L[j, k] sits at w j + (j - k): k = i - 1, i - 2, ... are consecutive entries.
-        for i in range(lo, j):
+        lo_j = row_start[j]
+        # L[j, i] = (A[j, i] - sum_{k=lo}^{i-1} L[j, k] L[i, k]) / L[i, i], i = lo_j .. j-1,
+        # lo = max(lo_j, lo_i); L[j, k] sits at w j + (j - k): k = i - 1, i - 2, ... are
+        # consecutive entries.
+        for i in range(lo_j, j):
+            lo = wp.max(lo_j, row_start[i])
             acc = band[base + w * j + (j - i)] - band_dot(
                 band, base + w * j + (j - i) + 1, base + w * i + 1, i - lo
             )
             band[base + w * j + (j - i)] = acc / band[base + w * i]
-        diag = band[base + w * j] - band_dot(band, base + w * j + 1, base + w * j + 1, j - lo)
+        diag = band[base + w * j] - band_dot(band, base + w * j + 1, base + w * j + 1, j - lo_j)
         if diag <= real(0.0):
             failed[b] = 1
             diag = real(1.0e-300)
@@ -204,6 +215,7 @@ def band_solve(
     band: wp.array(dtype=real),
     n: int,
     bw: int,
+    row_start: wp.array(dtype=wp.int32),
     num_rhs: int,
     # in/out
     rhs: wp.array3d(dtype=real),
@@ -216,12 +228,136 @@ def band_solve(
     w = bw + 1
     for i in range(n):
         acc = rhs[b, r, i]
-        for k in range(wp.max(0, i - bw), i):
+        for k in range(row_start[i], i):
             acc -= band[base + w * i + (i - k)] * rhs[b, r, k]
         rhs[b, r, i] = acc / band[base + w * i]
     for ii in range(n):
         i = n - 1 - ii
         acc = rhs[b, r, i]
         for k in range(i + 1, wp.min(n, i + bw + 1)):
-            acc -= band[base + w * k + (k - i)] * rhs[b, r, k]
+            if row_start[k] <= i:
+                acc -= band[base + w * k + (k - i)] * rhs[b, r, k]
         rhs[b, r, i] = acc / band[base + w * i]
+
+
+# --------------------------------------------------------------------------- CPU
+# The same factor and solve as above as C++ (CPU only; compiled away on CUDA).
+# Inner products run with reassociation allowed, so clang vectorises them; the
+# loops are otherwise those of band_cholesky and band_solve.
+
+_CHOLESKY_CPU = r"""
+#if !defined(__CUDA_ARCH__)
+const int w = bw + 1;
+double* a = band.data + (size_t)b * (size_t)n * (size_t)w;
+const int* start = row_start.data;
+for (int j = 0; j < n; ++j) {
+    const int lo_j = start[j];
+    double* rj = a + (size_t)w * j;  // rj[j - k] = L[j, k]
+    for (int i = lo_j; i < j; ++i) {
+        const double* x = rj + (j - i) + 1;  // L[j, i - 1 - t]
+        const double* y = a + (size_t)w * i + 1;  // L[i, i - 1 - t]
+        const int count = i - (lo_j > start[i] ? lo_j : start[i]);
+        double s = 0.0;
+        {
+            // backwards: x[0] = L[j, i - 1] was stored just now; reading it last
+            // keeps a vector load from stalling on that store
+#pragma clang fp reassociate(on)
+            for (int t = count - 1; t >= 0; --t) s += x[t] * y[t];
+        }
+        rj[j - i] = (rj[j - i] - s) / a[(size_t)w * i];
+    }
+    const int count = j - lo_j;
+    double s = 0.0;
+    {
+#pragma clang fp reassociate(on)
+        for (int t = 0; t < count; ++t) s += rj[1 + t] * rj[1 + t];
+    }
+    double diag = rj[0] - s;
+    if (!(diag > 0.0)) {
+        failed.data[b] = 1;
+        diag = 1.0e-300;
+    }
+    rj[0] = wp::sqrt(diag);
+}
+#endif
+"""
+
+
+@wp.func_native(_CHOLESKY_CPU)
+def _cholesky_cpu(
+    n: int, bw: int, row_start: wp.array(dtype=wp.int32), band: wp.array(dtype=real),
+    failed: wp.array(dtype=wp.int32), b: int,
+): ...  # fmt: skip
+
+
+@wp.kernel
+def band_cholesky_cpu(
+    n: int,
+    bw: int,
+    row_start: wp.array(dtype=wp.int32),
+    # in/out
+    band: wp.array(dtype=real),
+    failed: wp.array(dtype=wp.int32),
+):
+    """:func:`band_cholesky` as vectorised C++ (CPU only; contiguous arrays)."""
+    _cholesky_cpu(n, bw, row_start, band, failed, wp.tid())
+
+
+_SOLVE_CPU = r"""
+#if !defined(__CUDA_ARCH__)
+const int w = bw + 1;
+const double* a = band.data + (size_t)b * (size_t)n * (size_t)w;
+const int* start = row_start.data;
+double* z0 = rhs.data + (size_t)b * 2 * (size_t)n;
+double* z1 = z0 + n;
+// forward: L y = r, z_i = (r_i - sum_{k < i} L[i, k] z_k) / L[i, i]
+for (int i = 0; i < n; ++i) {
+    const double* ri = a + (size_t)w * i;  // ri[i - k] = L[i, k]
+    const int lo = start[i];
+    double s0 = 0.0, s1 = 0.0;
+    {
+#pragma clang fp reassociate(on)
+        for (int k = lo; k < i; ++k) {
+            s0 += ri[i - k] * z0[k];
+            s1 += ri[i - k] * z1[k];
+        }
+    }
+    z0[i] = (z0[i] - s0) / ri[0];
+    z1[i] = (z1[i] - s1) / ri[0];
+}
+// backward: L^T z = y, column by column: z_i /= L[i, i]; z_k -= L[i, k] z_i (k < i)
+for (int i = n - 1; i >= 0; --i) {
+    const double* ri = a + (size_t)w * i;
+    const double x0 = z0[i] / ri[0];
+    const double x1 = z1[i] / ri[0];
+    z0[i] = x0;
+    z1[i] = x1;
+    const int lo = start[i];
+    for (int k = lo; k < i; ++k) {
+        z0[k] -= ri[i - k] * x0;
+        z1[k] -= ri[i - k] * x1;
+    }
+}
+#endif
+"""
+
+
+@wp.func_native(_SOLVE_CPU)
+def _solve_cpu(
+    n: int, bw: int, row_start: wp.array(dtype=wp.int32), band: wp.array(dtype=real),
+    rhs: wp.array3d(dtype=real), b: int,
+): ...  # fmt: skip
+
+
+@wp.kernel
+def band_solve_cpu(
+    band: wp.array(dtype=real),
+    n: int,
+    bw: int,
+    row_start: wp.array(dtype=wp.int32),
+    # in/out
+    rhs: wp.array3d(dtype=real),
+):
+    """:func:`band_solve` for two right-hand sides ``rhs[b, 0:2]`` as vectorised C++ (CPU
+    only; contiguous arrays, one thread per finger b)."""
+    _solve_cpu(n, bw, row_start, band, rhs, wp.tid())

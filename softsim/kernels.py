@@ -1,12 +1,20 @@
-"""Warp kernels of the batched finger solver: one kernel, one job.
+"""Warp kernels of the batched finger solver.
 
 Batch layout: B fingers share one mesh (V vertices, E tets). Per-vertex state
 is flat, ``u[b * V + v]`` (displacements from the rest shape); per-element
 outputs are flat, ``[b * E + e]``; per-finger parameters are ``[b]``. Every
 kernel runs once per iteration for the whole batch. Gathers go through
 precomputed vertex-to-element tables (no atomics), so these kernels are
-deterministic and independent of the batch (the band assembly of
-:mod:`softsim.banded` does use atomics; see there).
+deterministic and independent of the batch; the band assembly (in
+:func:`corotated_element_system` and :mod:`softsim.banded`) adds with atomics:
+reproducible on CPU, where a launch runs serially.
+
+The solver runs :func:`corotated_element_system`, which computes each tet's
+deformation gradient and its SVD once and writes the corner forces and the
+lower half of the element stiffness straight into the band. The separate
+:func:`corotated_element_forces` and :func:`corotated_element_hessian` (with
+:func:`softsim.banded.add_element_hessians`) are the reference it is tested
+against: same formulas, two SVDs and a 144-entry buffer per tet.
 """
 
 from __future__ import annotations
@@ -24,15 +32,30 @@ vec4 = wp.vec4d
 
 __all__ = [
     "apply_step",
+    "band_add",
     "bdf2_begin",
     "bdf2_end",
     "cable_target",
     "cable_tension_step",
     "corotated_element_forces",
     "corotated_element_hessian",
+    "corotated_element_system",
     "embedded_points",
     "gather_residual",
 ]
+
+
+@wp.func
+def band_add(
+    band: wp.array(dtype=real), base: int, bw: int, p: int, q: int, value: real
+):  # fmt: skip
+    """Add ``value`` to A[p, q] if it lies in the stored lower band (p >= q, p - q <= bw).
+
+    Layout (see :mod:`softsim.banded`): A[p, q] of the finger whose band starts
+    at ``base`` is ``band[base + (bw + 1) * p + (p - q)]``.
+    """
+    if p >= q and p - q <= bw:
+        wp.atomic_add(band, base + (bw + 1) * p + (p - q), value)
 
 
 @wp.kernel
@@ -374,3 +397,107 @@ def cable_target(
     b = wp.tid()
     c0 = command_from[b]
     target[b] = rest_length[b] - (c0 + fraction * (command_to[b] - c0))
+
+
+@wp.kernel
+def corotated_element_system(
+    u: wp.array(dtype=vec3),
+    u_prev: wp.array(dtype=vec3),
+    tets: wp.array(dtype=wp.vec4i),
+    dm_inv: wp.array(dtype=mat33),
+    rest_volume: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    lam: wp.array(dtype=real),
+    stiffness_damping: real,
+    free_index: wp.array(dtype=wp.int32),
+    num_tets: int,
+    num_vertices: int,
+    n: int,
+    bw: int,
+    # outputs
+    corner_force: wp.array(dtype=vec3),
+    inverted: wp.array(dtype=wp.int32),
+    # in/out
+    band: wp.array(dtype=real),
+):
+    """Corner forces and stiffness of each tet from one deformation gradient and one SVD.
+
+    The forces are :func:`corotated_element_forces`'s (``corner_force[4 (b E + e) + k]``,
+    ``inverted[b]``); the 12 x 12 stiffness is :func:`corotated_element_hessian`'s,
+    entry for entry, added into finger b's band (``band[b n (bw + 1) + ...]``)
+    at the free dofs, only where the lower band stores it (row >= column), in the
+    order :func:`softsim.banded.add_element_hessians` adds it.
+    """
+    tid = wp.tid()
+    b = tid // num_tets
+    e = tid - b * num_tets
+    off = b * num_vertices
+    t = tets[e]
+    u0 = u[off + t[0]]
+    du = wp.matrix_from_cols(u[off + t[1]] - u0, u[off + t[2]] - u0, u[off + t[3]] - u0)
+    p0 = u_prev[off + t[0]]
+    dup = wp.matrix_from_cols(
+        u_prev[off + t[1]] - p0, u_prev[off + t[2]] - p0, u_prev[off + t[3]] - p0
+    )
+    dmi = dm_inv[e]
+    eye = wp.identity(n=3, dtype=real)
+    f = eye + du * dmi
+    if wp.determinant(f) <= real(0.0):
+        inverted[b] = 1
+    ul, s, vr = wp.svd3(f)
+    r = ul * wp.transpose(vr)
+    m = mu[b]
+    la = lam[b]
+    vol = rest_volume[e]
+    # forces
+    stress = real(2.0) * m * (f - r) + la * (wp.trace(wp.transpose(r) * f) - real(3.0)) * r
+    if stiffness_damping > real(0.0):
+        rfd = wp.transpose(r) * ((du - dup) * dmi)
+        sym = real(0.5) * (rfd + wp.transpose(rfd))
+        stress += stiffness_damping * (r * (real(2.0) * m * sym + la * wp.trace(rfd) * eye))
+    hf = -vol * stress * wp.transpose(dmi)
+    f1 = vec3(hf[0, 0], hf[1, 0], hf[2, 0])
+    f2 = vec3(hf[0, 1], hf[1, 1], hf[2, 1])
+    f3 = vec3(hf[0, 2], hf[1, 2], hf[2, 2])
+    corner_force[4 * tid + 0] = -(f1 + f2 + f3)
+    corner_force[4 * tid + 1] = f1
+    corner_force[4 * tid + 2] = f2
+    corner_force[4 * tid + 3] = f3
+    # stiffness, lower band only
+    cd = stiffness_damping
+    tr_s = s[0] + s[1] + s[2]
+    q0 = twist(ul, vr, 0, 1)
+    q1 = twist(ul, vr, 0, 2)
+    q2 = twist(ul, vr, 1, 2)
+    w0 = twist_weight(la, m, tr_s, s[0], s[1])
+    w1 = twist_weight(la, m, tr_s, s[0], s[2])
+    w2 = twist_weight(la, m, tr_s, s[1], s[2])
+    base = b * n * (bw + 1)
+    for a in range(4):
+        fa = free_index[t[a]]
+        if fa >= 0:
+            ga = shape_gradient(dmi, a)
+            rga = r * ga
+            q0a = q0 * ga
+            q1a = q1 * ga
+            q2a = q2 * ga
+            for c in range(4):
+                fc = free_index[t[c]]
+                if fc >= 0 and fc <= fa:
+                    gc = shape_gradient(dmi, c)
+                    rgc = r * gc
+                    q0c = q0 * gc
+                    q1c = q1 * gc
+                    q2c = q2 * gc
+                    lap = (real(2.0) + cd) * m * wp.dot(ga, gc)
+                    for i in range(3):
+                        for j in range(3):
+                            if fc < fa or j <= i:
+                                k = (la + cd * la) * rga[i] * rgc[j] + cd * m * rgc[i] * rga[j]
+                                k += (
+                                    w0 * q0a[i] * q0c[j] + w1 * q1a[i] * q1c[j]
+                                    + w2 * q2a[i] * q2c[j]
+                                )  # fmt: skip
+                                if i == j:
+                                    k += lap
+                                band_add(band, base, bw, 3 * fa + i, 3 * fc + j, vol * k)

@@ -104,18 +104,34 @@ class FingerSimulator:
     """Simulates batches of fingers of one mesh, each with its own material and cable signal.
 
     ``device`` is a Warp device name ("cpu", "cuda", "cuda:0"); the same code
-    runs on both.
+    runs on both. ``band_solver`` picks the kernels that factor and solve the
+    banded system: "native" (vectorised C++, CPU only), "warp" (Warp's kernel
+    language, any device) or "auto" (native on the CPU, warp on CUDA). They
+    agree to rounding.
     """
 
-    def __init__(self, mesh: TetMesh, settings: SimSettings | None = None, device: str = "cpu"):
+    def __init__(
+        self,
+        mesh: TetMesh,
+        settings: SimSettings | None = None,
+        device: str = "cpu",
+        band_solver: str = "auto",
+    ):
         if not isinstance(mesh, TetMesh):
             raise TypeError(f"mesh must be a TetMesh, got {type(mesh)!r}")
         self.mesh = mesh
         self.settings = SimSettings() if settings is None else settings
         if not isinstance(self.settings, SimSettings):
             raise TypeError(f"settings must be SimSettings, got {type(self.settings)!r}")
+        if band_solver not in ("auto", "native", "warp"):
+            raise ValueError(f"band_solver must be 'auto', 'native' or 'warp', got {band_solver!r}")
         wp.init()
         self.device = wp.get_device(device)
+        if band_solver == "native" and self.device.is_cuda:
+            raise ValueError("band_solver='native' runs on the CPU only; use 'warp' or 'auto'")
+        self.band_solver = (
+            ("warp" if self.device.is_cuda else "native") if band_solver == "auto" else band_solver
+        )
         self.torch_device = wp.device_to_torch(self.device)
         self._setup_mesh()
         self._settled: dict[tuple[float, float], np.ndarray] = {}
@@ -196,6 +212,22 @@ class FingerSimulator:
                     pairs = [abs(p - q) for p in cverts[i] for q in cverts[j] if p >= 0 and q >= 0]
                     bw = max(bw, *pairs, 0)
         self.bandwidth = int(3 * bw + 2)
+        # Envelope: the first column row p couples to (dofs of a shared tet or of
+        # neighbouring cable points); the factor keeps it, so the inner products start there.
+        nfree = self.num_free
+        first = np.arange(nfree)  # free vertex -> lowest free vertex it couples with
+        fmin = np.where(fe >= 0, fe, nfree).min(1)
+        for a in range(4):
+            ok = fe[:, a] >= 0
+            np.minimum.at(first, fe[ok, a], fmin[ok])
+        for i in range(c):
+            near = [q for j in (i - 1, i, i + 1) if 0 <= j < c for q in cverts[j] if q >= 0]
+            for p in cverts[i]:
+                if p >= 0:
+                    first[p] = min(first[p], *near)
+        row_start = np.repeat(3 * first, 3)
+        self._row_start = row_start
+        self._w["row_start"] = wp.array(row_start.astype(np.int32), dtype=wp.int32, device=dev)
         self._w["mass_dofs"] = wp.array(np.repeat(mass[free], 3), dtype=real, device=dev)
 
     # --------------------------------------------------------------- the solve
@@ -209,7 +241,6 @@ class FingerSimulator:
             "v_prev": z3(batch * nv),
             "f_ext": z3(batch * nv),
             "corner_force": z3(batch * ne * 4),
-            "hessian": wp.zeros(batch * ne * 144, dtype=real, device=dev),
             "band": wp.zeros(
                 batch * 3 * self.num_free * (self.bandwidth + 1), dtype=real, device=dev
             ),
@@ -240,14 +271,17 @@ class FingerSimulator:
         inertia, velocity, mass_damping, stiffness_damping = coeffs
         w, m, dev = self._w, self.mesh, self.device
         nv, ne, c = m.num_vertices, m.num_tets, len(m.cable_tets)
+        n, bw = 3 * self.num_free, self.bandwidth
+        band = st["band"]
+        band.zero_()
         wp.launch(
-            kernels.corotated_element_forces,
+            kernels.corotated_element_system,
             dim=batch * ne,
             inputs=[
                 st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-                stiffness_damping, ne, nv,
+                stiffness_damping, w["free_index"], ne, nv, n, bw,
             ],
-            outputs=[st["corner_force"], st["inverted"]],
+            outputs=[st["corner_force"], st["inverted"], band],
             device=dev,
         )  # fmt: skip
         wp.launch(
@@ -273,16 +307,24 @@ class FingerSimulator:
             outputs=[st["rhs"]],
             device=dev,
         )  # fmt: skip
-        n, bw = 3 * self.num_free, self.bandwidth
-        self._factor(st, batch, stiffness_damping, inertia + mass_damping)
+        self._factor(st, batch, inertia + mass_damping)
         wp.copy(st["z"], st["rhs"])
-        wp.launch(
-            banded.band_solve,
-            dim=batch * 2,
-            inputs=[st["band"], n, bw, 2],
-            outputs=[st["z"]],
-            device=dev,
-        )
+        if self.band_solver == "native":
+            wp.launch(
+                banded.band_solve_cpu,
+                dim=batch,
+                inputs=[band, n, bw, w["row_start"]],
+                outputs=[st["z"]],
+                device=dev,
+            )
+        else:
+            wp.launch(
+                banded.band_solve,
+                dim=batch * 2,
+                inputs=[band, n, bw, w["row_start"], 2],
+                outputs=[st["z"]],
+                device=dev,
+            )
         wp.launch(
             kernels.cable_tension_step,
             dim=batch,
@@ -298,34 +340,17 @@ class FingerSimulator:
             device=dev,
         )
 
-    def _factor(self, st: dict, batch: int, stiffness_damping: float, mass_coeff: float) -> None:
-        """Assemble and factor every finger's banded system matrix at the current state.
+    def _factor(self, st: dict, batch: int, mass_coeff: float) -> None:
+        """Complete and factor every finger's banded system matrix at the current state.
 
-        Element Hessians + ``mass_coeff`` M + the cable's T d2L/dx2 (cable
-        points and tension as of this iteration).
+        The band holds the element stiffnesses (added by ``corotated_element_system``);
+        this adds ``mass_coeff`` M and the cable's T d2L/dx2 (cable points and
+        tension as of this iteration) and factors it in place.
         """
         w, m, dev = self._w, self.mesh, self.device
-        nv, ne, c = m.num_vertices, m.num_tets, len(m.cable_tets)
+        c = len(m.cable_tets)
         n, bw = 3 * self.num_free, self.bandwidth
-        wp.launch(
-            kernels.corotated_element_hessian,
-            dim=batch * ne,
-            inputs=[
-                st["u"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-                stiffness_damping, ne, nv,
-            ],
-            outputs=[st["hessian"]],
-            device=dev,
-        )  # fmt: skip
         band = st["band"]
-        band.zero_()
-        wp.launch(
-            banded.add_element_hessians,
-            dim=batch * ne,
-            inputs=[st["hessian"], w["tets"], w["free_index"], ne, n, bw],
-            outputs=[band],
-            device=dev,
-        )
         if mass_coeff > 0.0:
             wp.launch(
                 banded.add_diagonal,
@@ -344,10 +369,12 @@ class FingerSimulator:
             outputs=[band],
             device=dev,
         )  # fmt: skip
+        native = self.band_solver == "native"
+        cholesky = banded.band_cholesky_cpu if native else banded.band_cholesky
         wp.launch(
-            banded.band_cholesky,
+            cholesky,
             dim=batch,
-            inputs=[n, bw],
+            inputs=[n, bw, w["row_start"]],
             outputs=[band, st["not_spd"]],
             device=dev,
         )

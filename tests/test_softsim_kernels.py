@@ -1,0 +1,217 @@
+"""Fast kernels against their references: the fused element kernel against the separate
+force and Hessian kernels, the C++ band factor and solve against the Warp ones."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from softsim import banded, kernels
+from softsim.cable import MAX_PULL, cable_length_kernel
+from softsim.mesh import finger_mesh
+from softsim.solver import FingerSimulator, SimSettings
+
+E = np.array([4e5, 1.2e6, 8e5])
+NU = np.array([0.3, 0.49, 0.45])
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return FingerSimulator(finger_mesh(resolution=1), SimSettings(), device="cpu")
+
+
+@pytest.fixture(scope="module")
+def bent(sim):
+    """Three bending fingers: displacements u, u_prev [B * V] (float64 m) two frames apart."""
+    t = np.arange(5) / 8.0
+    pull = MAX_PULL * np.array([0.6, 1.0, 0.8])[:, None] * np.sin(np.pi * t / 0.75)[None]
+    res = sim.run(E, NU, pull, record_vertices=True)
+    u = res.vertices[:, -1].astype(np.float64) - sim.mesh.vertices
+    u_prev = res.vertices[:, -3].astype(np.float64) - sim.mesh.vertices
+    assert np.abs(u).max() > 0.02  # really bent
+    return u.reshape(-1, 3), u_prev.reshape(-1, 3)
+
+
+def _state(sim, u, u_prev):
+    st = sim._state(len(E))
+    sim._load(st, [sim.settings.material(a, b) for a, b in zip(E, NU, strict=True)])
+    st["u"].assign(wp.array(u, dtype=wp.vec3d))
+    st["u_prev"].assign(wp.array(u_prev, dtype=wp.vec3d))
+    return st
+
+
+def _element_system(sim, st, damping):
+    """(corner forces [B E 4, 3], band [B, n, bw + 1]) from the fused kernel."""
+    w, b = sim._w, len(E)
+    nv, ne, n, bw = sim.mesh.num_vertices, sim.mesh.num_tets, 3 * sim.num_free, sim.bandwidth
+    st["band"].zero_()
+    wp.launch(
+        kernels.corotated_element_system,
+        dim=b * ne,
+        inputs=[
+            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+            damping, w["free_index"], ne, nv, n, bw,
+        ],
+        outputs=[st["corner_force"], st["inverted"], st["band"]],
+    )  # fmt: skip
+    return st["corner_force"].numpy(), st["band"].numpy().reshape(b, n, bw + 1)
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.1 / (2 / 3 / 32)])
+def test_fused_element_kernel_matches_separate_kernels(sim, bent, damping):
+    w, b = sim._w, len(E)
+    nv, ne, n, bw = sim.mesh.num_vertices, sim.mesh.num_tets, 3 * sim.num_free, sim.bandwidth
+    st = _state(sim, *bent)
+    force, band = _element_system(sim, st, damping)
+    inverted = st["inverted"].numpy()
+    ref_force = wp.zeros(b * ne * 4, dtype=wp.vec3d)
+    ref_inverted = wp.zeros(b, dtype=wp.int32)
+    wp.launch(
+        kernels.corotated_element_forces,
+        dim=b * ne,
+        inputs=[
+            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+            damping, ne, nv,
+        ],
+        outputs=[ref_force, ref_inverted],
+    )  # fmt: skip
+    hessian = wp.zeros(b * ne * 144, dtype=wp.float64)
+    wp.launch(
+        kernels.corotated_element_hessian,
+        dim=b * ne,
+        inputs=[
+            st["u"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"], damping, ne, nv,
+        ],
+        outputs=[hessian],
+    )  # fmt: skip
+    ref_band = wp.zeros(b * n * (bw + 1), dtype=wp.float64)
+    wp.launch(
+        banded.add_element_hessians,
+        dim=b * ne,
+        inputs=[hessian, w["tets"], w["free_index"], ne, n, bw],
+        outputs=[ref_band],
+    )
+    ref_force = ref_force.numpy()
+    ref_band = ref_band.numpy().reshape(b, n, bw + 1)
+    assert np.abs(ref_force).max() > 1e-3 and np.abs(ref_band).max() > 1.0  # not trivial
+    np.testing.assert_allclose(force, ref_force, rtol=0, atol=1e-12 * np.abs(ref_force).max())
+    np.testing.assert_allclose(band, ref_band, rtol=0, atol=1e-12 * np.abs(ref_band).max())
+    np.testing.assert_array_equal(inverted, ref_inverted.numpy())
+    # the upper-triangle blocks were skipped, not dropped: every stored entry got its value
+    assert np.count_nonzero(band) == np.count_nonzero(ref_band)
+
+
+def _system(sim, bent, tension=3.0):
+    """The full step matrix (elements, mass, cable with ``tension`` N) [B, n, bw + 1]."""
+    st = _state(sim, *bent)
+    w, m, b = sim._w, sim.mesh, len(E)
+    nv, n, bw = m.num_vertices, 3 * sim.num_free, sim.bandwidth
+    _element_system(sim, st, 4.8)
+    st["tension"].fill_(tension)
+    wp.launch(
+        cable_length_kernel,
+        dim=b,
+        inputs=[
+            st["u"], w["rest"], w["tets"], w["cable_tets"], w["cable_bary"],
+            wp.vec3d(*m.cable_exit), len(m.cable_tets), nv,
+        ],
+        outputs=[st["length"], st["point_grad"], st["points"]],
+    )  # fmt: skip
+    wp.launch(
+        banded.add_diagonal, dim=b * n, inputs=[w["mass_dofs"], 2304.0, n, bw], outputs=[st["band"]]
+    )
+    before = st["band"].numpy().copy()
+    wp.launch(
+        banded.add_cable_stiffness,
+        dim=b,
+        inputs=[
+            st["points"], wp.vec3d(*m.cable_exit), st["tension"], w["tets"], w["cable_tets"],
+            w["cable_bary"], w["free_index"], len(m.cable_tets), n, bw,
+        ],
+        outputs=[st["band"]],
+    )  # fmt: skip
+    band = st["band"].numpy().reshape(b, n, bw + 1)
+    assert not np.array_equal(before, band.ravel())  # the cable added something
+    return band
+
+
+def test_envelope_holds_every_coupling(sim, bent):
+    """Entries left of ``row_start`` are zero in the assembled matrix (so in its factor), and
+    the envelope is much narrower than the band (what the factor's cost is cut by)."""
+    band = _system(sim, bent)
+    n, bw = band.shape[1:]
+    bw -= 1
+    start = sim._row_start
+    p = np.arange(n)
+    assert np.all(start <= p) and np.all(start >= p - bw)
+    outside = (np.arange(bw + 1)[None, :] > (p - start)[:, None]) & (
+        np.arange(bw + 1)[None, :] <= p[:, None]
+    )
+    assert outside.sum() > 0.3 * n * (bw + 1)
+    assert np.all(band[:, outside] == 0.0)
+    # and it is tight: every row's first entry is a real coupling
+    first = band[:, p, p - start]
+    assert np.all(first != 0.0)
+
+
+def _factor(kernel, band, sim):
+    b, n, w = band.shape
+    arr = wp.array(band.ravel(), dtype=wp.float64)
+    failed = wp.zeros(b, dtype=wp.int32)
+    wp.launch(kernel, dim=b, inputs=[n, w - 1, sim._w["row_start"]], outputs=[arr, failed])
+    return arr, failed.numpy()
+
+
+def test_native_factor_and_solve_match_warp(sim, bent):
+    band = _system(sim, bent)
+    b, n, w = band.shape
+    ref, ref_failed = _factor(banded.band_cholesky, band, sim)
+    nat, nat_failed = _factor(banded.band_cholesky_cpu, band, sim)
+    assert not ref_failed.any() and not nat_failed.any()
+    lr, ln = ref.numpy(), nat.numpy()
+    np.testing.assert_allclose(ln, lr, rtol=0, atol=1e-10 * np.abs(lr).max())
+    # L L^T reproduces the matrix (the reference is right, not merely equal)
+    lower = np.zeros((n, n))
+    full = np.zeros((n, n))
+    for d in range(w):
+        idx = np.arange(d, n)
+        lower[idx, idx - d] = ln.reshape(b, n, w)[0, idx, d]
+        full[idx, idx - d] = band[0, idx, d]
+    full = full + np.tril(full, -1).T
+    np.testing.assert_allclose(lower @ lower.T, full, rtol=0, atol=1e-10 * np.abs(full).max())
+    rng = np.random.default_rng(3)
+    rhs = rng.standard_normal((b, 2, n))
+    z_ref = wp.array(rhs, dtype=wp.float64)
+    z_nat = wp.array(rhs, dtype=wp.float64)
+    start = sim._w["row_start"]
+    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2], outputs=[z_ref])
+    wp.launch(banded.band_solve_cpu, dim=b, inputs=[nat, n, w - 1, start], outputs=[z_nat])
+    zr, zn = z_ref.numpy(), z_nat.numpy()
+    np.testing.assert_allclose(zn, zr, rtol=0, atol=1e-10 * np.abs(zr).max())
+    np.testing.assert_allclose(full @ zn[0, 1], rhs[0, 1], rtol=0, atol=1e-8 * np.abs(rhs).max())
+
+
+def test_native_factor_flags_an_indefinite_matrix(sim, bent):
+    band = _system(sim, bent)
+    band[1, 100, 0] = -1.0  # a negative pivot in finger 1 only
+    for kernel in (banded.band_cholesky, banded.band_cholesky_cpu):
+        _, failed = _factor(kernel, band, sim)
+        np.testing.assert_array_equal(failed, [0, 1, 0])
+
+
+def test_band_solvers_give_the_same_trajectories():
+    mesh = finger_mesh(resolution=1)
+    t = np.arange(4) / 8.0
+    cable = MAX_PULL * np.stack([np.sin(np.pi * t), 0.5 * t])
+    runs = [
+        FingerSimulator(mesh, SimSettings(cpu_threads=1), band_solver=k).run(E[:2], NU[:2], cable)
+        for k in ("warp", "native")
+    ]
+    np.testing.assert_allclose(runs[1].keypoints, runs[0].keypoints, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(runs[1].tension, runs[0].tension, rtol=1e-6, atol=1e-7)
+    assert np.abs(runs[0].keypoints[:, -1] - runs[0].keypoints[:, 0]).max() > 5e-3
+
+
+def test_band_solver_validation():
+    mesh = finger_mesh(resolution=1)
+    with pytest.raises(ValueError, match="band_solver"):
+        FingerSimulator(mesh, band_solver="lapack")
