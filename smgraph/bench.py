@@ -360,14 +360,17 @@ def _interleaved(calls: dict[str, Any], bc: BenchConfig) -> dict[str, tuple[list
     return times
 
 
-def run_inference(bc: BenchConfig, train_steps: int = 150, compile: bool = False) -> dict[str, Any]:
+def run_inference(
+    bc: BenchConfig, train_steps: int = 150, compile: bool = False, profile: bool = False
+) -> dict[str, Any]:
     """nri-rnn (default config) as the float32 model and through ``for_inference``.
 
     Per edge source (inferred end to end, given edges decoder-only) and precision: median
     wall / CPU ms, the CPU ratio against the float32 model timed in the same loop, and the
     relative difference of the predictions (random weights). Then the same differences
     for a briefly trained model on synthetic finger-chain windows (batch of 16), with each
-    variant's RMSE to the true frames.
+    variant's RMSE to the true frames. ``profile``: :func:`profile_rollout` of the
+    decoder-only float32 model and of every precision; ``compile``: ``torch.compile``.
     """
     import warnings
 
@@ -438,11 +441,46 @@ def run_inference(bc: BenchConfig, train_steps: int = 150, compile: bool = False
                     }
                 trained[source] = res
         report: dict[str, Any] = {"results": rows, "trained": trained}
+        if profile:
+            inp = _bench_input(model, cfg, "true", bc)
+            report["profile_decoder_only"] = {
+                "model fp32": profile_rollout(lambda: model(inp, bc.steps, "true")),
+                **{
+                    f"for_inference {p}": profile_rollout(lambda f=f: f(inp, bc.steps, "true"))
+                    for p, f in fast.items()
+                },
+            }
         if compile:
             report["compile"] = _compile_rows(model, cfg, bc)
     finally:
         torch.set_num_threads(threads_before)
     return report
+
+
+def profile_rollout(call, repeats: int = 20, top: int = 15) -> dict[str, Any]:
+    """torch.profiler of ``repeats`` calls: the ``top`` ops by self CPU time, per call.
+
+    Returns {"self_cpu_ms_per_call": total, "ops": [{"op", "calls", "self_cpu_ms"}]} with
+    calls and milliseconds per call of ``call`` (profiling adds its own per-op overhead).
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    with torch.inference_mode():
+        call()
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(repeats):
+                call()
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events) / 1e3 / repeats
+    ops = [
+        {
+            "op": e.key,
+            "calls": round(e.count / repeats, 1),
+            "self_cpu_ms": round(e.self_cpu_time_total / 1e3 / repeats, 4),
+        }
+        for e in events[:top]
+    ]
+    return {"self_cpu_ms_per_call": round(total, 4), "ops": ops}
 
 
 def _rmse(pred: torch.Tensor, target: torch.Tensor) -> float:
@@ -538,6 +576,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--compile", action="store_true", help="with --inference: also time torch.compile"
     )
+    parser.add_argument(
+        "--profile", action="store_true", help="with --inference: torch.profiler top ops"
+    )
     args = parser.parse_args(argv)
     bc = BenchConfig(
         n_nodes=args.nodes,
@@ -555,7 +596,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.trained_steps < 0:
         parser.error(f"--trained-steps must be >= 0, got {args.trained_steps}")
     if args.inference:
-        report["inference"] = run_inference(bc, args.trained_steps, compile=args.compile)
+        report["inference"] = run_inference(
+            bc, args.trained_steps, compile=args.compile, profile=args.profile
+        )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")

@@ -181,7 +181,7 @@ def test_bench_inference_section(tmp_path):
 
     out = tmp_path / "bench.json"
     args = ["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"]
-    report = main([*args, "--nodes", "8", "--inference", "--trained-steps", "2"])
+    report = main([*args, "--nodes", "8", "--inference", "--trained-steps", "2", "--profile"])
     inference = json.loads(out.read_text())["inference"]
     assert inference == report["inference"]
     variants = {(r["model"], r["variant"]) for r in inference["results"]}
@@ -192,6 +192,8 @@ def test_bench_inference_section(tmp_path):
             assert r["max_rel_diff"] < 1e-5
         else:
             assert 0 < r["max_rel_diff"] < TOLERANCE[r["variant"].split()[-1]]
+    prof = inference["profile_decoder_only"]["for_inference fp32"]
+    assert prof["self_cpu_ms_per_call"] > 0 and prof["ops"][0]["calls"] > 0
     trained = inference["trained"]
     assert trained["train_steps"] == 2 and len(trained["train_mse_first_last"]) == 2
     assert trained["true"]["for_inference int8"]["rmse_to_target"] > 0
