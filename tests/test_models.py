@@ -26,7 +26,26 @@ def make_model(name: str, n_nodes: int = 5, seed: int = 0, **kw) -> torch.nn.Mod
     cfg = ModelConfig(name=name, n_nodes=n_nodes, n_dims=2, n_actions=3, **{**SMALL, **kw})
     if name == "lstm":
         cfg = dataclasses.replace(cfg, lstm_burn_in=6)
-    return build_model(cfg)
+    model = build_model(cfg)
+    # Residual baselines start as the last-position model (zero output layers); tests of
+    # how predictions depend on the inputs need one that has moved away from it.
+    with torch.no_grad():
+        for p in model.parameters():
+            if not p.any():
+                p.normal_(0.0, 0.1)
+    return model
+
+
+@pytest.mark.parametrize("name", ["linear", "mlp", "lstm"])
+def test_an_untrained_residual_baseline_predicts_the_last_position(name):
+    torch.manual_seed(0)
+    cfg = ModelConfig(name=name, n_nodes=5, n_dims=2, n_actions=3, **SMALL)
+    if name == "lstm":
+        cfg = dataclasses.replace(cfg, lstm_burn_in=6)
+    model = build_model(cfg).eval()
+    inp = make_input(model, steps=3)
+    last = inp.positions[:, :, model.burn_in - 1 : model.burn_in]
+    assert torch.equal(model(inp, 3).predictions, last.expand(-1, -1, 3, -1))
 
 
 def make_input(model, b: int = 2, n: int = 5, steps: int = 4, seed: int = 1) -> ModelInput:

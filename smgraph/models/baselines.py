@@ -23,6 +23,14 @@ from smgraph.models.base import (
 __all__ = ["LSTMBaseline", "LastPosition", "LinearBaseline", "MLPBaseline"]
 
 
+def zero_output_layer(layer: nn.Linear) -> None:
+    """Zero the layer that outputs a position change, so that a residual model starts as
+    the last-position baseline (its error is the motion, MSEn 1) instead of adding a
+    random offset of the inputs' scale at every step; the weights still get gradients."""
+    nn.init.zeros_(layer.weight)
+    nn.init.zeros_(layer.bias)
+
+
 def _recent_states(traj: Tensor, t: int, history: int, use_velocity: bool) -> Tensor:
     """States of frames t-history+1 .. t of ``traj`` [B, N, T, D] -> [B, N, history, S].
 
@@ -81,11 +89,9 @@ class LinearBaseline(_FixedN):
         self.burn_in = cfg.burn_in
         s = cfg.n_dims * (2 if cfg.use_velocity else 1)
         n_in = cfg.history * s + cfg.action_frames * cfg.n_actions
-        bound = n_in**-0.5
-        self.weight = nn.Parameter(
-            torch.empty(self.n_nodes, n_in, cfg.n_dims).uniform_(-bound, bound)
-        )
-        self.bias = nn.Parameter(torch.empty(self.n_nodes, cfg.n_dims).uniform_(-bound, bound))
+        # zero: the model starts as the last-position baseline and learns the motion
+        self.weight = nn.Parameter(torch.zeros(self.n_nodes, n_in, cfg.n_dims))
+        self.bias = nn.Parameter(torch.zeros(self.n_nodes, cfg.n_dims))
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
@@ -126,6 +132,7 @@ class MLPBaseline(_FixedN):
             nn.Dropout(cfg.dropout),
             nn.Linear(h, self.n_nodes * cfg.n_dims),
         )
+        zero_output_layer(self.net[-1])
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
@@ -165,6 +172,7 @@ class LSTMBaseline(_FixedN):
         )
         self.drop = nn.Dropout(cfg.dropout)
         self.out = nn.Linear(cfg.baseline_hidden, self.n_nodes * cfg.n_dims)
+        zero_output_layer(self.out)
 
     def _step_inputs(self, states: Tensor, actions: Tensor, t0: int) -> Tensor:
         """[B, N, T, S] states of frames t0.. and actions -> LSTM inputs [B, T, N*S + A*F]."""
