@@ -443,10 +443,13 @@ def run_inference(
         report: dict[str, Any] = {"results": rows, "trained": trained}
         if profile:
             inp = _bench_input(model, cfg, "true", bc)
+            reps = min(bc.repeats, 20)
             report["profile_decoder_only"] = {
-                "model fp32": profile_rollout(lambda: model(inp, bc.steps, "true")),
+                "model fp32": profile_rollout(lambda: model(inp, bc.steps, "true"), reps),
                 **{
-                    f"for_inference {p}": profile_rollout(lambda f=f: f(inp, bc.steps, "true"))
+                    f"for_inference {p}": profile_rollout(
+                        lambda f=f: f(inp, bc.steps, "true"), reps
+                    )
                     for p, f in fast.items()
                 },
             }
