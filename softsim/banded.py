@@ -29,8 +29,8 @@ import warp as wp
 from softsim.kernels import band_add, real, vec3, vec4
 
 # Keep the nested small loops rolled: unrolled, the cable kernel alone grows to
-# megabytes of C++ and takes minutes to compile.
-wp.set_module_options({"max_unroll": 1})
+# megabytes of C++ and takes minutes to compile. Nothing is differentiated.
+wp.set_module_options({"max_unroll": 1, "enable_backward": False})
 
 __all__ = [
     "add_cable_stiffness",

@@ -21,10 +21,13 @@ from __future__ import annotations
 
 import warp as wp
 
+# Nothing here is differentiated: no adjoint kernels (they more than doubled the
+# compile time of this module).
+wp.set_module_options({"enable_backward": False})
+
 # The kernels work in float64: the residual's floor is what the implicit solve
 # converges to, and float32 singular value decompositions leave ~1e-6 errors
-# in the rotations, i.e. stresses of several Pa. The dense global products
-# (``rhs`` and ``step``) stay float32: they only precondition.
+# in the rotations, i.e. stresses of several Pa.
 real = wp.float64
 vec3 = wp.vec3d
 mat33 = wp.mat33d
@@ -42,6 +45,7 @@ __all__ = [
     "corotated_element_system",
     "embedded_points",
     "gather_residual",
+    "jacobi_svd3",
 ]
 
 
@@ -399,6 +403,92 @@ def cable_target(
     target[b] = rest_length[b] - (c0 + fraction * (command_to[b] - c0))
 
 
+@wp.func
+def jacobi_rotation(app: real, aqq: real, apq: real):
+    """Exact Jacobi rotation zeroing a_pq of a symmetric matrix: (c, s, t = s / c)."""
+    th = (aqq - app) / (real(2.0) * apq)
+    t = wp.sign(th) / (wp.abs(th) + wp.sqrt(th * th + real(1.0)))
+    c = real(1.0) / wp.sqrt(t * t + real(1.0))
+    return c, t * c, t
+
+
+@wp.func
+def rotate_columns(v: mat33, p: int, q: int, c: real, s: real) -> mat33:
+    """V <- V G with G the Givens rotation of columns p, q (c, s)."""
+    out = v
+    for r in range(3):
+        out[r, p] = c * v[r, p] - s * v[r, q]
+        out[r, q] = s * v[r, p] + c * v[r, q]
+    return out
+
+
+@wp.func
+def jacobi_svd3(f: mat33):
+    """F = U diag(s) V^T with U, V rotations (s[2] < 0 if det F < 0), unsorted.
+
+    Cyclic Jacobi with exact rotations on F^T F (quadratic convergence, stops
+    when the off-diagonal is 1e-15 of the trace), then U from F V by
+    Gram-Schmidt. Deformation gradients of a finger are near rotations, so one
+    or two sweeps do; about 2.5x faster than ``wp.svd3`` (8 fixed sweeps of
+    approximate rotations) at the same accuracy. A rank-deficient F falls back
+    to ``wp.svd3``.
+    """
+    a = wp.transpose(f) * f
+    a00 = a[0, 0]
+    a11 = a[1, 1]
+    a22 = a[2, 2]
+    a01 = a[0, 1]
+    a02 = a[0, 2]
+    a12 = a[1, 2]
+    v = wp.identity(n=3, dtype=real)
+    scale = a00 + a11 + a22
+    tol = real(1.0e-30) * scale * scale
+    sweep = wp.int32(0)
+    while sweep < 12 and a01 * a01 + a02 * a02 + a12 * a12 > tol:
+        sweep += 1
+        if a01 != real(0.0):
+            c, s, t = jacobi_rotation(a00, a11, a01)
+            a00 -= t * a01
+            a11 += t * a01
+            a01 = real(0.0)
+            x = a02
+            a02 = c * x - s * a12
+            a12 = s * x + c * a12
+            v = rotate_columns(v, 0, 1, c, s)
+        if a02 != real(0.0):
+            c, s, t = jacobi_rotation(a00, a22, a02)
+            a00 -= t * a02
+            a22 += t * a02
+            a02 = real(0.0)
+            x = a01
+            a01 = c * x - s * a12
+            a12 = s * x + c * a12
+            v = rotate_columns(v, 0, 2, c, s)
+        if a12 != real(0.0):
+            c, s, t = jacobi_rotation(a11, a22, a12)
+            a11 -= t * a12
+            a22 += t * a12
+            a12 = real(0.0)
+            x = a01
+            a01 = c * x - s * a02
+            a02 = s * x + c * a02
+            v = rotate_columns(v, 1, 2, c, s)
+    b = f * v
+    b0 = vec3(b[0, 0], b[1, 0], b[2, 0])
+    b1 = vec3(b[0, 1], b[1, 1], b[2, 1])
+    b2 = vec3(b[0, 2], b[1, 2], b[2, 2])
+    s0 = wp.length(b0)
+    u0 = b0 / wp.max(s0, real(1.0e-300))
+    b1 = b1 - wp.dot(u0, b1) * u0
+    s1 = wp.length(b1)
+    if not (s1 > real(1.0e-9) * s0):
+        uf, sf, vf = wp.svd3(f)
+        return uf, sf, vf
+    u1 = b1 / s1
+    u2 = wp.cross(u0, u1)
+    return wp.matrix_from_cols(u0, u1, u2), vec3(s0, s1, wp.dot(u2, b2)), v
+
+
 @wp.kernel
 def corotated_element_system(
     u: wp.array(dtype=vec3),
@@ -444,7 +534,7 @@ def corotated_element_system(
     f = eye + du * dmi
     if wp.determinant(f) <= real(0.0):
         inverted[b] = 1
-    ul, s, vr = wp.svd3(f)
+    ul, s, vr = jacobi_svd3(f)
     r = ul * wp.transpose(vr)
     m = mu[b]
     la = lam[b]

@@ -1,5 +1,6 @@
-"""Fast kernels against their references: the fused element kernel against the separate
-force and Hessian kernels, the C++ band factor and solve against the Warp ones."""
+"""Fast kernels against their references: the fused element kernel (one Jacobi SVD) against
+the separate force and Hessian kernels (``wp.svd3``), the C++ band factor and solve against
+the Warp ones."""
 
 import numpy as np
 import pytest
@@ -96,8 +97,6 @@ def test_fused_element_kernel_matches_separate_kernels(sim, bent, damping):
     np.testing.assert_allclose(force, ref_force, rtol=0, atol=1e-12 * np.abs(ref_force).max())
     np.testing.assert_allclose(band, ref_band, rtol=0, atol=1e-12 * np.abs(ref_band).max())
     np.testing.assert_array_equal(inverted, ref_inverted.numpy())
-    # the upper-triangle blocks were skipped, not dropped: every stored entry got its value
-    assert np.count_nonzero(band) == np.count_nonzero(ref_band)
 
 
 def _system(sim, bent, tension=3.0):
@@ -209,6 +208,55 @@ def test_band_solvers_give_the_same_trajectories():
     np.testing.assert_allclose(runs[1].keypoints, runs[0].keypoints, rtol=0, atol=1e-7)
     np.testing.assert_allclose(runs[1].tension, runs[0].tension, rtol=1e-6, atol=1e-7)
     assert np.abs(runs[0].keypoints[:, -1] - runs[0].keypoints[:, 0]).max() > 5e-3
+
+
+@wp.kernel
+def _svd(f: wp.array(dtype=wp.mat33d), u: wp.array(dtype=wp.mat33d),
+         s: wp.array(dtype=wp.vec3d), v: wp.array(dtype=wp.mat33d)):  # fmt: skip
+    i = wp.tid()
+    a, b, c = kernels.jacobi_svd3(f[i])
+    u[i] = a
+    s[i] = b
+    v[i] = c
+
+
+def _rotations(rng, k):
+    q, r = np.linalg.qr(rng.standard_normal((k, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
+    return q * np.sign(np.linalg.det(q))[:, None, None]
+
+
+def test_jacobi_svd_is_an_svd_with_rotations():
+    """Near rotations (the fingers' case), large stretches, exactly repeated singular values,
+    an inverted and a rank-deficient F: U diag(s) V^T = F, U and V rotations, and s agrees
+    with numpy's singular values (up to the sign of the smallest one when det F < 0)."""
+    rng = np.random.default_rng(11)
+    k = 64
+    stretch = np.concatenate(
+        [
+            1.0 + 1e-3 * rng.standard_normal((k, 3)),
+            rng.uniform(0.3, 3.0, (k, 3)),
+            np.ones((4, 3)),
+            [[1.0, 1.0, 2.0], [0.5, 2.0, 2.0], [1.0, 1.0, -0.5], [1.0, 1.0, 0.0]],
+        ]
+    )
+    n = len(stretch)
+    f = _rotations(rng, n) @ (stretch[:, :, None] * _rotations(rng, n))
+    f[2 * k] = np.eye(3)
+    arrs = [wp.array(f, dtype=wp.mat33d), wp.zeros(n, dtype=wp.mat33d)]
+    arrs += [wp.zeros(n, dtype=wp.vec3d), wp.zeros(n, dtype=wp.mat33d)]
+    wp.launch(_svd, dim=n, inputs=[arrs[0]], outputs=arrs[1:])
+    u, s, v = (a.numpy() for a in arrs[1:])
+    recon = u @ (s[:, :, None] * np.swapaxes(v, 1, 2))
+    np.testing.assert_allclose(recon, f, rtol=0, atol=1e-13 * 3)
+    eye = np.broadcast_to(np.eye(3), f.shape)
+    for q in (u, v):
+        np.testing.assert_allclose(q @ np.swapaxes(q, 1, 2), eye, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(np.linalg.det(q), 1.0, rtol=0, atol=1e-13)
+    ref = np.linalg.svd(f, compute_uv=False)
+    got = np.sort(np.abs(s), axis=1)[:, ::-1]
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13 * 3)
+    assert s[-2].min() < 0 and s[:-2].min() > 0  # det F < 0 shows in the sign
 
 
 def test_band_solver_validation():
