@@ -372,8 +372,6 @@ def run_inference(
     variant's RMSE to the true frames. ``profile``: :func:`profile_rollout` of the
     decoder-only float32 model and of every precision; ``compile``: ``torch.compile``.
     """
-    import warnings
-
     precisions = [p for p in PRECISIONS if p != "bf16" or bf16_supported()]
     cfg = ModelConfig(name="nri-rnn", n_nodes=bc.n_nodes, n_actions=bc.n_actions)
     threads_before = torch.get_num_threads()
@@ -382,9 +380,8 @@ def run_inference(
     try:
         torch.manual_seed(bc.seed)
         model = build_model(cfg).eval()
-        with warnings.catch_warnings():  # torch deprecates the quantized tensor constructors
-            warnings.simplefilter("ignore", UserWarning)
-            fast = {p: model.for_inference(p) for p in precisions}
+        fast = {p: model.for_inference(p) for p in precisions}
+        fast |= {f"{p} eager": model.for_inference(p, script=False) for p in precisions}
         for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
             inp = _bench_input(model, cfg, source, bc)
             calls: dict[str, Any] = {
@@ -423,9 +420,7 @@ def run_inference(
             inp = _windows_input(tmodel, pos, actions, edges, bc.steps)
             target = inp.positions[:, :, tmodel.burn_in :]
             trained["train_mse_first_last"] = [losses[0], losses[-1]]
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                tfast = {p: tmodel.for_inference(p) for p in precisions}
+            tfast = {p: tmodel.for_inference(p) for p in precisions}
             for source in ("inferred", "true"):
                 with torch.inference_mode():
                     out = tmodel(inp, bc.steps, edge_source=source)
@@ -451,6 +446,7 @@ def run_inference(
                         lambda f=f: f(inp, bc.steps, "true"), reps
                     )
                     for p, f in fast.items()
+                    if not p.endswith("eager")
                 },
             }
         if compile:

@@ -7,7 +7,7 @@ import torch
 
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.models.nri import NRIModel
-from smgraph.models.nri_inference import PRECISIONS, PackedLinear, bf16_supported
+from smgraph.models.nri_inference import PRECISIONS, bf16_supported, packed_linear
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -46,10 +46,8 @@ def _input(model: NRIModel, seed: int = 1) -> ModelInput:
     )
 
 
-def _fast(model: NRIModel, precision: str):
-    with warnings.catch_warnings():  # int8: torch deprecates quantized tensor constructors
-        warnings.simplefilter("ignore", UserWarning)
-        return model.for_inference(precision)
+def _fast(model: NRIModel, precision: str, script: bool = True):
+    return model.for_inference(precision, script=script)
 
 
 def _rel_diff(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -87,6 +85,19 @@ def test_low_precision_rollout_is_close_to_fp32(precision, kw):
     assert out.dtype == torch.float32
     diff = _rel_diff(out, ref)
     assert 0 < diff < TOLERANCE[precision], diff  # rounded, but close
+
+
+@pytest.mark.parametrize("precision", ["fp32", *LOW])
+@pytest.mark.parametrize("kw", [CONFIGS[0], CONFIGS[2]])
+def test_scripted_loop_equals_the_eager_one(precision, kw):
+    model = _model(**kw)
+    inp = _input(model)
+    scripted, eager = _fast(model, precision), _fast(model, precision, script=False)
+    assert scripted.scripted and not eager.scripted
+    for source in ("inferred", "true"):
+        a = scripted(inp, STEPS, source).predictions
+        b = eager(inp, STEPS, source).predictions
+        assert _rel_diff(a, b) < 1e-6
 
 
 @pytest.mark.parametrize("precision", ["fp32", *LOW])
@@ -143,23 +154,28 @@ def test_for_inference_errors():
         fast(no_context, STEPS)
     assert torch.isfinite(fast(no_context, STEPS, "true").predictions).all()
     with pytest.raises(ValueError, match="act must be one of"):
-        PackedLinear(torch.ones(2, 2), None, "fp32", act="gelu")
+        packed_linear(torch.ones(2, 2), None, "fp32", act="gelu")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        packed_linear(torch.ones(2, 2), None, "fp64")
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_packed_linear_matches_addmm(precision):
+    """Each precision's linear module against x W + b, also through TorchScript."""
     if precision == "bf16" and not bf16_supported():
         pytest.skip("no oneDNN bf16 here")
     g = torch.Generator().manual_seed(0)
     w, b, x = (torch.randn(*s, generator=g) for s in ((40, 24), (24,), (7, 40)))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        lin = PackedLinear(w, b, precision, act="relu")
+    with warnings.catch_warnings():  # torch.jit.script is marked deprecated
+        warnings.simplefilter("ignore", FutureWarning)
+        lin = packed_linear(w, b, precision, act="relu")
+        scripted = torch.jit.script(lin)
     with torch.inference_mode():
-        y = lin(x.to(lin.input_dtype)).float()
+        y, ys = lin(x).float(), scripted(x).float()
     ref = torch.relu(x @ w + b)
     assert y.shape == (7, 24)
     assert _rel_diff(y, ref) < TOLERANCE[precision]
+    assert torch.equal(y, ys)
 
 
 def test_default_size_fp32_rollout_equals_the_model_to_1e5():
@@ -186,12 +202,14 @@ def test_bench_inference_section(tmp_path):
     assert inference == report["inference"]
     variants = {(r["model"], r["variant"]) for r in inference["results"]}
     assert ("nri-rnn decoder-only", "for_inference int8") in variants
+    assert ("nri-rnn", "for_inference fp32 eager") in variants
     for r in inference["results"]:
         assert r["cpu_median_ms"] > 0 and r["cpu_ratio_vs_fp32"] > 0
-        if r["variant"].endswith("fp32"):
+        precision = r["variant"].split()[1] if r["variant"] != "model fp32" else "fp32"
+        if precision == "fp32":
             assert r["max_rel_diff"] < 1e-5
         else:
-            assert 0 < r["max_rel_diff"] < TOLERANCE[r["variant"].split()[-1]]
+            assert 0 < r["max_rel_diff"] < TOLERANCE[precision]
     prof = inference["profile_decoder_only"]["for_inference fp32"]
     assert prof["self_cpu_ms_per_call"] > 0 and prof["ops"][0]["calls"] > 0
     trained = inference["trained"]

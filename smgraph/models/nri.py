@@ -504,7 +504,7 @@ class NRIModel(DynamicsModel):
         senders, receivers = fully_connected(n, x.device)
         return self.encoder(x, senders, receivers)
 
-    def for_inference(self, precision: str = "fp32") -> RNNInference:
+    def for_inference(self, precision: str = "fp32", script: bool = True) -> RNNInference:
         """Eval-mode rollout from a snapshot of these weights (nri-rnn with hard_eval only).
 
         ``precision``: "fp32" (the same function, fused products), "bf16" (bfloat16
@@ -512,7 +512,7 @@ class NRIModel(DynamicsModel):
         :mod:`smgraph.models.nri_inference`. Call it like the model:
         ``fast(inp, steps, edge_source) -> ModelOutput``. Rebuild after training further.
         """
-        return RNNInference(self, precision)
+        return RNNInference(self, precision, script)
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
