@@ -1,22 +1,37 @@
 """Simulator throughput: finger-seconds per wall-second and element-iterations per second.
 
     python -m softsim.bench --json out.json [--device cpu|cuda] [--batches 1,8,64]
+        [--threads 2] [--band-solver auto|native|warp] [--repeats 1] [--profile]
+        [--baseline DIR --rounds 3]
 
 Each batch size runs a warm-up trial (kernel compilation, settling) and then
 times ``FingerSimulator.run`` on fingers with the datasets' four
-elasticities and smooth random cable signals. An element-iteration is one
-element visited by one Newton iteration (forces, Hessian, assembly) of one
-substep of one finger.
+elasticities and smooth random cable signals (the best of ``--repeats``
+runs, all of them in the JSON). An element-iteration is one element visited
+by one Newton iteration (forces, Hessian, assembly) of one substep of one
+finger. ``--profile`` adds the wall time of each kernel (CPU launches are
+synchronous; measured in one thread, so run it with ``--threads 1``).
+
+``--baseline DIR`` compares side by side: DIR holds another copy of the
+``softsim`` package (e.g. an older commit's); each of ``--rounds`` rounds runs
+this benchmark once with DIR's package and once with this one, back to back in
+fresh processes with the same arguments, so a shared machine's load hits both
+alike; the JSON holds every run and the per-round speed ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import contextlib
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import warp as wp
@@ -25,7 +40,7 @@ from softsim.cable import MAX_PULL
 from softsim.mesh import finger_mesh
 from softsim.solver import FingerSimulator, SimSettings
 
-__all__ = ["benchmark", "main"]
+__all__ = ["benchmark", "compare", "main"]
 
 #: The datasets' elasticities: 2 Young's moduli x 2 Poisson ratios.
 ELASTICITIES = ((4e5, 0.3), (4e5, 0.45), (8e5, 0.3), (8e5, 0.45))
@@ -39,40 +54,83 @@ def _signals(batch: int, frames: int, fps: float, seed: int) -> np.ndarray:
     return MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * freq * t + phase))
 
 
+@contextlib.contextmanager
+def _kernel_timer(totals: dict[str, float]):
+    """Accumulate the wall time of every ``wp.launch`` by kernel name into ``totals``."""
+    launch = wp.launch
+
+    def timed(kernel, *args, **kwargs):
+        t0 = time.perf_counter()
+        out = launch(kernel, *args, **kwargs)
+        name = getattr(kernel, "key", str(kernel))
+        totals[name] = totals.get(name, 0.0) + time.perf_counter() - t0
+        return out
+
+    wp.launch = timed
+    try:
+        yield totals
+    finally:
+        wp.launch = launch
+
+
 def benchmark(
-    batches: list[int], frames: int, device: str, resolution: int = 1, seed: int = 0
+    batches: list[int],
+    frames: int,
+    device: str,
+    resolution: int = 1,
+    seed: int = 0,
+    threads: int | None = None,
+    band_solver: str = "auto",
+    repeats: int = 1,
+    profile: bool = False,
 ) -> dict:
     """Time ``run`` for each batch size; returns a JSON-ready dict."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
     mesh = finger_mesh(resolution=resolution)
-    settings = SimSettings()
-    sim = FingerSimulator(mesh, settings, device=device)
+    settings = SimSettings() if threads is None else replace(SimSettings(), cpu_threads=threads)
+    sim = FingerSimulator(mesh, settings, device=device, band_solver=band_solver)
     fps = 8.0
     rows = []
     for batch in batches:
         mats = np.array([ELASTICITIES[i % 4] for i in range(batch)])
         cable = _signals(batch, frames, fps, seed)
         sim.run(mats[:, 0], mats[:, 1], cable[:, :1], fps=fps)  # warm-up: compile, settle
-        wp.synchronize_device(sim.device)
-        t0 = time.perf_counter()
-        res = sim.run(mats[:, 0], mats[:, 1], cable, fps=fps)
-        wall = time.perf_counter() - t0
-        assert np.all(np.isfinite(res.keypoints))
+        walls = []
+        kernel_s: dict[str, float] = collections.defaultdict(float)
+        for _ in range(repeats):
+            wp.synchronize_device(sim.device)
+            with _kernel_timer(kernel_s) if profile else contextlib.nullcontext():
+                t0 = time.perf_counter()
+                res = sim.run(mats[:, 0], mats[:, 1], cable, fps=fps)
+                wp.synchronize_device(sim.device)
+                walls.append(time.perf_counter() - t0)
+            assert np.all(np.isfinite(res.keypoints))
+        wall = min(walls)
         finger_seconds = batch * frames / fps
         elem_iters = batch * mesh.num_tets * frames * settings.substeps * settings.iterations
-        rows.append(
-            {
-                "batch": batch,
-                "frames": frames,
-                "wall_s": wall,
-                "finger_seconds_per_s": finger_seconds / wall,
-                "element_iterations_per_s": elem_iters / wall,
+        row = {
+            "batch": batch,
+            "frames": frames,
+            "wall_s": wall,
+            "wall_s_all": walls,
+            "finger_seconds_per_s": finger_seconds / wall,
+            "element_iterations_per_s": elem_iters / wall,
+        }
+        if profile:
+            total = sum(walls)
+            row["kernel_fraction"] = {
+                k: v / total for k, v in sorted(kernel_s.items(), key=lambda kv: -kv[1])
             }
-        )
+        rows.append(row)
         print(
             f"B={batch:6d}  {wall:8.3f} s  {finger_seconds / wall:10.2f} finger-s/s  "
             f"{elem_iters / wall:.3e} element-iterations/s",
             flush=True,
         )
+        if profile:
+            for k, v in row["kernel_fraction"].items():
+                print(f"    {k:32s} {100 * v:5.1f} %")
     return {
         "device": str(sim.device),
         "device_name": sim.device.name,
@@ -82,9 +140,44 @@ def benchmark(
         "warp_version": wp.__version__,
         "mesh": {"tets": mesh.num_tets, "vertices": mesh.num_vertices, "resolution": resolution},
         "bandwidth": sim.bandwidth,
+        "band_solver": sim.band_solver,
         "settings": asdict(settings),
         "results": rows,
     }
+
+
+def compare(baseline: str, rounds: int, args: list[str]) -> dict:
+    """Run ``python -m softsim.bench args`` alternately with ``baseline``'s softsim package and
+    this one, ``rounds`` times each; returns both runs per round and the speed ratios."""
+    if not os.path.isfile(os.path.join(baseline, "softsim", "bench.py")):
+        raise ValueError(
+            f"--baseline must be a directory holding softsim/bench.py, got {baseline!r}"
+        )
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out: dict = {"baseline_dir": os.path.abspath(baseline), "rounds": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            entry = {}
+            for name, root in (("baseline", baseline), ("current", here)):
+                path = os.path.join(tmp, f"{name}{r}.json")
+                env = dict(os.environ)
+                env["PYTHONPATH"] = os.pathsep.join([root, here, env.get("PYTHONPATH", "")])
+                subprocess.run(
+                    [sys.executable, "-m", "softsim.bench", "--json", path, *args],
+                    env=env,
+                    check=True,
+                )
+                with open(path) as f:
+                    entry[name] = json.load(f)
+            entry["speedup"] = {
+                str(c["batch"]): c["finger_seconds_per_s"] / b["finger_seconds_per_s"]
+                for b, c in zip(
+                    entry["baseline"]["results"], entry["current"]["results"], strict=True
+                )
+            }
+            print(f"round {r}: speed-up (current / baseline) {entry['speedup']}", flush=True)
+            out["rounds"].append(entry)
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -95,13 +188,42 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--frames", type=int, default=16, help="output frames per trial (8 Hz)")
     p.add_argument("--resolution", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="SimSettings.cpu_threads")
+    p.add_argument("--band-solver", default="auto", choices=["auto", "native", "warp"])
+    p.add_argument("--repeats", type=int, default=1, help="timed runs per batch (best kept)")
+    p.add_argument("--profile", action="store_true", help="per-kernel wall-time fractions")
+    p.add_argument("--baseline", default=None, help="directory of a softsim copy to compare with")
+    p.add_argument("--rounds", type=int, default=3, help="baseline/current rounds (--baseline)")
     a = p.parse_args(argv)
     batches = [int(b) for b in a.batches.split(",") if b]
     if not batches or min(batches) < 1:
         raise ValueError(f"--batches must be positive integers, got {a.batches!r}")
     if a.frames < 1:
         raise ValueError(f"--frames must be >= 1, got {a.frames}")
-    out = benchmark(batches, a.frames, a.device, a.resolution, a.seed)
+    if a.threads is not None and a.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {a.threads}")
+    if a.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1, got {a.repeats}")
+    if a.baseline is not None:
+        if a.rounds < 1:
+            raise ValueError(f"--rounds must be >= 1, got {a.rounds}")
+        common = ["--device", a.device, "--batches", a.batches, "--frames", str(a.frames)]
+        common += ["--resolution", str(a.resolution), "--seed", str(a.seed)]
+        out = compare(a.baseline, a.rounds, common)
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2)
+        return
+    out = benchmark(
+        batches,
+        a.frames,
+        a.device,
+        a.resolution,
+        a.seed,
+        threads=a.threads,
+        band_solver=a.band_solver,
+        repeats=a.repeats,
+        profile=a.profile,
+    )
     with open(a.json, "w") as f:
         json.dump(out, f, indent=2)
 
