@@ -563,31 +563,29 @@ def corotated_element_system(
     w1 = twist_weight(la, m, tr_s, s[0], s[2])
     w2 = twist_weight(la, m, tr_s, s[1], s[2])
     base = b * n * (bw + 1)
+    lap_coeff = vol * (real(2.0) + cd) * m
     for a in range(4):
         fa = free_index[t[a]]
         if fa >= 0:
             ga = shape_gradient(dmi, a)
             rga = r * ga
-            q0a = q0 * ga
-            q1a = q1 * ga
-            q2a = q2 * ga
+            # corner a's factors of the five rank-one terms, scaled by their weights
+            ra1 = (vol * (la + cd * la)) * rga
+            ra2 = (vol * cd * m) * rga
+            qa0 = (vol * w0) * (q0 * ga)
+            qa1 = (vol * w1) * (q1 * ga)
+            qa2 = (vol * w2) * (q2 * ga)
             for c in range(4):
                 fc = free_index[t[c]]
                 if fc >= 0 and fc <= fa:
                     gc = shape_gradient(dmi, c)
                     rgc = r * gc
-                    q0c = q0 * gc
-                    q1c = q1 * gc
-                    q2c = q2 * gc
-                    lap = (real(2.0) + cd) * m * wp.dot(ga, gc)
+                    blk = wp.outer(ra1, rgc) + wp.outer(rgc, ra2) + wp.outer(qa0, q0 * gc)
+                    blk += wp.outer(qa1, q1 * gc) + wp.outer(qa2, q2 * gc)
+                    lap = lap_coeff * wp.dot(ga, gc)
+                    for i in range(3):
+                        blk[i, i] += lap
                     for i in range(3):
                         for j in range(3):
                             if fc < fa or j <= i:
-                                k = (la + cd * la) * rga[i] * rgc[j] + cd * m * rgc[i] * rga[j]
-                                k += (
-                                    w0 * q0a[i] * q0c[j] + w1 * q1a[i] * q1c[j]
-                                    + w2 * q2a[i] * q2c[j]
-                                )  # fmt: skip
-                                if i == j:
-                                    k += lap
-                                band_add(band, base, bw, 3 * fa + i, 3 * fc + j, vol * k)
+                                band_add(band, base, bw, 3 * fa + i, 3 * fc + j, blk[i, j])
