@@ -243,28 +243,34 @@ def band_solve(
 # --------------------------------------------------------------------------- CPU
 # The same factor and solve as above as C++ (CPU only; compiled away on CUDA).
 # Inner products run with reassociation allowed, so clang vectorises them; the
-# loops are otherwise those of band_cholesky and band_solve.
+# loops are otherwise those of band_cholesky and band_solve (the factor
+# multiplies by the pivots' reciprocals).
 
 _CHOLESKY_CPU = r"""
 #if !defined(__CUDA_ARCH__)
 const int w = bw + 1;
 double* a = band.data + (size_t)b * (size_t)n * (size_t)w;
 const int* start = row_start.data;
+double inv_diag[n];  // 1 / L[i, i]: a multiply instead of a divide in the chain below
+// Row j's entries depend on each other in sequence (L[j, i] needs L[j, i - 1]); the
+// inner product therefore leaves out the newest term, which is added last, so that
+// the sums of neighbouring entries overlap instead of waiting on each other.
 for (int j = 0; j < n; ++j) {
     const int lo_j = start[j];
     double* rj = a + (size_t)w * j;  // rj[j - k] = L[j, k]
+    double prev = 0.0;  // L[j, i - 1], not yet in the inner product
     for (int i = lo_j; i < j; ++i) {
         const double* x = rj + (j - i) + 1;  // L[j, i - 1 - t]
         const double* y = a + (size_t)w * i + 1;  // L[i, i - 1 - t]
         const int count = i - (lo_j > start[i] ? lo_j : start[i]);
         double s = 0.0;
         {
-            // backwards: x[0] = L[j, i - 1] was stored just now; reading it last
-            // keeps a vector load from stalling on that store
 #pragma clang fp reassociate(on)
-            for (int t = count - 1; t >= 0; --t) s += x[t] * y[t];
+            for (int t = count - 1; t >= 1; --t) s += x[t] * y[t];
         }
-        rj[j - i] = (rj[j - i] - s) / a[(size_t)w * i];
+        if (count > 0) s += prev * y[0];
+        prev = (rj[j - i] - s) * inv_diag[i];
+        rj[j - i] = prev;
     }
     const int count = j - lo_j;
     double s = 0.0;
@@ -278,6 +284,7 @@ for (int j = 0; j < n; ++j) {
         diag = 1.0e-300;
     }
     rj[0] = wp::sqrt(diag);
+    inv_diag[j] = 1.0 / rj[0];
 }
 #endif
 """
