@@ -153,6 +153,8 @@ def test_for_inference_errors():
     with pytest.raises(ValueError, match=r"needs inp\.context_positions"):
         fast(no_context, STEPS)
     assert torch.isfinite(fast(no_context, STEPS, "true").predictions).all()
+    with pytest.raises(TypeError, match="float32 positions and actions"):
+        fast(ModelInput(inp.positions.double(), inp.actions.double(), edges=inp.edges), 2, "true")
     with pytest.raises(ValueError, match="act must be one of"):
         packed_linear(torch.ones(2, 2), None, "fp32", act="gelu")
     with pytest.raises(ValueError, match="precision must be one of"):

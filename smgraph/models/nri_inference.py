@@ -286,6 +286,14 @@ class RNNInference:
     def __call__(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         model = self.model
         model.check_input(inp, steps, edge_source)
+        pos = inp.positions
+        if pos.dtype != torch.float32 or inp.actions.dtype != torch.float32:
+            raise TypeError(
+                "for_inference takes float32 positions and actions, "
+                f"got {pos.dtype} and {inp.actions.dtype}"
+            )
+        if pos.device.type != "cpu":
+            raise ValueError(f"for_inference runs on the CPU, got positions on {pos.device}")
         cfg = model.cfg
         with torch.inference_mode():
             pos = inp.positions
