@@ -9,8 +9,9 @@ times ``FingerSimulator.run`` on fingers with the datasets' four
 elasticities and smooth random cable signals (the best of ``--repeats``
 runs, all of them in the JSON). An element-iteration is one element visited
 by one Newton iteration (forces, Hessian, assembly) of one substep of one
-finger. ``--profile`` adds the wall time of each kernel (CPU launches are
-synchronous; measured in one thread, so run it with ``--threads 1``).
+finger. ``--profile`` adds each kernel's share of the launch time (CPU
+launches are synchronous) and the launches' share of the wall time (per
+thread; the rest is Python and host work).
 
 ``--baseline DIR`` compares side by side: DIR holds another copy of the
 ``softsim`` package (e.g. an older commit's); each of ``--rounds`` rounds runs
@@ -118,8 +119,11 @@ def benchmark(
             "element_iterations_per_s": elem_iters / wall,
         }
         if profile:
-            total = sum(walls)
-            row["kernel_fraction"] = {
+            row["launch_fraction_of_wall"] = (
+                sum(kernel_s.values()) / sum(walls) / max(1, min(settings.cpu_threads, batch))
+            )
+            total = sum(kernel_s.values())
+            row["kernel_share"] = {
                 k: v / total for k, v in sorted(kernel_s.items(), key=lambda kv: -kv[1])
             }
         rows.append(row)
@@ -129,7 +133,7 @@ def benchmark(
             flush=True,
         )
         if profile:
-            for k, v in row["kernel_fraction"].items():
+            for k, v in row["kernel_share"].items():
                 print(f"    {k:32s} {100 * v:5.1f} %")
     return {
         "device": str(sim.device),
