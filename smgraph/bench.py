@@ -360,8 +360,46 @@ def _interleaved(calls: dict[str, Any], bc: BenchConfig) -> dict[str, tuple[list
     return times
 
 
+def _batched_rows(
+    model, fast: dict[str, Any], bc: BenchConfig, batch_sizes: tuple[int, ...]
+) -> list[dict[str, Any]]:
+    """Decoder-only rollouts of B windows in one call (candidate action sequences on one
+    inferred graph, as in model-predictive control): CPU ms per call and per rollout."""
+    rows = []
+    for b in batch_sizes:
+        g = torch.Generator().manual_seed(bc.seed + b)
+        length = model.burn_in + bc.steps
+        edges = torch.randint(0, model.cfg.edge_types, (1, bc.n_nodes, bc.n_nodes), generator=g)
+        inp = ModelInput(
+            positions=torch.randn(b, bc.n_nodes, length, model.cfg.n_dims, generator=g),
+            actions=torch.randn(b, length, bc.n_actions, generator=g),
+            edges=edges.expand(b, -1, -1).clone(),
+        )
+        calls: dict[str, Any] = {"model fp32": lambda inp=inp: model(inp, bc.steps, "true")}
+        for p, f in fast.items():
+            calls[f"for_inference {p}"] = lambda f=f, inp=inp: f(inp, bc.steps, "true")
+        times = _interleaved(calls, bc)
+        ref_cpu = statistics.median(times["model fp32"][1])
+        for key, (_, cpu) in times.items():
+            cpu_ms = statistics.median(cpu)
+            rows.append(
+                {
+                    "batch": b,
+                    "variant": key,
+                    "cpu_median_ms": round(cpu_ms, 4),
+                    "cpu_ms_per_rollout": round(cpu_ms / b, 4),
+                    "cpu_ratio_vs_fp32": round(ref_cpu / cpu_ms, 3),
+                }
+            )
+    return rows
+
+
 def run_inference(
-    bc: BenchConfig, train_steps: int = 150, compile: bool = False, profile: bool = False
+    bc: BenchConfig,
+    train_steps: int = 150,
+    compile: bool = False,
+    profile: bool = False,
+    batch_sizes: tuple[int, ...] = (),
 ) -> dict[str, Any]:
     """nri-rnn (default config) as the float32 model and through ``for_inference``.
 
@@ -370,7 +408,8 @@ def run_inference(
     relative difference of the predictions (random weights). Then the same differences
     for a briefly trained model on synthetic finger-chain windows (batch of 16), with each
     variant's RMSE to the true frames. ``profile``: :func:`profile_rollout` of the
-    decoder-only float32 model and of every precision; ``compile``: ``torch.compile``.
+    decoder-only float32 model and of every precision; ``compile``: ``torch.compile``;
+    ``batch_sizes``: decoder-only batches of that many windows (:func:`_batched_rows`).
     """
     precisions = [p for p in PRECISIONS if p != "bf16" or bf16_supported()]
     cfg = ModelConfig(name="nri-rnn", n_nodes=bc.n_nodes, n_actions=bc.n_actions)
@@ -449,6 +488,9 @@ def run_inference(
                     if not p.endswith("eager")
                 },
             }
+        if batch_sizes:
+            scripted = {p: f for p, f in fast.items() if not p.endswith("eager")}
+            report["batched_decoder_only"] = _batched_rows(model, scripted, bc, batch_sizes)
         if compile:
             report["compile"] = _compile_rows(model, cfg, bc)
     finally:
@@ -578,6 +620,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--profile", action="store_true", help="with --inference: torch.profiler top ops"
     )
+    parser.add_argument(
+        "--batch-sizes",
+        type=str,
+        default="",
+        help="with --inference: comma-separated window counts per decoder-only call, e.g. 1,4,16",
+    )
     args = parser.parse_args(argv)
     bc = BenchConfig(
         n_nodes=args.nodes,
@@ -594,9 +642,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         }
     if args.trained_steps < 0:
         parser.error(f"--trained-steps must be >= 0, got {args.trained_steps}")
+    try:
+        batch_sizes = tuple(int(v) for v in args.batch_sizes.split(",") if v.strip())
+    except ValueError:
+        parser.error(f"--batch-sizes must be comma-separated ints, got {args.batch_sizes!r}")
+    if any(v < 1 for v in batch_sizes):
+        parser.error(f"--batch-sizes must be >= 1, got {args.batch_sizes!r}")
     if args.inference:
         report["inference"] = run_inference(
-            bc, args.trained_steps, compile=args.compile, profile=args.profile
+            bc,
+            args.trained_steps,
+            compile=args.compile,
+            profile=args.profile,
+            batch_sizes=batch_sizes,
         )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -620,6 +678,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for key, r in inference["trained"].get(source, {}).items():
                 diff = f", max rel diff {r['max_rel_diff']:.1e}" if "max_rel_diff" in r else ""
                 print(f"trained {source:8s} {key:24s} rmse {r['rmse_to_target']:.4g}{diff}")
+        for r in inference.get("batched_decoder_only", []):
+            print(
+                f"decoder-only B={r['batch']:<3d} {r['variant']:24s} "
+                f"{r['cpu_median_ms']:9.3f} cpu ms = {r['cpu_ms_per_rollout']:7.3f} per rollout, "
+                f"x{r['cpu_ratio_vs_fp32']:.2f}"
+            )
         for r in inference.get("compile", []):
             print(
                 f"{r['model']:48s} compiled {r['compiled_cpu_median_ms']:8.3f} cpu ms, "

@@ -199,10 +199,12 @@ def test_bench_inference_section(tmp_path):
 
     out = tmp_path / "bench.json"
     args = ["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"]
-    report = main([*args, "--nodes", "8", "--inference", "--trained-steps", "2", "--profile"])
+    inference_args = ["--inference", "--trained-steps", "2", "--profile", "--batch-sizes", "1,2"]
+    report = main([*args, "--nodes", "8", *inference_args])
     inference = json.loads(out.read_text())["inference"]
     assert inference == report["inference"]
     variants = {(r["model"], r["variant"]) for r in inference["results"]}
+    precisions = [f"for_inference {p}" for p in PRECISIONS if p != "bf16" or bf16_supported()]
     assert ("nri-rnn decoder-only", "for_inference int8") in variants
     assert ("nri-rnn", "for_inference fp32 eager") in variants
     for r in inference["results"]:
@@ -212,6 +214,10 @@ def test_bench_inference_section(tmp_path):
             assert r["max_rel_diff"] < 1e-5
         else:
             assert 0 < r["max_rel_diff"] < TOLERANCE[precision]
+    batched = {(r["batch"], r["variant"]): r for r in inference["batched_decoder_only"]}
+    assert set(batched) == {(b, v) for b in (1, 2) for v in ("model fp32", *precisions)}
+    r = batched[2, "for_inference int8"]
+    assert r["cpu_ms_per_rollout"] == pytest.approx(r["cpu_median_ms"] / 2, rel=1e-3)
     prof = inference["profile_decoder_only"]["for_inference fp32"]
     assert prof["self_cpu_ms_per_call"] > 0 and prof["ops"][0]["calls"] > 0
     trained = inference["trained"]
