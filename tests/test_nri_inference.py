@@ -126,10 +126,11 @@ def test_snapshot_and_default_behaviour_unchanged():
         before = model(inp, STEPS).predictions
     fast = _fast(model, "fp32")
     with torch.no_grad():
-        for p in model.decoder.parameters():
+        for p in model.parameters():  # encoder and decoder
             p.mul_(1.5)
+    model.train()
     with torch.inference_mode():
-        after = model(inp, STEPS).predictions
+        after = model.eval()(inp, STEPS).predictions
     assert _rel_diff(fast(inp, STEPS).predictions, before) < 1e-5  # the old weights
     assert _rel_diff(after, before) > 1e-3
     assert model.decoder.messages.w1.dtype == torch.float32

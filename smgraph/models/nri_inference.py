@@ -24,6 +24,7 @@ quantises the same weights per output channel, activations dynamically per tenso
 runs in float32, so the inferred graph is the model's own.
 """
 
+import copy
 import itertools
 import warnings
 from typing import TYPE_CHECKING, Literal
@@ -248,6 +249,8 @@ class RNNInference:
             raise ValueError(f"for_inference needs an 'nri-rnn' model, got {model.name!r}")
         if not model.cfg.hard_eval:
             raise ValueError("for_inference needs ModelConfig.hard_eval=True (one-hot edges)")
+        # a snapshot: the encoder and the checks run on a frozen eval-mode copy
+        model = copy.deepcopy(model).eval().requires_grad_(False)
         self.model = model
         self.precision = precision
         dec = model.decoder
@@ -301,12 +304,7 @@ class RNNInference:
             senders, receivers = fully_connected(n, pos.device)
             logits = prob = None
             if inp.context_positions is not None and inp.context_actions is not None:
-                was_training = model.training
-                model.eval()
-                try:
-                    logits = model.encode(inp.context_positions, inp.context_actions)
-                finally:
-                    model.train(was_training)
+                logits = model.encode(inp.context_positions, inp.context_actions)
                 prob = torch.softmax(logits, dim=-1)
             if edge_source == "true":
                 labels = edges_to_labels(inp.edges, senders, receivers)
