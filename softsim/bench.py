@@ -57,14 +57,28 @@ def _signals(batch: int, frames: int, fps: float, seed: int) -> np.ndarray:
 
 @contextlib.contextmanager
 def _kernel_timer(totals: dict[str, float]):
-    """Accumulate the wall time of every ``wp.launch`` by kernel name into ``totals``."""
+    """Accumulate the wall time of every ``wp.launch`` (and of every replay of a recorded
+    one) by kernel name into ``totals``."""
     launch = wp.launch
 
+    def add(name: str, seconds: float) -> None:
+        totals[name] = totals.get(name, 0.0) + seconds
+
     def timed(kernel, *args, **kwargs):
+        name = getattr(kernel, "key", str(kernel))
         t0 = time.perf_counter()
         out = launch(kernel, *args, **kwargs)
-        name = getattr(kernel, "key", str(kernel))
-        totals[name] = totals.get(name, 0.0) + time.perf_counter() - t0
+        if kwargs.get("record_cmd"):  # a recorded launch: time its replays
+            replay = out.launch
+
+            def timed_replay():
+                t1 = time.perf_counter()
+                replay()
+                add(name, time.perf_counter() - t1)
+
+            out.launch = timed_replay
+        else:
+            add(name, time.perf_counter() - t0)
         return out
 
     wp.launch = timed

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import functools
 import math
 from dataclasses import dataclass
 
@@ -257,24 +258,49 @@ class FingerSimulator:
             "step": wp.zeros((batch, 3 * self.num_free), dtype=real, device=dev),
         }
 
+    @staticmethod
+    def _launch(ops: list | None, kernel, **kwargs) -> None:
+        """``wp.launch`` now or, with ``ops`` a list, append the recorded launch to it.
+
+        Replaying a recorded launch skips ``wp.launch``'s argument packing (about
+        20 us of Python per launch, 4 us replayed), which on the CPU is a fifth of
+        an iteration at batch 1; the kernels and their arguments are the same.
+        """
+        if ops is None:
+            wp.launch(kernel, **kwargs)
+        else:
+            ops.append(wp.launch(kernel, record_cmd=True, **kwargs).launch)
+
+    @staticmethod
+    def _do(ops: list | None, fn) -> None:
+        """Call ``fn()`` now or, with ``ops`` a list, append it for replay."""
+        if ops is None:
+            fn()
+        else:
+            ops.append(fn)
+
     def _iterate(
         self,
         st: dict,
         batch: int,
         target: wp.array,
         coeffs: tuple[float, float, float, float],
+        ops: list | None = None,
     ) -> None:
         """One Newton iteration of the implicit step for the whole batch (in place on ``st``).
 
         ``coeffs`` = (1/h^2, 1/h, alpha/h, beta/h), all 0 for a static solve.
+        With ``ops`` a list, the work is appended to it for replay instead (see
+        :meth:`_launch`).
         """
         inertia, velocity, mass_damping, stiffness_damping = coeffs
         w, m, dev = self._w, self.mesh, self.device
         nv, ne, c = m.num_vertices, m.num_tets, len(m.cable_tets)
         n, bw = 3 * self.num_free, self.bandwidth
         band = st["band"]
-        band.zero_()
-        wp.launch(
+        self._do(ops, band.zero_)
+        self._launch(
+            ops,
             kernels.corotated_element_system,
             dim=batch * ne,
             inputs=[
@@ -284,7 +310,8 @@ class FingerSimulator:
             outputs=[st["corner_force"], st["inverted"], band],
             device=dev,
         )  # fmt: skip
-        wp.launch(
+        self._launch(
+            ops,
             cable_length_kernel,
             dim=batch,
             inputs=[
@@ -294,7 +321,8 @@ class FingerSimulator:
             outputs=[st["length"], st["point_grad"], st["points"]],
             device=dev,
         )  # fmt: skip
-        wp.launch(
+        self._launch(
+            ops,
             kernels.gather_residual,
             dim=batch * nv,
             inputs=[
@@ -307,10 +335,11 @@ class FingerSimulator:
             outputs=[st["rhs"]],
             device=dev,
         )  # fmt: skip
-        self._factor(st, batch, inertia + mass_damping)
-        wp.copy(st["z"], st["rhs"])
+        self._factor(st, batch, inertia + mass_damping, ops)
+        self._do(ops, functools.partial(wp.copy, st["z"], st["rhs"]))
         if self.band_solver == "native":
-            wp.launch(
+            self._launch(
+                ops,
                 banded.band_solve_cpu,
                 dim=batch,
                 inputs=[band, n, bw, w["row_start"]],
@@ -318,21 +347,24 @@ class FingerSimulator:
                 device=dev,
             )
         else:
-            wp.launch(
+            self._launch(
+                ops,
                 banded.band_solve,
                 dim=batch * 2,
                 inputs=[band, n, bw, w["row_start"], 2],
                 outputs=[st["z"]],
                 device=dev,
             )
-        wp.launch(
+        self._launch(
+            ops,
             kernels.cable_tension_step,
             dim=batch,
             inputs=[st["rhs"], st["z"], st["length"], target, n],
             outputs=[st["tension"], st["step"]],
             device=dev,
         )
-        wp.launch(
+        self._launch(
+            ops,
             kernels.apply_step,
             dim=batch * nv,
             inputs=[st["step"], w["free_index"], nv],
@@ -340,7 +372,7 @@ class FingerSimulator:
             device=dev,
         )
 
-    def _factor(self, st: dict, batch: int, mass_coeff: float) -> None:
+    def _factor(self, st: dict, batch: int, mass_coeff: float, ops: list | None = None) -> None:
         """Complete and factor every finger's banded system matrix at the current state.
 
         The band holds the element stiffnesses (added by ``corotated_element_system``);
@@ -352,14 +384,16 @@ class FingerSimulator:
         n, bw = 3 * self.num_free, self.bandwidth
         band = st["band"]
         if mass_coeff > 0.0:
-            wp.launch(
+            self._launch(
+                ops,
                 banded.add_diagonal,
                 dim=batch * n,
                 inputs=[w["mass_dofs"], mass_coeff, n, bw],
                 outputs=[band],
                 device=dev,
             )
-        wp.launch(
+        self._launch(
+            ops,
             banded.add_cable_stiffness,
             dim=batch,
             inputs=[
@@ -371,7 +405,8 @@ class FingerSimulator:
         )  # fmt: skip
         native = self.band_solver == "native"
         cholesky = banded.band_cholesky_cpu if native else banded.band_cholesky
-        wp.launch(
+        self._launch(
+            ops,
             cholesky,
             dim=batch,
             inputs=[n, bw, w["row_start"]],
@@ -379,12 +414,14 @@ class FingerSimulator:
             device=dev,
         )
 
-    def _frame(self, st: dict, batch: int, h: float, coeffs) -> None:
-        """All substeps of one output frame (pure Warp launches: capturable as a graph)."""
+    def _frame(self, st: dict, batch: int, h: float, coeffs, ops: list | None = None) -> None:
+        """All substeps of one output frame (pure Warp work: capturable as a graph, or
+        recorded into ``ops``)."""
         s, nv = self.settings, self.mesh.num_vertices
         k = 2.0 * h / 3.0
         for sub in range(1, s.substeps + 1):
-            wp.launch(
+            self._launch(
+                ops,
                 kernels.cable_target,
                 dim=batch,
                 inputs=[st["rest_length"], st["cmd_from"], st["cmd_to"], sub / s.substeps],
@@ -392,7 +429,8 @@ class FingerSimulator:
                 device=self.device,
             )
             # BDF2 as an implicit-Euler-shaped step about u_ref, v_ref with k = 2h/3
-            wp.launch(
+            self._launch(
+                ops,
                 kernels.bdf2_begin,
                 dim=batch * nv,
                 inputs=[h, st["u"], st["u_old"], st["v_prev"], st["v_old"]],
@@ -400,8 +438,9 @@ class FingerSimulator:
                 device=self.device,
             )
             for _ in range(s.iterations):
-                self._iterate(st, batch, st["target"], coeffs)
-            wp.launch(
+                self._iterate(st, batch, st["target"], coeffs, ops)
+            self._launch(
+                ops,
                 kernels.bdf2_end,
                 dim=batch * nv,
                 inputs=[st["u"], st["u_prev"], 1.0 / k],
@@ -608,6 +647,7 @@ class FingerSimulator:
         st["rest_length"] = wp.clone(st["length"])
         st["u_old"], st["v_old"] = wp.clone(st["u"]), wp.clone(st["v_prev"])  # at rest
         frame_graph = None
+        frame_ops: list | None = None
         for frame in range(frames):
             wp.copy(st["cmd_to"], cmd_w, src_offset=frame * batch, count=batch)
             if frame_graph is not None:
@@ -617,8 +657,14 @@ class FingerSimulator:
                     self._frame(st, batch, h, coeffs)
                 frame_graph = capture.graph
                 wp.capture_launch(frame_graph)
-            else:
+            elif self.device.is_cuda:
                 self._frame(st, batch, h, coeffs)
+            else:  # CPU: record the frame's launches once, replay them every frame
+                if frame_ops is None:
+                    frame_ops = []
+                    self._frame(st, batch, h, coeffs, frame_ops)
+                for op in frame_ops:
+                    op()
             wp.copy(st["cmd_from"], st["cmd_to"])
             self._check(st, materials, f"at frame {frame}", first)
             wp.launch(
