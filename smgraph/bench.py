@@ -83,6 +83,19 @@ class BenchConfig:
                 raise ValueError(f"BenchConfig.{field} must be an int >= {lo}, got {value!r}")
 
 
+def random_model(cfg: ModelConfig, seed: int) -> torch.nn.Module:
+    """``build_model(cfg)`` with random weights everywhere: the layers that start at zero
+    (the output of a position change) are drawn too, else every rollout would stand still
+    and the low-precision comparisons would compare zeros."""
+    torch.manual_seed(seed)
+    model = build_model(cfg)
+    with torch.no_grad():
+        for p in model.parameters():
+            if not p.any():
+                p.normal_(0.0, 0.1)
+    return model
+
+
 def hand_edges(n_nodes: int, n_fingers: int) -> torch.Tensor:
     """Edge labels [1, N, N] of fingers as chains: node i -> i+1 (and back) within a finger.
 
@@ -135,8 +148,7 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
         results = []
         edges = hand_edges(bc.n_nodes, bc.n_actions)
         for label, cfg, edge_source in _variants(bc):
-            torch.manual_seed(bc.seed)
-            model = build_model(cfg).eval()
+            model = random_model(cfg, bc.seed).eval()
             g = torch.Generator().manual_seed(bc.seed)
             length = model.burn_in + bc.steps
             lc = cfg.encoder_frames
@@ -232,8 +244,7 @@ def run_against(reference: Path, bc: BenchConfig) -> list[dict[str, Any]]:
         for label, cfg, edge_source in _variants(bc):
             if not cfg.name.startswith("nri"):
                 continue
-            torch.manual_seed(bc.seed)
-            new = build_model(cfg).eval()
+            new = random_model(cfg, bc.seed).eval()
             ref = ref_mod.NRIModel(cfg).eval()
             ref.load_state_dict(new.state_dict())
             inp = _bench_input(new, cfg, edge_source, bc)
@@ -311,8 +322,7 @@ def _trained_nri_rnn(cfg: ModelConfig, bc: BenchConfig, train_steps: int, batch:
     from smgraph.graph import edges_to_labels, fully_connected
     from smgraph.losses import edge_cross_entropy
 
-    torch.manual_seed(bc.seed)
-    model = build_model(cfg)
+    model = random_model(cfg, bc.seed)
     length = cfg.encoder_frames + model.burn_in + bc.steps
     pos, actions, edges = synthetic_hand_windows(256, bc.n_nodes, bc.n_actions, length, bc.seed)
     s, r = fully_connected(bc.n_nodes)
@@ -417,8 +427,7 @@ def run_inference(
     torch.set_num_threads(1)
     rows: list[dict[str, Any]] = []
     try:
-        torch.manual_seed(bc.seed)
-        model = build_model(cfg).eval()
+        model = random_model(cfg, bc.seed).eval()
         fast = {p: model.for_inference(p) for p in precisions}
         fast |= {f"{p} eager": model.for_inference(p, script=False) for p in precisions}
         for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):

@@ -28,6 +28,9 @@ def _model(**kw) -> NRIModel:
     cfg = ModelConfig(name="nri-rnn", n_nodes=N, n_dims=2, n_actions=3, **{**SMALL, **kw})
     model = build_model(cfg).eval()
     assert isinstance(model, NRIModel)
+    with torch.no_grad():  # the decoder's output layer starts at zero: move it
+        model.decoder.out.fc3.weight.normal_(0.0, 0.1)
+        model.decoder.out.fc3.bias.normal_(0.0, 0.1)
     return model
 
 

@@ -178,7 +178,10 @@ def test_load_checkpoint_errors(tmp_path: Path) -> None:
 
 
 def test_train_writes_run_and_learns(data: Path, tmp_path: Path) -> None:
-    run = train(tiny(data, tmp_path / "run", epochs=3, max_train_batches=12), progress=False)
+    # the decoder starts as the last-position model; width 16 learns past it in 36 steps
+    cfg = tiny(data, tmp_path / "run", epochs=3, max_train_batches=12, lr=2e-3)
+    cfg = cfg.replace(encoder_hidden=16, decoder_hidden=16)
+    run = train(cfg, progress=False)
     names = {p.name for p in run.iterdir()}
     assert {"config.json", "checkpoint.pt", "last.pt", "metrics.jsonl", "normaliser.json"} <= names
     rows = metrics(run)
@@ -188,9 +191,7 @@ def test_train_writes_run_and_learns(data: Path, tmp_path: Path) -> None:
     best = load_checkpoint(run / "checkpoint.pt")
     assert best["epoch"] == min(range(3), key=lambda e: rows[e]["valid_mse"])
     assert load_checkpoint(run / "last.pt")["epoch"] == 2
-    assert TrainConfig.from_json(run / "config.json") == tiny(
-        data, tmp_path / "run", epochs=3, max_train_batches=12
-    )
+    assert TrainConfig.from_json(run / "config.json") == cfg
 
 
 def test_resume_equals_uninterrupted_run(data: Path, tmp_path: Path) -> None:

@@ -254,3 +254,11 @@ def step_actions(actions: Tensor, t: int, action_frames: int) -> Tensor:
     if action_frames == 1:
         return actions[:, t + 1]
     return actions[:, t : t + 2].flatten(1)
+
+
+def zero_output_layer(layer: nn.Module) -> None:
+    """Zero the layer that outputs a position change, so that a residual model starts as
+    the last-position baseline (its error is the motion, MSEn 1) instead of adding a
+    random offset of the inputs' scale at every step; the weights still get gradients."""
+    nn.init.zeros_(layer.weight)
+    nn.init.zeros_(layer.bias)

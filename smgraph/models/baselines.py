@@ -18,17 +18,10 @@ from smgraph.models.base import (
     ModelOutput,
     node_states,
     step_actions,
+    zero_output_layer,
 )
 
 __all__ = ["LSTMBaseline", "LastPosition", "LinearBaseline", "MLPBaseline"]
-
-
-def zero_output_layer(layer: nn.Linear) -> None:
-    """Zero the layer that outputs a position change, so that a residual model starts as
-    the last-position baseline (its error is the motion, MSEn 1) instead of adding a
-    random offset of the inputs' scale at every step; the weights still get gradients."""
-    nn.init.zeros_(layer.weight)
-    nn.init.zeros_(layer.bias)
 
 
 def _recent_states(traj: Tensor, t: int, history: int, use_velocity: bool) -> Tensor:

@@ -32,6 +32,7 @@ from smgraph.models.base import (
     ModelOutput,
     node_states,
     step_actions,
+    zero_output_layer,
 )
 from smgraph.models.nri_inference import RNNInference
 
@@ -354,13 +355,17 @@ def _dropout(drop: nn.Dropout, x: Tensor) -> Tensor:
 
 
 class _OutMLP(nn.Module):
-    """Output MLP of the decoders: [..., n_in] -> [..., n_out] (ReLU, dropout)."""
+    """Output MLP of the decoders: [..., n_in] -> [..., n_out] (ReLU, dropout).
+
+    Its last layer starts at zero: the position change of an untrained decoder is 0, so
+    training starts from the last-position model (as the baselines do)."""
 
     def __init__(self, n_in: int, n_hid: int, n_out: int, dropout: float) -> None:
         super().__init__()
         self.fc1 = Linear(n_in, n_hid)
         self.fc2 = Linear(n_hid, n_hid)
         self.fc3 = Linear(n_hid, n_out)
+        zero_output_layer(self.fc3)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:
