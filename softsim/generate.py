@@ -3,12 +3,17 @@
 Each split (:mod:`softsim.protocol`) becomes one store ``OUT/<split>.zarr``
 (:mod:`softsim.store`). A hand's fingers never touch, so every finger is simulated
 on its own in the finger frame and placed rigidly on its slot
-(:func:`softsim.hand.hand_nodes`); all finger trials of a chunk of samples go to
-the batched simulator in one call.
+(:func:`softsim.hand.hand_nodes`). The pending chunks of all requested splits are
+packed (:func:`pack_chunks`) into simulator calls of up to ``batch_fingers``
+finger trials: on CUDA a call costs about the same for any batch up to thousands
+of fingers, so the default there puts the whole protocol in one call; on the CPU
+(cost linear in the batch) the default is one chunk per call.
 
 Resumable: the work unit is a chunk of samples (the store's chunk along samples);
-a chunk is written whole, its completion mask last, and every random number of a
-sample is keyed by (seed, split, sample index). A run killed at any moment and
+a chunk is written whole after its pack's calls, its completion mask last, and
+every random number of a sample is keyed by (seed, split, sample index); a
+finger's result does not depend on the rest of its batch, so re-packing the
+pending chunks on resume changes nothing. A run killed at any moment and
 started again with the same arguments computes only the missing chunks, and the
 result equals an uninterrupted run. Arguments that differ from an existing
 store's attributes are refused (``--overwrite`` starts afresh).
@@ -27,6 +32,7 @@ import dataclasses
 import json
 import os
 import platform
+import re
 import sys
 import threading
 import time
@@ -57,19 +63,32 @@ from softsim.protocol import (
 from softsim.store import StoreError, completed, create_store, write_samples
 
 __all__ = [
+    "CUDA_FINGERS_PER_CALL",
+    "Chunk",
+    "ChunkInputs",
     "GenerateConfig",
+    "Pack",
+    "RunReport",
     "SplitReport",
+    "UnstableFinger",
+    "assemble_chunk",
+    "chunk_inputs",
     "generate",
-    "generate_split",
+    "locate_finger",
     "main",
+    "pack_chunks",
     "run_summary",
     "simulate_chunk",
+    "simulate_fingers",
 ]
 
 OPTIONAL = ("tension", "config_index", "elasticity_index", "draw", "noise_std")
 EXECUTION_SETTINGS = ("cpu_threads", "cuda_graph")
 """SimSettings fields that change how fast, not what, is simulated (stored under
 ``attrs["execution"]``, which a resume does not compare)."""
+CUDA_FINGERS_PER_CALL = 16384
+"""Default finger trials per simulator call on CUDA: the paper's 11 068 in one call
+(a CUDA frame costs about the same for any batch up to thousands of fingers)."""
 
 
 @dataclass
@@ -83,11 +102,14 @@ class GenerateConfig:
         device: Warp device, ``"cpu"`` or ``"cuda"`` (``"cuda:0"``...).
         resolution: finger mesh resolution (>= 1) for :func:`softsim.mesh.finger_mesh`.
         chunk_samples: samples per store chunk and per work unit (>= 1).
-        batch_fingers: most finger trials per simulator call (0: a whole chunk).
+        batch_fingers: most finger trials per simulator call; chunks of all splits are
+            packed up to it (:func:`pack_chunks`). 0: one chunk per call. None (default):
+            :data:`CUDA_FINGERS_PER_CALL` on CUDA, 0 on the CPU (whose cost is linear in
+            the batch, so per-chunk calls keep memory and progress fine-grained).
         workers: chunks simulated at once, one thread and simulator each (>= 1).
         sim_overrides: field values replacing :class:`softsim.solver.SimSettings` defaults.
         overwrite: replace existing stores instead of resuming them.
-        progress: show a tqdm bar per split.
+        progress: show a tqdm bar (hands of all requested splits).
     """
 
     out: Path = Path("data")
@@ -96,7 +118,7 @@ class GenerateConfig:
     device: str = "cpu"
     resolution: int = 1
     chunk_samples: int = 64
-    batch_fingers: int = 0
+    batch_fingers: int | None = None
     workers: int = 1
     sim_overrides: dict[str, Any] = field(default_factory=dict)
     overwrite: bool = False
@@ -110,7 +132,15 @@ class GenerateConfig:
                 raise ValueError(f"splits must be among {SPLITS}, got {s!r}")
         if len(set(self.splits)) != len(self.splits):
             raise ValueError(f"splits must not repeat, got {self.splits}")
-        for name, low in (("resolution", 1), ("chunk_samples", 1), ("batch_fingers", 0)):
+        if self.batch_fingers is not None and (
+            isinstance(self.batch_fingers, bool)
+            or not isinstance(self.batch_fingers, int)
+            or self.batch_fingers < 0
+        ):
+            raise ValueError(
+                f"batch_fingers must be None or an integer >= 0, got {self.batch_fingers!r}"
+            )
+        for name, low in (("resolution", 1), ("chunk_samples", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
@@ -119,17 +149,12 @@ class GenerateConfig:
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ValueError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
 
-
-@dataclass
-class SplitReport:
-    """What one split's run did."""
-
-    split: str
-    samples: int
-    computed: int
-    finger_trials: int
-    wall_s: float
-    path: Path
+    @property
+    def fingers_per_call(self) -> int:
+        """The resolved ``batch_fingers`` (0: one chunk per simulator call)."""
+        if self.batch_fingers is not None:
+            return self.batch_fingers
+        return CUDA_FINGERS_PER_CALL if self.device.startswith("cuda") else 0
 
 
 def _sim_settings(overrides: dict[str, Any]):
@@ -223,52 +248,168 @@ def split_attrs(split: str, cfg: GenerateConfig, sims: _Simulators) -> dict[str,
             "device": cfg.device,
             "execution": {
                 "workers": cfg.workers,
-                "batch_fingers": cfg.batch_fingers,
+                "batch_fingers": cfg.fingers_per_call,
                 **{k: v for k, v in _jsonable(sims.settings).items() if k in EXECUTION_SETTINGS},
             },
         }
     )
 
 
-def simulate_chunk(
-    samples: Sequence[SampleSpec],
-    cfg: GenerateConfig,
-    sim,
-    geometry: HandGeometry | None = None,
-) -> dict[str, np.ndarray]:
-    """Simulate and assemble the hands ``samples`` (all of one split) -> store arrays."""
-    geometry = HandGeometry() if geometry is None else geometry
-    proto = cfg.protocol
+@dataclass(frozen=True)
+class Chunk:
+    """A pending work unit: samples ``start..stop-1`` of one split, F fingers per hand."""
+
+    split: str
+    start: int
+    stop: int
+    n_fingers: int
+
+    @property
+    def fingers(self) -> int:
+        """Finger trials of the chunk, (stop - start) * n_fingers."""
+        return (self.stop - self.start) * self.n_fingers
+
+    def __str__(self) -> str:
+        return f"{self.split} samples {self.start}..{self.stop - 1}"
+
+
+@dataclass(frozen=True)
+class Pack:
+    """Chunks simulated together: their finger trials, concatenated in order, go to the
+    simulator in ``calls`` (finger ranges ``[a, b)`` of that concatenation)."""
+
+    chunks: tuple[int, ...]
+    calls: tuple[tuple[int, int], ...]
+
+
+def pack_chunks(fingers: Sequence[int], limit: int) -> list[Pack]:
+    """Pack consecutive chunks into simulator calls of at most ``limit`` finger trials.
+
+    ``fingers[i]`` (>= 1) is chunk i's finger trials. Chunks are taken in order and
+    added to the current pack while its total stays <= ``limit`` (next fit: a pack
+    is closed by the first chunk that does not fit); each pack is one call. A chunk
+    of more than ``limit`` trials is a pack alone, simulated in consecutive calls of
+    ``limit`` (the last one shorter). ``limit`` 0: one pack and one call per chunk.
+    Every chunk index appears in exactly one pack, in increasing order.
+    """
+    if isinstance(limit, bool) or not isinstance(limit, int) or limit < 0:
+        raise ValueError(f"limit must be an integer >= 0, got {limit!r}")
+    for i, n in enumerate(fingers):
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(f"fingers[{i}] must be an integer >= 1, got {n!r}")
+    groups: list[list[int]] = []
+    total = 0
+    for i, n in enumerate(fingers):
+        if groups and limit > 0 and total + n <= limit:
+            groups[-1].append(i)
+            total += n
+        else:
+            groups.append([i])
+            total = n
+    packs = []
+    for g in groups:
+        n = int(sum(fingers[i] for i in g))
+        step = n if limit == 0 else limit
+        calls = tuple((a, min(a + step, n)) for a in range(0, n, step))
+        packs.append(Pack(tuple(g), calls))
+    return packs
+
+
+class UnstableFinger(FloatingPointError):
+    """A simulator call failed; ``finger`` is the failing trial's index in the batch
+    given to :func:`simulate_fingers` (None when the simulator did not name it)."""
+
+    def __init__(self, message: str, finger: int | None) -> None:
+        super().__init__(message)
+        self.finger = finger
+
+
+@dataclass(frozen=True)
+class ChunkInputs:
+    """The simulator inputs of S hands of F fingers over T frames."""
+
+    actions_mm: np.ndarray
+    """float64 [S, F, T]: cable shortening, mm."""
+    youngs_modulus: np.ndarray
+    """float64 [S * F] Pa, hand-major (trial s * F + f)."""
+    poisson_ratio: np.ndarray
+    """float64 [S * F]."""
+    cable_m: np.ndarray
+    """float64 [S * F, T]: cable shortening, m."""
+
+
+def chunk_inputs(samples: Sequence[SampleSpec], protocol: ProtocolConfig) -> ChunkInputs:
+    """The finger trials of ``samples`` (hands of one split, F fingers each)."""
     n_f = samples[0].n_fingers
-    actions_mm = np.stack([sample_actions(s, proto) for s in samples])  # [S, F, T]
-    youngs = np.repeat([s.youngs_modulus for s in samples], n_f)
-    poisson = np.repeat([s.poisson_ratio for s in samples], n_f)
-    cable = actions_mm.reshape(-1, proto.frames) * 1e-3  # metres
-    step = cfg.batch_fingers or cable.shape[0]
+    actions_mm = np.stack([sample_actions(s, protocol) for s in samples])  # [S, F, T]
+    return ChunkInputs(
+        actions_mm=actions_mm,
+        youngs_modulus=np.repeat([s.youngs_modulus for s in samples], n_f).astype(np.float64),
+        poisson_ratio=np.repeat([s.poisson_ratio for s in samples], n_f).astype(np.float64),
+        cable_m=actions_mm.reshape(-1, protocol.frames) * 1e-3,
+    )
+
+
+_FINGER = re.compile(r"\bfinger (\d+)\b")
+
+
+def simulate_fingers(
+    sim,
+    youngs_modulus: np.ndarray,
+    poisson_ratio: np.ndarray,
+    cable_m: np.ndarray,
+    fps: float,
+    calls: Sequence[tuple[int, int]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run B finger trials through ``sim.run``, one call per range of ``calls``.
+
+    ``youngs_modulus``, ``poisson_ratio`` [B], ``cable_m`` [B, T]; ``calls`` cover
+    ``[0, B)`` in order. Returns keypoints float64 [B, T, 3, 3] m and tension float64
+    [B, T] N. Raises :class:`UnstableFinger` naming the failing trial's index in B.
+    """
     kps, tens = [], []
-    for a in range(0, cable.shape[0], step):
-        res = sim.run(
-            youngs[a : a + step], poisson[a : a + step], cable[a : a + step], fps=proto.fps
-        )
+    for a, b in calls:
+        try:
+            res = sim.run(youngs_modulus[a:b], poisson_ratio[a:b], cable_m[a:b], fps=fps)
+        except FloatingPointError as exc:
+            m = _FINGER.search(str(exc))
+            raise UnstableFinger(str(exc), None if m is None else a + int(m.group(1))) from exc
         kps.append(np.asarray(res.keypoints, dtype=np.float64))
         tens.append(np.asarray(res.tension, dtype=np.float64))
-    keypoints = np.concatenate(kps).reshape(len(samples), n_f, proto.frames, 3, 3)
-    tension = np.concatenate(tens).reshape(len(samples), n_f, proto.frames)
+    return np.concatenate(kps), np.concatenate(tens)
+
+
+def assemble_chunk(
+    samples: Sequence[SampleSpec],
+    inputs: ChunkInputs,
+    keypoints: np.ndarray,
+    tension: np.ndarray,
+    protocol: ProtocolConfig,
+    geometry: HandGeometry | None = None,
+) -> dict[str, np.ndarray]:
+    """Place the simulated fingers of ``samples`` on their hands -> store arrays.
+
+    ``keypoints`` [S * F, T, 3, 3] m and ``tension`` [S * F, T] N in the order of
+    ``inputs``. Adds the sample's position noise and node permutation.
+    """
+    geometry = HandGeometry() if geometry is None else geometry
+    n, n_f, t = len(samples), samples[0].n_fingers, protocol.frames
+    keypoints = keypoints.reshape(n, n_f, t, 3, 3)
+    tension = tension.reshape(n, n_f, t)
     edges0 = hand_edges(n_f)
     nf0, nph0 = node_finger(n_f), node_phalanx(n_f)
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("positions", "edges", "nf", "nph")}
     for i, s in enumerate(samples):
         pos = hand_nodes(keypoints[i], s.slots, geometry) * 1e3  # [T, N, 3] mm
-        pos = pos + sample_noise(s, proto, pos.shape)
+        pos = pos + sample_noise(s, protocol, pos.shape)
         pos, e, nf, nph = permute_sample(s.permutation, pos, edges0, nf0, nph0)
         out["positions"].append(pos)
         out["edges"].append(e)
         out["nf"].append(nf)
         out["nph"].append(nph)
-    n = len(samples)
     return {
         "positions": np.stack(out["positions"]).astype(np.float32),
-        "actions": actions_mm.transpose(0, 2, 1).astype(np.float32),
+        "actions": inputs.actions_mm.transpose(0, 2, 1).astype(np.float32),
         "edges": np.stack(out["edges"]).astype(np.uint8),
         "node_finger": np.stack(out["nf"]).astype(np.int16),
         "node_phalanx": np.stack(out["nph"]).astype(np.int8),
@@ -288,8 +429,76 @@ def simulate_chunk(
     }
 
 
-def generate_split(split: str, cfg: GenerateConfig, sims: _Simulators) -> SplitReport:
-    """Generate (or finish) one split's store."""
+def simulate_chunk(
+    samples: Sequence[SampleSpec],
+    cfg: GenerateConfig,
+    sim,
+    geometry: HandGeometry | None = None,
+) -> dict[str, np.ndarray]:
+    """Simulate and assemble the hands ``samples`` (all of one split) -> store arrays,
+    in calls of at most ``cfg.fingers_per_call`` fingers."""
+    inputs = chunk_inputs(samples, cfg.protocol)
+    n = len(inputs.youngs_modulus)
+    (pack,) = pack_chunks([n], cfg.fingers_per_call)
+    kp, ten = simulate_fingers(
+        sim, inputs.youngs_modulus, inputs.poisson_ratio, inputs.cable_m, cfg.protocol.fps,
+        pack.calls,
+    )  # fmt: skip
+    return assemble_chunk(samples, inputs, kp, ten, cfg.protocol, geometry)
+
+
+def locate_finger(chunks: Sequence[Chunk], index: int) -> tuple[str, int, int]:
+    """(split, sample, finger) of trial ``index`` of the chunks' concatenated trials."""
+    if not 0 <= index < sum(c.fingers for c in chunks):
+        raise ValueError(f"index must be in 0..{sum(c.fingers for c in chunks) - 1}, got {index}")
+    for c in chunks:
+        if index < c.fingers:
+            return c.split, c.start + index // c.n_fingers, index % c.n_fingers
+        index -= c.fingers
+    raise AssertionError("unreachable")
+
+
+@dataclass
+class SplitReport:
+    """What one split's run did.
+
+    ``wall_s``: the split's store set-up plus its share, by finger trials, of the time
+    of every pack (inputs, simulator calls, assembly, writes) holding its chunks; with
+    one worker the splits' shares add up to the run's wall time less start-up.
+    ``finished_s``: seconds from the run's start until its last chunk was written.
+    ``calls``: simulator calls that held some of its finger trials.
+    """
+
+    split: str
+    samples: int
+    computed: int
+    finger_trials: int
+    wall_s: float
+    path: Path
+    calls: int = 0
+    finished_s: float = 0.0
+
+
+@dataclass
+class RunReport:
+    """What a :func:`generate` run did: one report per split, the simulator calls."""
+
+    splits: list[SplitReport]
+    calls: int
+    fingers_per_call: int
+    wall_s: float
+
+
+@dataclass
+class _SplitJob:
+    report: SplitReport
+    plan: list[SampleSpec]
+    group: Any
+    chunks: list[Chunk]
+
+
+def _open_split(split: str, cfg: GenerateConfig, sims: _Simulators) -> _SplitJob:
+    """Create or resume ``split``'s store; its pending chunks."""
     t0 = time.perf_counter()
     plan = split_plan(split, cfg.protocol)
     n_f = plan[0].n_fingers
@@ -311,54 +520,117 @@ def generate_split(split: str, cfg: GenerateConfig, sims: _Simulators) -> SplitR
         raise StoreError(f"{exc}; pass --overwrite to regenerate it") from exc
     done = completed(group)
     size = int(group.attrs["chunk_samples"])
-    todo = [
-        (a, min(a + size, len(plan)))
+    chunks = [
+        Chunk(split, a, min(a + size, len(plan)), n_f)
         for a in range(0, len(plan), size)
         if not done[a : a + size].all()
     ]
+    computed = sum(c.stop - c.start for c in chunks)
+    report = SplitReport(split, len(plan), computed, computed * n_f, time.perf_counter() - t0, path)
+    return _SplitJob(report, plan, group, chunks)
+
+
+def _calls_per_chunk(packs: Sequence[Pack], chunks: Sequence[Chunk]) -> list[set[int]]:
+    """For each chunk, the global indices of the simulator calls holding its trials."""
+    out: list[set[int]] = [set() for _ in chunks]
+    call = 0
+    for pack in packs:
+        offset = 0
+        for i in pack.chunks:
+            lo, hi = offset, offset + chunks[i].fingers
+            out[i].update(call + k for k, (a, b) in enumerate(pack.calls) if a < hi and b > lo)
+            offset = hi
+        call += len(pack.calls)
+    return out
+
+
+def generate(cfg: GenerateConfig) -> RunReport:
+    """Generate (or finish) every split of ``cfg``.
+
+    The pending chunks of all splits, in split order, are packed by
+    :func:`pack_chunks` into simulator calls of at most ``cfg.fingers_per_call``
+    finger trials; after a pack's calls each of its chunks is written whole.
+    """
+    t0 = time.perf_counter()
+    sims = _Simulators(cfg)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    jobs = {s: _open_split(s, cfg, sims) for s in cfg.splits}
+    chunks = [c for job in jobs.values() for c in job.chunks]
+    limit = cfg.fingers_per_call
+    packs = pack_chunks([c.fingers for c in chunks], limit)
+    split_calls: dict[str, set[int]] = {s: set() for s in jobs}
+    for c, calls in zip(chunks, _calls_per_chunk(packs, chunks), strict=True):
+        split_calls[c.split] |= calls
+    for s, calls in split_calls.items():
+        jobs[s].report.calls = len(calls)
+    for job in jobs.values():
+        job.report.finished_s = time.perf_counter() - t0
     bar = None
     if cfg.progress:
         from tqdm import tqdm
 
+        total = sum(j.report.samples for j in jobs.values())
         bar = tqdm(
-            total=len(plan),
-            initial=len(plan) - sum(b - a for a, b in todo),
-            desc=split,
+            total=total,
+            initial=total - sum(j.report.computed for j in jobs.values()),
+            desc=" ".join(cfg.splits) if len(cfg.splits) <= 2 else "hands",
             unit="hand",
             file=sys.stderr,
         )
     lock = threading.Lock()
 
-    def work(chunk: tuple[int, int]) -> None:
-        a, b = chunk
+    def work(pack: Pack) -> None:
+        tp = time.perf_counter()
+        members = [chunks[i] for i in pack.chunks]
+        samples = [jobs[c.split].plan[c.start : c.stop] for c in members]
+        inputs = [chunk_inputs(s, cfg.protocol) for s in samples]
         try:
-            arrays = simulate_chunk(plan[a:b], cfg, sims.get())
-        except FloatingPointError as exc:
-            raise FloatingPointError(f"{split}, samples {a}..{b - 1}: {exc}") from exc
+            kp, ten = simulate_fingers(
+                sims.get(),
+                np.concatenate([x.youngs_modulus for x in inputs]),
+                np.concatenate([x.poisson_ratio for x in inputs]),
+                np.concatenate([x.cable_m for x in inputs]),
+                cfg.protocol.fps,
+                pack.calls,
+            )
+        except UnstableFinger as exc:
+            raise FloatingPointError(_where(members, pack, exc)) from exc
+        arrays, offset = [], 0
+        for c, s, x in zip(members, samples, inputs, strict=True):
+            sl = slice(offset, offset + c.fingers)
+            arrays.append(assemble_chunk(s, x, kp[sl], ten[sl], cfg.protocol))
+            offset += c.fingers
         with lock:
-            write_samples(group, np.arange(a, b), arrays)
-            if bar is not None:
-                bar.update(b - a)
+            for c, a in zip(members, arrays, strict=True):
+                write_samples(jobs[c.split].group, np.arange(c.start, c.stop), a)
+                jobs[c.split].report.finished_s = time.perf_counter() - t0
+                if bar is not None:
+                    bar.update(c.stop - c.start)
+            dt = time.perf_counter() - tp
+            for c in members:
+                jobs[c.split].report.wall_s += dt * c.fingers / offset
 
     try:
         if cfg.workers == 1:
-            for chunk in todo:
-                work(chunk)
+            for pack in packs:
+                work(pack)
         else:
             with ThreadPoolExecutor(cfg.workers) as pool:
-                list(pool.map(work, todo))
+                list(pool.map(work, packs))
     finally:
         if bar is not None:
             bar.close()
-    computed = sum(b - a for a, b in todo)
-    return SplitReport(split, len(plan), computed, computed * n_f, time.perf_counter() - t0, path)
+    calls = sum(len(p.calls) for p in packs)
+    return RunReport([j.report for j in jobs.values()], calls, limit, time.perf_counter() - t0)
 
 
-def generate(cfg: GenerateConfig) -> list[SplitReport]:
-    """Generate every split of ``cfg``; returns one report per split."""
-    sims = _Simulators(cfg)
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    return [generate_split(s, cfg, sims) for s in cfg.splits]
+def _where(members: Sequence[Chunk], pack: Pack, exc: UnstableFinger) -> str:
+    """Which split, sample and finger a failed pack's error is about."""
+    if exc.finger is not None:
+        split, sample, finger = locate_finger(members, exc.finger)
+        return f"{split}, sample {sample}, finger {finger} (trial {exc.finger} of the pack): {exc}"
+    held = ", ".join(str(c) for c in members)
+    return f"a simulator call holding {held}: {exc}"
 
 
 def _default_device() -> str:
@@ -427,8 +699,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--batch",
         type=int,
-        default=0,
-        help="most finger trials per simulator call (0: whole chunk)",
+        default=None,
+        help="most finger trials per simulator call, chunks of all splits packed up to it "
+        f"(0: one chunk per call; default {CUDA_FINGERS_PER_CALL} on CUDA, 0 on the CPU)",
     )
     p.add_argument(
         "--workers",
@@ -482,24 +755,31 @@ def main(argv: Sequence[str] | None = None) -> int:
             overwrite=args.overwrite,
             progress=not args.no_progress,
         )
-        t0 = time.perf_counter()
-        reports = generate(cfg)
+        run = generate(cfg)
     except (ValueError, TypeError, StoreError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except FloatingPointError as exc:
         print(f"error: the simulation became unstable in {exc}", file=sys.stderr)
         return 3
-    wall = time.perf_counter() - t0
-    summary = run_summary(reports, cfg, wall)
-    print(f"{'split':<14}{'samples':>8}{'computed':>10}{'fingers':>9}{'wall s':>9}")
-    for r in reports:
-        print(f"{r.split:<14}{r.samples:>8}{r.computed:>10}{r.finger_trials:>9}{r.wall_s:>9.1f}")
+    summary = run_summary(run, cfg)
+    print(
+        f"{'split':<14}{'samples':>8}{'computed':>10}{'fingers':>9}{'calls':>7}"
+        f"{'wall s':>9}{'done at s':>11}"
+    )
+    for r in run.splits:
+        print(
+            f"{r.split:<14}{r.samples:>8}{r.computed:>10}{r.finger_trials:>9}{r.calls:>7}"
+            f"{r.wall_s:>9.1f}{r.finished_s:>11.1f}"
+        )
+    limit = run.fingers_per_call or "one chunk"
     print(
         f"total: {summary['samples']} samples, {summary['finger_trials']} finger trials "
-        f"simulated, {wall:.1f} s wall, {summary['finger_seconds_per_second']:.1f} "
-        f"finger-seconds per second on {cfg.device} "
-        f"({cfg.workers} worker{'s' if cfg.workers > 1 else ''})"
+        f"simulated in {run.calls} simulator call{'s' if run.calls != 1 else ''} (at most "
+        f"{limit} fingers each), {run.wall_s:.1f} s wall, "
+        f"{summary['finger_seconds_per_second']:.1f} finger-seconds per second on "
+        f"{cfg.device} ({cfg.workers} worker{'s' if cfg.workers > 1 else ''}); a split's "
+        "wall s is its share by finger trials of the calls it shared"
     )
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
@@ -507,9 +787,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def run_summary(reports: Sequence[SplitReport], cfg: GenerateConfig, wall_s: float) -> dict:
+WALL_ATTRIBUTION = (
+    "splits share simulator calls: a split's wall_s is its store set-up plus, for every "
+    "pack of chunks holding some of its chunks, the pack's time (inputs, simulator calls, "
+    "assembly, writes) times the split's fraction of the pack's finger trials; with one "
+    "worker the splits' wall_s add up to the run's wall_s less start-up. finished_s: "
+    "seconds from the start until the split's last chunk was written"
+)
+
+
+def run_summary(run: RunReport, cfg: GenerateConfig) -> dict:
     """A JSON-ready summary of a run: per split and total samples, finger trials, times."""
     trial_s = cfg.protocol.frames / cfg.protocol.fps
+    reports, wall_s = run.splits, run.wall_s
     trials = sum(r.finger_trials for r in reports)
     return {
         "splits": [
@@ -518,20 +808,24 @@ def run_summary(reports: Sequence[SplitReport], cfg: GenerateConfig, wall_s: flo
                 "samples": r.samples,
                 "computed": r.computed,
                 "finger_trials": r.finger_trials,
+                "calls": r.calls,
                 "wall_s": r.wall_s,
+                "finished_s": r.finished_s,
             }
             for r in reports
         ],
         "samples": sum(r.samples for r in reports),
         "finger_trials": trials,
         "wall_s": wall_s,
+        "wall_s_attribution": WALL_ATTRIBUTION,
+        "calls": run.calls,
         "finger_seconds_per_second": trials * trial_s / wall_s if wall_s > 0 else float("nan"),
         "frames": cfg.protocol.frames,
         "fps": cfg.protocol.fps,
         "device": cfg.device,
         "workers": cfg.workers,
         "chunk_samples": cfg.chunk_samples,
-        "batch_fingers": cfg.batch_fingers,
+        "batch_fingers": run.fingers_per_call,
         "resolution": cfg.resolution,
         "machine": {
             "cpus": os.cpu_count(),

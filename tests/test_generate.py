@@ -1,4 +1,5 @@
-"""End-to-end generation on a tiny protocol: stores, shuffles, resume after SIGKILL, errors."""
+"""End-to-end generation on a tiny protocol: stores, shuffles, packing of chunks into
+simulator calls, resume after SIGKILL, errors."""
 
 from __future__ import annotations
 
@@ -12,8 +13,20 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from softsim.generate import GenerateConfig, _Simulators, generate, main, simulate_chunk
+from softsim.generate import (
+    CUDA_FINGERS_PER_CALL,
+    Chunk,
+    GenerateConfig,
+    _Simulators,
+    generate,
+    locate_finger,
+    main,
+    pack_chunks,
+    simulate_chunk,
+)
 from softsim.hand import hand_edges
 from softsim.protocol import SPLITS, ProtocolConfig, split_plan
 from softsim.store import ARRAY_SPECS, completed, open_store, validate_store
@@ -29,14 +42,17 @@ TINY_ARGS = ["--configs", "1", "--elasticities", "1", "--draws", "1", "--frames"
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("gen")
     cfg = GenerateConfig(out=out, protocol=TINY, chunk_samples=CHUNK, workers=1, progress=False)
-    reports = generate(cfg)
-    return cfg, reports
+    run = generate(cfg)
+    return cfg, run
 
 
 def test_every_split_opens_and_validates(tiny):
-    _, reports = tiny
-    assert [r.split for r in reports] == list(SPLITS)
-    for r in reports:
+    _, run = tiny
+    assert [r.split for r in run.splits] == list(SPLITS)
+    # CPU default: one chunk per simulator call
+    assert run.fingers_per_call == 0
+    assert run.calls == sum(-(-r.samples // CHUNK) for r in run.splits)
+    for r in run.splits:
         ds = open_store(r.path)
         info = validate_store(r.path)
         n_f = 3 if r.split == "test_fingers" else 4
@@ -112,11 +128,18 @@ def test_shuffle_unpermutes_to_the_unshuffled_sample(tiny):
         np.testing.assert_array_equal(ds.positions[i], ref["positions"][i][:, p])
 
 
-def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny, tmp_path):
+@pytest.mark.parametrize(
+    ("splits", "batch"),
+    [(["train"], "0"), (["train", "valid"], "8")],
+    ids=["chunk-per-call", "packed"],
+)
+def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny, tmp_path, splits, batch):
+    # packed: calls [train 0..1] and [train 2, valid 0] (4 fingers a hand, 8 per call);
+    # the kill lands after the first call's chunk is written
     cfg, _ = tiny
     out = tmp_path / "killed"
-    args = [sys.executable, "-m", "softsim.generate", "--out", str(out), "--splits", "train",
-            "--chunk", str(CHUNK), "--workers", "1", *TINY_ARGS]  # fmt: skip
+    args = [sys.executable, "-m", "softsim.generate", "--out", str(out), "--splits", *splits,
+            "--chunk", str(CHUNK), "--workers", "1", "--batch", batch, *TINY_ARGS]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     store = out / "train.zarr"
@@ -139,11 +162,12 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tiny, tmp_path):
     assert 0 < partial.sum() < partial.size, partial
     rerun = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr
-    assert "computed" in rerun.stdout
-    resumed = open_store(store)
-    whole = open_store(cfg.out / "train.zarr")  # the same chunks, one uninterrupted run
-    for name, value in whole.arrays().items():
-        np.testing.assert_array_equal(getattr(resumed, name), value, err_msg=name)
+    # the pending chunks (train 2 and, when packed, valid 0) were simulated in one call
+    assert " 1 simulator call " in rerun.stdout, rerun.stdout
+    for split in splits:  # the uninterrupted run made the same chunks, one per call
+        resumed, whole = open_store(out / f"{split}.zarr"), open_store(cfg.out / f"{split}.zarr")
+        for name, value in whole.arrays().items():
+            np.testing.assert_array_equal(getattr(resumed, name), value, err_msg=name)
 
 
 def test_command_line_errors(tiny, tmp_path, capsys):
@@ -165,7 +189,126 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     assert main([*same, "--report", str(tmp_path / "run.json")]) == 0
     assert "0 finger trials simulated" in capsys.readouterr().out
     summary = json.loads((tmp_path / "run.json").read_text())
-    assert summary["splits"][0] | {"wall_s": 0} == {
-        "split": "valid", "samples": 1, "computed": 0, "finger_trials": 0, "wall_s": 0,
+    assert summary["splits"][0] | {"wall_s": 0, "finished_s": 0} == {
+        "split": "valid", "samples": 1, "computed": 0, "finger_trials": 0, "calls": 0,
+        "wall_s": 0, "finished_s": 0,
     }  # fmt: skip
+    assert summary["calls"] == 0 and "share" in summary["wall_s_attribution"]
     assert summary["device"] == "cpu" and summary["machine"]["cpus"] >= 1
+
+
+@given(
+    fingers=st.lists(st.integers(1, 40), min_size=0, max_size=30),
+    limit=st.integers(0, 64),
+)
+@settings(max_examples=300, deadline=None)
+def test_pack_chunks_covers_every_chunk_once_within_the_limit(fingers, limit):
+    packs = pack_chunks(fingers, limit)
+    assert packs == pack_chunks(list(fingers), limit)  # deterministic
+    order = [i for p in packs for i in p.chunks]
+    assert order == list(range(len(fingers)))  # every chunk exactly once, in order
+    for k, p in enumerate(packs):
+        total = sum(fingers[i] for i in p.chunks)
+        # the calls tile the pack's concatenated trials [0, total)
+        assert p.calls[0][0] == 0 and p.calls[-1][1] == total
+        assert all(a < b for a, b in p.calls)
+        assert all(b == a2 for (_, b), (a2, _) in zip(p.calls, p.calls[1:], strict=False))
+        if limit == 0:
+            assert len(p.chunks) == 1 and len(p.calls) == 1  # a chunk per call
+            continue
+        assert all(b - a <= limit for a, b in p.calls)  # no call above the limit
+        assert len(p.chunks) == 1 or len(p.calls) == 1  # only a lone chunk is cut
+        if k + 1 < len(packs):  # next fit: the next chunk did not fit
+            assert total + fingers[packs[k + 1].chunks[0]] > limit
+
+
+def test_pack_chunks_examples_and_errors():
+    # the paper's seven splits at 64 hands a chunk, 4 (test_fingers 3) fingers a hand
+    paper = {"train": 1080, "valid": 120, "test_base": 208, "test_motion": 360,
+             "test_config": 468, "test_fingers": 228, "test_shuffle": 360}  # fmt: skip
+    chunks = [
+        Chunk(s, a, min(a + 64, n), 3 if s == "test_fingers" else 4)
+        for s, n in paper.items()
+        for a in range(0, n, 64)
+    ]
+    assert sum(c.fingers for c in chunks) == 11068
+    (one,) = pack_chunks([c.fingers for c in chunks], CUDA_FINGERS_PER_CALL)
+    assert one.calls == ((0, 11068),) and len(one.chunks) == len(chunks)
+    assert len(pack_chunks([c.fingers for c in chunks], 0)) == len(chunks)
+    packs = pack_chunks([256, 256, 100, 300, 200], 512)
+    assert [(p.chunks, p.calls) for p in packs] == [
+        ((0, 1), ((0, 512),)), ((2, 3), ((0, 400),)), ((4,), ((0, 200),)),
+    ]  # fmt: skip
+    assert pack_chunks([10, 25], 8)[1].calls == ((0, 8), (8, 16), (16, 24), (24, 25))
+    with pytest.raises(ValueError, match="limit must be an integer >= 0"):
+        pack_chunks([1], -1)
+    with pytest.raises(ValueError, match=r"fingers\[1\] must be an integer >= 1"):
+        pack_chunks([1, 0], 4)
+
+
+def test_locate_finger_names_split_sample_and_finger():
+    members = [Chunk("train", 2, 4, 4), Chunk("test_fingers", 0, 2, 3)]
+    assert locate_finger(members, 0) == ("train", 2, 0)
+    assert locate_finger(members, 7) == ("train", 3, 3)
+    assert locate_finger(members, 8) == ("test_fingers", 0, 0)
+    assert locate_finger(members, 13) == ("test_fingers", 1, 2)
+    with pytest.raises(ValueError, match=r"index must be in 0\.\.13"):
+        locate_finger(members, 14)
+
+
+@pytest.mark.parametrize(
+    ("batch", "splits"),
+    [(10, SPLITS), (7, ("test_fingers", "valid", "train"))],
+    ids=["chunks-packed", "chunks-cut"],
+)
+def test_packed_generation_writes_the_split_by_split_stores(
+    tiny, tmp_path, monkeypatch, batch, splits
+):
+    # chunks of 8, 4, 6 or 3 trials; 10: packed across splits; 7: calls [test_fingers 0..1],
+    # [test_fingers 2, valid 0], [train 0..1] cut in 7 + 1, [train 2]
+    from softsim.solver import FingerSimulator
+
+    sizes: list[int] = []
+
+    def counted(self, youngs_modulus, *args, **kwargs):
+        sizes.append(len(youngs_modulus))
+        return real(self, youngs_modulus, *args, **kwargs)
+
+    real = FingerSimulator.run
+    monkeypatch.setattr(FingerSimulator, "run", counted)
+    ref, _ = tiny
+    cfg = dataclasses.replace(ref, out=tmp_path, splits=splits, batch_fingers=batch)
+    run = generate(cfg)
+    assert run.calls == len(sizes) and max(sizes) <= batch
+    assert sum(sizes) == sum(r.finger_trials for r in run.splits)
+    assert run.calls < sum(r.calls for r in run.splits)  # some calls held several splits
+    assert len(sizes) < sum(-(-r.samples // CHUNK) for r in run.splits) or batch < 8
+    assert sum(r.wall_s for r in run.splits) <= run.wall_s
+    for split in splits:
+        packed = open_store(tmp_path / f"{split}.zarr")
+        whole = open_store(ref.out / f"{split}.zarr")
+        assert packed.attrs["execution"]["batch_fingers"] == batch
+        for name, value in whole.arrays().items():
+            np.testing.assert_array_equal(getattr(packed, name), value, err_msg=(split, name))
+
+
+def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeypatch, capsys):
+    from softsim.solver import FingerSimulator
+
+    calls: list[int] = []
+
+    def unstable(self, youngs_modulus, poisson_ratio, cable, fps=8.0, record_vertices=False):
+        calls.append(len(youngs_modulus))
+        if len(calls) == 2:  # the second call: [train 2, valid 0]
+            raise FloatingPointError(f"finger 5 (youngs_modulus={youngs_modulus[5]:g} Pa) ...")
+        return real(self, youngs_modulus, poisson_ratio, cable, fps, record_vertices)
+
+    real = FingerSimulator.run
+    monkeypatch.setattr(FingerSimulator, "run", unstable)
+    args = ["--out", str(tmp_path), "--splits", "train", "valid", "--chunk", "2",
+            "--batch", "8", *TINY_ARGS]  # fmt: skip
+    assert main(args) == 3
+    err = capsys.readouterr().err
+    assert "unstable in valid, sample 0, finger 1 (trial 5 of the pack): finger 5" in err, err
+    assert calls == [8, 8]
+    assert completed(tmp_path / "train.zarr").tolist() == [True, True, False]
