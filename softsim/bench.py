@@ -227,6 +227,8 @@ def main(argv: list[str] | None = None) -> None:
             raise ValueError(f"--rounds must be >= 1, got {a.rounds}")
         common = ["--device", a.device, "--batches", a.batches, "--frames", str(a.frames)]
         common += ["--resolution", str(a.resolution), "--seed", str(a.seed)]
+        if a.threads is not None:  # only for baselines whose bench has --threads
+            common += ["--threads", str(a.threads)]
         out = compare(a.baseline, a.rounds, common)
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)

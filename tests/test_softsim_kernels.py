@@ -259,6 +259,24 @@ def test_jacobi_svd_is_an_svd_with_rotations():
     assert s[-2].min() < 0 and s[:-2].min() > 0  # det F < 0 shows in the sign
 
 
+def test_cpu_chunks_give_the_unchunked_result(sim):
+    """run splits a CPU batch into chunks of cpu_chunk fingers (over threads); each finger's
+    trajectory is the one of the whole batch simulated at once, bit for bit."""
+    rng = np.random.default_rng(5)
+    b = sim.cpu_chunk + 3
+    e, nu = rng.uniform(3e5, 1.2e6, b), rng.uniform(0.3, 0.49, b)
+    cable = rng.uniform(0, MAX_PULL / 2, (b, 2))
+    whole = sim._run(e, nu, cable)
+    for threads in (1, 2):
+        chunked = FingerSimulator(
+            sim.mesh, SimSettings(cpu_threads=threads), band_solver=sim.band_solver
+        )
+        assert chunked.cpu_chunk < b
+        res = chunked.run(e, nu, cable)
+        np.testing.assert_array_equal(res.keypoints, whole.keypoints)
+        np.testing.assert_array_equal(res.tension, whole.tension)
+
+
 def test_band_solver_validation():
     mesh = finger_mesh(resolution=1)
     with pytest.raises(ValueError, match="band_solver"):
