@@ -257,12 +257,12 @@ def test_locate_finger_names_split_sample_and_finger():
 
 
 @pytest.mark.parametrize(
-    ("batch", "splits"),
-    [(10, SPLITS), (7, ("test_fingers", "valid", "train"))],
-    ids=["chunks-packed", "chunks-cut"],
+    ("batch", "splits", "workers"),
+    [(10, SPLITS, 2), (7, ("test_fingers", "valid", "train"), 1)],
+    ids=["chunks-packed-2-workers", "chunks-cut"],
 )
 def test_packed_generation_writes_the_split_by_split_stores(
-    tiny, tmp_path, monkeypatch, batch, splits
+    tiny, tmp_path, monkeypatch, batch, splits, workers
 ):
     # chunks of 8, 4, 6 or 3 trials; 10: packed across splits; 7: calls [test_fingers 0..1],
     # [test_fingers 2, valid 0], [train 0..1] cut in 7 + 1, [train 2]
@@ -277,13 +277,16 @@ def test_packed_generation_writes_the_split_by_split_stores(
     real = FingerSimulator.run
     monkeypatch.setattr(FingerSimulator, "run", counted)
     ref, _ = tiny
-    cfg = dataclasses.replace(ref, out=tmp_path, splits=splits, batch_fingers=batch)
+    cfg = dataclasses.replace(
+        ref, out=tmp_path, splits=splits, batch_fingers=batch, workers=workers
+    )
     run = generate(cfg)
     assert run.calls == len(sizes) and max(sizes) <= batch
     assert sum(sizes) == sum(r.finger_trials for r in run.splits)
     assert run.calls < sum(r.calls for r in run.splits)  # some calls held several splits
     assert len(sizes) < sum(-(-r.samples // CHUNK) for r in run.splits) or batch < 8
-    assert sum(r.wall_s for r in run.splits) <= run.wall_s
+    if workers == 1:  # shares of sequential packs add up to at most the wall time
+        assert sum(r.wall_s for r in run.splits) <= run.wall_s
     for split in splits:
         packed = open_store(tmp_path / f"{split}.zarr")
         whole = open_store(ref.out / f"{split}.zarr")
@@ -297,10 +300,12 @@ def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeyp
 
     calls: list[int] = []
 
+    message = "finger 5 (youngs_modulus=5e+05 Pa) became unstable"
+
     def unstable(self, youngs_modulus, poisson_ratio, cable, fps=8.0, record_vertices=False):
         calls.append(len(youngs_modulus))
         if len(calls) == 2:  # the second call: [train 2, valid 0]
-            raise FloatingPointError(f"finger 5 (youngs_modulus={youngs_modulus[5]:g} Pa) ...")
+            raise FloatingPointError(message)
         return real(self, youngs_modulus, poisson_ratio, cable, fps, record_vertices)
 
     real = FingerSimulator.run
@@ -312,3 +317,9 @@ def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeyp
     assert "unstable in valid, sample 0, finger 1 (trial 5 of the pack): finger 5" in err, err
     assert calls == [8, 8]
     assert completed(tmp_path / "train.zarr").tolist() == [True, True, False]
+    assert completed(tmp_path / "valid.zarr").tolist() == [False]
+    # a message that names no finger: the error names the pack's chunks
+    message, calls[:] = "the static solve did not converge", [1]
+    assert main(args) == 3  # resumes: the one pending pack fails again
+    err = capsys.readouterr().err
+    assert "pack of train samples 2..2, valid samples 0..0: the static solve" in err, err
