@@ -157,8 +157,12 @@ def simulate_fingers(
         try:
             res = sim.run(youngs_modulus[a:b], poisson_ratio[a:b], cable_m[a:b], fps=fps)
         except FloatingPointError as exc:
+            # "finger N" of a frame counts from the call's start; the static solve
+            # settles one material at a time, so its finger number is no trial's
             m = _FINGER.search(str(exc))
-            raise UnstableFinger(str(exc), None if m is None else a + int(m.group(1))) from exc
+            static = "static solve" in str(exc)
+            finger = None if m is None or static else a + int(m.group(1))
+            raise UnstableFinger(str(exc), finger) from exc
         kps.append(np.asarray(res.keypoints, dtype=np.float64))
         tens.append(np.asarray(res.tension, dtype=np.float64))
     return np.concatenate(kps), np.concatenate(tens)

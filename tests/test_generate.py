@@ -318,8 +318,8 @@ def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeyp
     assert calls == [8, 8]
     assert completed(tmp_path / "train.zarr").tolist() == [True, True, False]
     assert completed(tmp_path / "valid.zarr").tolist() == [False]
-    # a message that names no finger: the error names the pack's chunks
-    message, calls[:] = "the static solve did not converge", [1]
+    # a message that names no trial (the static solve's finger is a material's): the pack
+    message, calls[:] = "finger 0 (...) became unstable in the static solve: ...", [1]
     assert main(args) == 3  # resumes: the one pending pack fails again
     err = capsys.readouterr().err
-    assert "pack of train samples 2..2, valid samples 0..0: the static solve" in err, err
+    assert "pack of train samples 2..2, valid samples 0..0: finger 0 (...)" in err, err
