@@ -45,7 +45,6 @@ import numpy as np
 
 from softsim.chunks import (
     Chunk,
-    ChunkInputs,
     Pack,
     UnstableFinger,
     assemble_chunk,
@@ -72,22 +71,14 @@ from softsim.store import StoreError, completed, create_store, write_samples
 
 __all__ = [
     "CUDA_FINGERS_PER_CALL",
-    "Chunk",
-    "ChunkInputs",
     "GenerateConfig",
-    "Pack",
     "RunReport",
     "SplitReport",
-    "UnstableFinger",
-    "assemble_chunk",
-    "chunk_inputs",
     "generate",
-    "locate_finger",
     "main",
-    "pack_chunks",
     "run_summary",
     "simulate_chunk",
-    "simulate_fingers",
+    "split_attrs",
 ]
 
 OPTIONAL = ("tension", "config_index", "elasticity_index", "draw", "noise_std")

@@ -16,15 +16,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from softsim.chunks import Chunk, calls_per_chunk, locate_finger, pack_chunks
 from softsim.generate import (
     CUDA_FINGERS_PER_CALL,
-    Chunk,
     GenerateConfig,
     _Simulators,
     generate,
-    locate_finger,
     main,
-    pack_chunks,
     simulate_chunk,
 )
 from softsim.hand import hand_edges
@@ -53,6 +51,7 @@ def test_every_split_opens_and_validates(tiny):
     assert run.fingers_per_call == 0
     assert run.calls == sum(-(-r.samples // CHUNK) for r in run.splits)
     for r in run.splits:
+        assert r.calls == -(-r.samples // CHUNK)
         ds = open_store(r.path)
         info = validate_store(r.path)
         n_f = 3 if r.split == "test_fingers" else 4
@@ -240,6 +239,8 @@ def test_pack_chunks_examples_and_errors():
         ((0, 1), ((0, 512),)), ((2, 3), ((0, 400),)), ((4,), ((0, 200),)),
     ]  # fmt: skip
     assert pack_chunks([10, 25], 8)[1].calls == ((0, 8), (8, 16), (16, 24), (24, 25))
+    cs = [Chunk("train", 0, 1, 4), Chunk("valid", 0, 1, 4), Chunk("test_base", 0, 3, 4)]
+    assert calls_per_chunk(pack_chunks([c.fingers for c in cs], 8), cs) == [{0}, {0}, {1, 2}]
     with pytest.raises(ValueError, match="limit must be an integer >= 0"):
         pack_chunks([1], -1)
     with pytest.raises(ValueError, match=r"fingers\[1\] must be an integer >= 1"):
