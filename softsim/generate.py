@@ -572,11 +572,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{r.split:<14}{r.samples:>8}{r.computed:>10}{r.finger_trials:>9}{r.calls:>7}"
             f"{r.wall_s:>9.1f}{r.finished_s:>11.1f}"
         )
-    limit = run.fingers_per_call or "one chunk"
+    each = f"at most {run.fingers_per_call} fingers" if run.fingers_per_call else "a chunk"
     print(
         f"total: {summary['samples']} samples, {summary['finger_trials']} finger trials "
-        f"simulated in {run.calls} simulator call{'s' if run.calls != 1 else ''} (at most "
-        f"{limit} fingers each), {run.wall_s:.1f} s wall, "
+        f"simulated in {run.calls} simulator call{'s' if run.calls != 1 else ''} ({each} "
+        f"each), {run.wall_s:.1f} s wall, "
         f"{summary['finger_seconds_per_second']:.1f} finger-seconds per second on "
         f"{cfg.device} ({cfg.workers} worker{'s' if cfg.workers > 1 else ''}); a split's "
         "wall s is its share by finger trials of the calls it shared"
