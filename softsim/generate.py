@@ -105,7 +105,7 @@ class GenerateConfig:
             packed up to it (:func:`pack_chunks`). 0: one chunk per call. None (default):
             :data:`CUDA_FINGERS_PER_CALL` on CUDA, 0 on the CPU (whose cost is linear in
             the batch, so per-chunk calls keep memory and progress fine-grained).
-        workers: chunks simulated at once, one thread and simulator each (>= 1).
+        workers: packs of chunks simulated at once, one thread and simulator each (>= 1).
         sim_overrides: field values replacing :class:`softsim.solver.SimSettings` defaults.
         overwrite: replace existing stores instead of resuming them.
         progress: show a tqdm bar (hands of all requested splits).
@@ -507,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=None,
-        help="chunks simulated at once, a thread each (default 1: the simulator already "
+        help="packs of chunks simulated at once, a thread each (default 1: the simulator "
         "splits a CPU batch over SimSettings.cpu_threads)",
     )
     p.add_argument(

@@ -247,6 +247,16 @@ def test_pack_chunks_examples_and_errors():
         pack_chunks([1, 0], 4)
 
 
+def test_fingers_per_call_defaults_by_device():
+    assert GenerateConfig(device="cuda:0").fingers_per_call == CUDA_FINGERS_PER_CALL == 16384
+    assert GenerateConfig(device="cpu").fingers_per_call == 0  # a chunk per call
+    assert GenerateConfig(device="cuda", batch_fingers=0).fingers_per_call == 0
+    assert GenerateConfig(device="cpu", batch_fingers=512).fingers_per_call == 512
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="batch_fingers must be None or an integer >= 0"):
+            GenerateConfig(batch_fingers=bad)
+
+
 def test_locate_finger_names_split_sample_and_finger():
     members = [Chunk("train", 2, 4, 4), Chunk("test_fingers", 0, 2, 3)]
     assert locate_finger(members, 0) == ("train", 2, 0)
