@@ -114,7 +114,10 @@ class FingerSimulator:
     runs on both. ``band_solver`` picks the kernels that factor and solve the
     banded system: "native" (vectorised C++, CPU only), "warp" (Warp's kernel
     language, any device) or "auto" (native on the CPU, warp on CUDA). They
-    agree to rounding.
+    agree to rounding. ``element_kernel`` picks the element forces and stiffness
+    the same way: "native" (C++ vectorised across tets, CPU only,
+    :func:`softsim.kernels.corotated_element_system_cpu`), "warp"
+    (:func:`softsim.kernels.corotated_element_system`) or "auto".
     """
 
     def __init__(
@@ -123,6 +126,7 @@ class FingerSimulator:
         settings: SimSettings | None = None,
         device: str = "cpu",
         band_solver: str = "auto",
+        element_kernel: str = "auto",
     ):
         if not isinstance(mesh, TetMesh):
             raise TypeError(f"mesh must be a TetMesh, got {type(mesh)!r}")
@@ -138,6 +142,17 @@ class FingerSimulator:
             raise ValueError("band_solver='native' runs on the CPU only; use 'warp' or 'auto'")
         self.band_solver = (
             ("warp" if self.device.is_cuda else "native") if band_solver == "auto" else band_solver
+        )
+        if element_kernel not in ("auto", "native", "warp"):
+            raise ValueError(
+                f"element_kernel must be 'auto', 'native' or 'warp', got {element_kernel!r}"
+            )
+        if element_kernel == "native" and self.device.is_cuda:
+            raise ValueError("element_kernel='native' runs on the CPU only; use 'warp' or 'auto'")
+        self.element_kernel = (
+            ("warp" if self.device.is_cuda else "native")
+            if element_kernel == "auto"
+            else element_kernel
         )
         self.torch_device = wp.device_to_torch(self.device)
         self._setup_mesh()
@@ -310,10 +325,14 @@ class FingerSimulator:
         n, bw = 3 * self.num_free, self.bandwidth
         band = st["band"]
         self._do(ops, band.zero_)
+        native_elements = self.element_kernel == "native"
+        lanes = kernels.ELEMENT_LANES
         self._launch(
             ops,
-            kernels.corotated_element_system,
-            dim=batch * ne,
+            kernels.corotated_element_system_cpu
+            if native_elements
+            else kernels.corotated_element_system,
+            dim=batch * (-(-ne // lanes)) if native_elements else batch * ne,
             inputs=[
                 st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
                 stiffness_damping, w["free_index"], ne, nv, n, bw,

@@ -281,3 +281,121 @@ def test_band_solver_validation():
     mesh = finger_mesh(resolution=1)
     with pytest.raises(ValueError, match="band_solver"):
         FingerSimulator(mesh, band_solver="lapack")
+
+
+def _native_element_system(sim, st, damping, num_tets):
+    """(corner forces, band, inverted) of the C++ element kernel over the first ``num_tets``."""
+    w, b = sim._w, len(E)
+    nv, n, bw = sim.mesh.num_vertices, 3 * sim.num_free, sim.bandwidth
+    st["band"].zero_()
+    st["corner_force"].zero_()
+    st["inverted"].zero_()
+    chunks = -(-num_tets // kernels.ELEMENT_LANES)
+    wp.launch(
+        kernels.corotated_element_system_cpu,
+        dim=b * chunks,
+        inputs=[
+            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+            damping, w["free_index"], num_tets, nv, n, bw,
+        ],
+        outputs=[st["corner_force"], st["inverted"], st["band"]],
+    )  # fmt: skip
+    return (
+        st["corner_force"].numpy()[: b * num_tets * 4],
+        st["band"].numpy().reshape(b, n, bw + 1),
+        st["inverted"].numpy(),
+    )
+
+
+def _warp_element_system(sim, st, damping, num_tets):
+    """The same outputs from the Warp-language fused kernel (the reference)."""
+    w, b = sim._w, len(E)
+    nv, n, bw = sim.mesh.num_vertices, 3 * sim.num_free, sim.bandwidth
+    st["band"].zero_()
+    st["corner_force"].zero_()
+    st["inverted"].zero_()
+    wp.launch(
+        kernels.corotated_element_system,
+        dim=b * num_tets,
+        inputs=[
+            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+            damping, w["free_index"], num_tets, nv, n, bw,
+        ],
+        outputs=[st["corner_force"], st["inverted"], st["band"]],
+    )  # fmt: skip
+    return (
+        st["corner_force"].numpy()[: b * num_tets * 4],
+        st["band"].numpy().reshape(b, n, bw + 1),
+        st["inverted"].numpy(),
+    )
+
+
+def _assert_same_system(got, ref):
+    force, band, inverted = got
+    ref_force, ref_band, ref_inverted = ref
+    assert np.abs(ref_force).max() > 1e-3 and np.abs(ref_band).max() > 1.0  # not trivial
+    np.testing.assert_allclose(force, ref_force, rtol=0, atol=1e-12 * np.abs(ref_force).max())
+    np.testing.assert_allclose(band, ref_band, rtol=0, atol=1e-12 * np.abs(ref_band).max())
+    np.testing.assert_array_equal(inverted, ref_inverted)
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.1 / (2 / 3 / 32)])
+def test_native_element_kernel_matches_warp(sim, bent, damping):
+    """The C++ element kernel (8 tets per thread) against the Warp fused kernel on bent
+    fingers, over all tets and over a count that leaves a partly filled last chunk."""
+    ne = sim.mesh.num_tets
+    st = _state(sim, *bent)
+    for num_tets in (ne, ne - 3):
+        assert num_tets % kernels.ELEMENT_LANES != 0 or num_tets == ne
+        ref = _warp_element_system(sim, st, damping, num_tets)
+        _assert_same_system(_native_element_system(sim, st, damping, num_tets), ref)
+
+
+def test_native_element_kernel_matches_warp_on_degenerate_tets(sim, bent):
+    """An inverted tet (finger 1) and one collapsed onto a line (finger 2, the rank-deficient
+    F whose SVD falls back to ``wp::svd3``) give the Warp kernel's forces, band and flags."""
+    m = sim.mesh
+    u, u_prev = (a.copy().reshape(len(E), m.num_vertices, 3) for a in bent)
+    tets = m.tets
+    pick = np.flatnonzero(~m.fixed[tets].any(axis=1))  # tets away from the clamped base
+    t_inv, t_line = tets[pick[40]], tets[pick[200]]
+    x = m.vertices + u
+    # finger 1: mirror corner 3 through the plane of corners 0, 1, 2
+    p0, p1, p2, p3 = x[1, t_inv]
+    nrm = np.cross(p1 - p0, p2 - p0)
+    nrm /= np.linalg.norm(nrm)
+    u[1, t_inv[3]] -= 2.0 * np.dot(p3 - p0, nrm) * nrm
+    # finger 2: corners 2 and 3 onto the edge 0-1 (F of rank 1)
+    q0, q1 = x[2, t_line[0]], x[2, t_line[1]]
+    u[2, t_line[2]] = q0 + 0.4 * (q1 - q0) - m.vertices[t_line[2]]
+    u[2, t_line[3]] = q0 + 0.7 * (q1 - q0) - m.vertices[t_line[3]]
+    st = _state(sim, u.reshape(-1, 3), u_prev.reshape(-1, 3))
+    ref = _warp_element_system(sim, st, 4.8, m.num_tets)
+    np.testing.assert_array_equal(ref[2], [0, 1, 1])
+    _assert_same_system(_native_element_system(sim, st, 4.8, m.num_tets), ref)
+
+
+def test_element_kernels_give_the_same_trajectories():
+    """Static equilibrium (float64) to 1e-10 m and dynamic keypoints to float32 rounding with
+    the C++ element kernel and with the Warp one."""
+    mesh = finger_mesh(resolution=1)
+    t = np.arange(4) / 8.0
+    cable = MAX_PULL * np.stack([np.sin(np.pi * t), 0.5 * t])
+    sims = [
+        FingerSimulator(mesh, SimSettings(cpu_threads=1), element_kernel=k)
+        for k in ("warp", "native")
+    ]
+    assert [s.element_kernel for s in sims] == ["warp", "native"]
+    rest = [s.static_equilibrium(E[:2], NU[:2]) for s in sims]
+    np.testing.assert_allclose(rest[1], rest[0], rtol=0, atol=1e-10)
+    runs = [s.run(E[:2], NU[:2], cable) for s in sims]
+    np.testing.assert_allclose(runs[1].keypoints, runs[0].keypoints, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(runs[1].tension, runs[0].tension, rtol=1e-6, atol=1e-10)
+    assert np.abs(runs[0].keypoints[:, -1] - runs[0].keypoints[:, 0]).max() > 5e-3
+
+
+def test_element_kernel_validation():
+    mesh = finger_mesh(resolution=1)
+    with pytest.raises(ValueError, match="element_kernel"):
+        FingerSimulator(mesh, element_kernel="avx")
+    assert FingerSimulator(mesh).element_kernel == "native"
