@@ -180,13 +180,17 @@ def compare(baseline: str, rounds: int, args: list[str]) -> dict:
                 path = os.path.join(tmp, f"{name}{r}.json")
                 env = dict(os.environ)
                 env["PYTHONPATH"] = os.pathsep.join([root, here, env.get("PYTHONPATH", "")])
+                # cwd outside both trees: ``python -m`` puts the working directory first on
+                # sys.path, where a checkout's softsim would shadow the baseline's
                 subprocess.run(
                     [sys.executable, "-m", "softsim.bench", "--json", path, *args],
                     env=env,
+                    cwd=tmp,
                     check=True,
                 )
                 with open(path) as f:
                     entry[name] = json.load(f)
+                entry[name]["softsim_dir"] = root
             entry["speedup"] = {
                 str(c["batch"]): c["finger_seconds_per_s"] / b["finger_seconds_per_s"]
                 for b, c in zip(
