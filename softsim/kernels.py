@@ -19,6 +19,7 @@ against: same formulas, two SVDs and a 144-entry buffer per tet.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 # Nothing here is differentiated: no adjoint kernels (they more than doubled the
@@ -45,6 +46,7 @@ __all__ = [
     "corotated_element_hessian",
     "corotated_element_system",
     "corotated_element_system_cpu",
+    "element_band_slots",
     "embedded_points",
     "gather_residual",
     "jacobi_svd3",
@@ -620,7 +622,6 @@ const double* uu = (const double*)u.data + (size_t)3 * (size_t)b * (size_t)num_v
 const double* up = (const double*)u_prev.data + (size_t)3 * (size_t)b * (size_t)num_vertices;
 const int* tt = (const int*)tets.data;
 const double* dmd = (const double*)dm_inv.data;
-const int* free_idx = free_index.data;
 const double m = mu.data[b];
 const double la = lam.data[b];
 const double cd = stiffness_damping;
@@ -838,7 +839,8 @@ LANE_LOOP {
                         + (i == j ? lap : 0.0);
         }
 }
-// write the forces, flag inversions, add the lower band (corotated_element_system's order)
+// write the forces, flag inversions, add the lower band through the precomputed slots
+// (element_band_slots: in corotated_element_system's order, each entry once per tet)
 wp::vec_t<3, double>* out = corner_force.data;
 double* bnd = band.data + (size_t)b * (size_t)n * (size_t)(bw + 1);
 for (int l = 0; l < count; ++l) {
@@ -848,27 +850,9 @@ for (int l = 0; l < count; ++l) {
         out[4 * tid_e + k] =
             wp::vec_t<3, double>(force[3 * k][l], force[3 * k + 1][l], force[3 * k + 2][l]);
     if (flip[l]) inverted.data[b] = 1;
-    const int* t = tt + 4 * e;
-    for (int a = 0; a < 4; ++a) {
-        const int fa = free_idx[t[a]];
-        if (fa < 0) continue;
-        for (int c = 0; c < 4; ++c) {
-            const int fc = free_idx[t[c]];
-            if (fc < 0 || fc > fa) continue;
-            // K[a, c] = K[c, a]^T: only a >= c is stored
-            const int lo = a >= c ? c : a, hi = a >= c ? a : c;
-            const int base_k = 9 * (hi * (hi + 1) / 2 + lo);
-            for (int i = 0; i < 3; ++i)
-                for (int j = 0; j < 3; ++j) {
-                    if (!(fc < fa || j <= i)) continue;
-                    const int pr = 3 * fa + i, qc = 3 * fc + j;
-                    if (pr - qc > bw) continue;
-                    const double val =
-                        a >= c ? blk[base_k + 3 * i + j][l] : blk[base_k + 3 * j + i][l];
-                    bnd[(size_t)(bw + 1) * pr + (pr - qc)] += val;
-                }
-        }
-    }
+    const int* dst = slots.data + 90 * e;
+    for (int k = 0; k < 90; ++k)
+        if (dst[k] >= 0) bnd[dst[k]] += blk[k][l];
 }
 #undef LANE_LOOP
 #undef UNROLL
@@ -877,11 +861,50 @@ for (int l = 0; l < count; ++l) {
 """
 
 
+def element_band_slots(tets: np.ndarray, free_index: np.ndarray, bw: int) -> np.ndarray:
+    """Where each tet's stiffness entries go in a finger's band: int32 [E, 90], -1 for none.
+
+    Slot ``9 k + 3 i + j`` is entry (i, j) of block K[a, c] of the k-th corner pair
+    a >= c (k = a (a + 1) / 2 + c). It lands at A[3 f_a + i, 3 f_c + j] if f_c < f_a,
+    at A[3 f_c + j, 3 f_a + i] (K[c, a] = K[a, c]^T) if f_a < f_c, and for a = c at
+    A[3 f_a + i, 3 f_a + j] if j <= i: the lower half, as
+    :func:`corotated_element_system` adds it. The value is the offset
+    ``(bw + 1) p + (p - q)`` of A[p, q] in the finger's band. Fixed corners
+    (``free_index < 0``) and entries outside the band get -1.
+    """
+    tets = np.asarray(tets)
+    free_index = np.asarray(free_index)
+    if tets.ndim != 2 or tets.shape[1] != 4:
+        raise ValueError(f"tets must be [E, 4], got shape {tets.shape}")
+    if not (isinstance(bw, int) and bw >= 0):
+        raise ValueError(f"bw must be an int >= 0, got {bw!r}")
+    f = free_index[tets].astype(np.int64)  # [E, 4]
+    out = np.full((len(tets), 90), -1, dtype=np.int64)
+    k = 0
+    for a in range(4):
+        for c in range(a + 1):
+            fa, fc = f[:, a], f[:, c]
+            for i in range(3):
+                for j in range(3):
+                    if a == c:
+                        ok = (fa >= 0) & (j <= i)
+                        p, q = 3 * fa + i, 3 * fa + j
+                    else:
+                        ok = (fa >= 0) & (fc >= 0)
+                        low = fc < fa
+                        p = np.where(low, 3 * fa + i, 3 * fc + j)
+                        q = np.where(low, 3 * fc + j, 3 * fa + i)
+                    ok &= p - q <= bw
+                    out[:, 9 * k + 3 * i + j] = np.where(ok, (bw + 1) * p + (p - q), -1)
+            k += 1
+    return out.astype(np.int32)
+
+
 @wp.func_native(_ELEMENT_SYSTEM_CPU)
 def _element_system_cpu(
     u: wp.array(dtype=vec3), u_prev: wp.array(dtype=vec3), tets: wp.array(dtype=wp.vec4i),
     dm_inv: wp.array(dtype=mat33), rest_volume: wp.array(dtype=real), mu: wp.array(dtype=real),
-    lam: wp.array(dtype=real), stiffness_damping: real, free_index: wp.array(dtype=wp.int32),
+    lam: wp.array(dtype=real), stiffness_damping: real, slots: wp.array(dtype=wp.int32),
     num_tets: int, num_vertices: int, n: int, bw: int, corner_force: wp.array(dtype=vec3),
     inverted: wp.array(dtype=wp.int32), band: wp.array(dtype=real), tid: int,
 ): ...  # fmt: skip
@@ -897,7 +920,7 @@ def corotated_element_system_cpu(
     mu: wp.array(dtype=real),
     lam: wp.array(dtype=real),
     stiffness_damping: real,
-    free_index: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=wp.int32),
     num_tets: int,
     num_vertices: int,
     n: int,
@@ -910,8 +933,9 @@ def corotated_element_system_cpu(
 ):
     """:func:`corotated_element_system` as C++ vectorised across tets (CPU only; contiguous
     arrays). Launch with ``dim = B * ceil(num_tets / ELEMENT_LANES)``: thread
-    ``b * chunks + k`` takes tets ``k L .. k L + L - 1`` of finger b (L = ELEMENT_LANES)."""
+    ``b * chunks + k`` takes tets ``k L .. k L + L - 1`` of finger b (L = ELEMENT_LANES).
+    ``slots`` [E * 90] are :func:`element_band_slots` (in place of ``free_index``)."""
     _element_system_cpu(
-        u, u_prev, tets, dm_inv, rest_volume, mu, lam, stiffness_damping, free_index,
+        u, u_prev, tets, dm_inv, rest_volume, mu, lam, stiffness_damping, slots,
         num_tets, num_vertices, n, bw, corner_force, inverted, band, wp.tid(),
     )  # fmt: skip

@@ -256,6 +256,9 @@ class FingerSimulator:
         self._row_start = row_start
         self._w["row_start"] = wp.array(row_start.astype(np.int32), dtype=wp.int32, device=dev)
         self._w["mass_dofs"] = wp.array(np.repeat(mass[free], 3), dtype=real, device=dev)
+        if self.element_kernel == "native":
+            slots = kernels.element_band_slots(tets, free_index, self.bandwidth)
+            self._w["band_slots"] = wp.array(slots.ravel(), dtype=wp.int32, device=dev)
 
     # --------------------------------------------------------------- the solve
     def _state(self, batch: int) -> dict:
@@ -335,7 +338,8 @@ class FingerSimulator:
             dim=batch * (-(-ne // lanes)) if native_elements else batch * ne,
             inputs=[
                 st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-                stiffness_damping, w["free_index"], ne, nv, n, bw,
+                stiffness_damping, w["band_slots"] if native_elements else w["free_index"],
+                ne, nv, n, bw,
             ],
             outputs=[st["corner_force"], st["inverted"], band],
             device=dev,

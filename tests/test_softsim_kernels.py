@@ -296,7 +296,7 @@ def _native_element_system(sim, st, damping, num_tets):
         dim=b * chunks,
         inputs=[
             st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-            damping, w["free_index"], num_tets, nv, n, bw,
+            damping, w["band_slots"], num_tets, nv, n, bw,
         ],
         outputs=[st["corner_force"], st["inverted"], st["band"]],
     )  # fmt: skip
@@ -399,3 +399,24 @@ def test_element_kernel_validation():
     with pytest.raises(ValueError, match="element_kernel"):
         FingerSimulator(mesh, element_kernel="avx")
     assert FingerSimulator(mesh).element_kernel == "native"
+
+
+def test_element_band_slots(sim):
+    """Each tet's 90 slots: 78 lower-half entries of distinct band offsets (fewer at the
+    clamped base), nothing from a fixed corner; bad arguments are named."""
+    m, bw = sim.mesh, sim.bandwidth
+    free = sim._w["free_index"].numpy()
+    slots = kernels.element_band_slots(m.tets, free, bw)
+    assert slots.shape == (m.num_tets, 90) and slots.dtype == np.int32
+    used = slots >= 0
+    interior = ~m.fixed[m.tets].any(axis=1)
+    assert np.all(used[interior].sum(axis=1) == 78)
+    assert np.all(used[~interior].sum(axis=1) < 78)
+    for row in slots:
+        vals = row[row >= 0]
+        assert len(np.unique(vals)) == len(vals)
+    assert slots.max() < 3 * sim.num_free * (bw + 1)
+    with pytest.raises(ValueError, match="tets"):
+        kernels.element_band_slots(m.tets[:, :3], free, bw)
+    with pytest.raises(ValueError, match="bw"):
+        kernels.element_band_slots(m.tets, free, -1)
