@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from smgraph.bench import random_model
 from smgraph.graph import edges_to_labels, fully_connected
 from smgraph.losses import edge_cross_entropy
 from smgraph.metrics import edge_accuracy, edge_f1
@@ -22,18 +23,12 @@ WITH_DROPOUT = [m for m in LEARNED if m != "linear"]
 
 
 def make_model(name: str, n_nodes: int = 5, seed: int = 0, **kw) -> torch.nn.Module:
-    torch.manual_seed(seed)
     cfg = ModelConfig(name=name, n_nodes=n_nodes, n_dims=2, n_actions=3, **{**SMALL, **kw})
     if name == "lstm":
         cfg = dataclasses.replace(cfg, lstm_burn_in=6)
-    model = build_model(cfg)
-    # Residual baselines start as the last-position model (zero output layers); tests of
+    # Residual models start as the last-position model (zero output layers); tests of
     # how predictions depend on the inputs need one that has moved away from it.
-    with torch.no_grad():
-        for p in model.parameters():
-            if not p.any():
-                p.normal_(0.0, 0.1)
-    return model
+    return random_model(cfg, seed)
 
 
 @pytest.mark.parametrize("name", ["linear", "mlp", "lstm"])

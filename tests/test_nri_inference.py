@@ -5,6 +5,7 @@ import warnings
 import pytest
 import torch
 
+from smgraph.bench import random_model
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.models.nri import NRIModel
 from smgraph.models.nri_inference import PRECISIONS, bf16_supported, packed_linear
@@ -24,13 +25,9 @@ LOW = [
 
 
 def _model(**kw) -> NRIModel:
-    torch.manual_seed(0)
     cfg = ModelConfig(name="nri-rnn", n_nodes=N, n_dims=2, n_actions=3, **{**SMALL, **kw})
-    model = build_model(cfg).eval()
+    model = random_model(cfg, 0).eval()  # the decoder's zero output layer drawn too
     assert isinstance(model, NRIModel)
-    with torch.no_grad():  # the decoder's output layer starts at zero: move it
-        model.decoder.out.fc3.weight.normal_(0.0, 0.1)
-        model.decoder.out.fc3.bias.normal_(0.0, 0.1)
     return model
 
 
