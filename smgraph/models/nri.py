@@ -521,10 +521,25 @@ class NRIModel(DynamicsModel):
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
-        cfg = self.cfg
         pos = inp.positions
         n = pos.shape[1]
         senders, receivers = fully_connected(n, pos.device)
+        rel, hard, logits, prob = self.decoding_edges(inp, edge_source, senders, receivers)
+        groups = self.decoder.messages.groups(rel, senders, receivers, n) if hard else None
+        preds = self._rollout(pos, inp.actions, rel, senders, receivers, groups, steps)
+        return ModelOutput(predictions=preds, edge_logits=logits, edge_prob=prob)
+
+    def decoding_edges(
+        self, inp: ModelInput, edge_source: str, senders: Tensor, receivers: Tensor
+    ) -> tuple[Tensor, bool, Tensor | None, Tensor | None]:
+        """The edge-type weights the decoder uses, on the pairs (senders, receivers).
+
+        Returns (rel [B, E, K], hard: rel is one-hot, logits [B, E, K] or None, prob
+        [B, E, K] or None). ``"true"``: one-hot true edges; ``"inferred"``: Gumbel-softmax
+        samples in training, the one-hot argmax in eval mode (``hard_eval``, else the
+        softmax). The encoder runs whenever the context window is given."""
+        cfg = self.cfg
+        dtype = inp.positions.dtype
         logits = prob = None
         if inp.context_positions is not None and inp.context_actions is not None:
             logits = self.encode(inp.context_positions, inp.context_actions)
@@ -533,22 +548,16 @@ class NRIModel(DynamicsModel):
             labels = edges_to_labels(inp.edges, senders, receivers)
             if labels.min() < 0 or labels.max() >= cfg.edge_types:
                 raise ValueError(f"inp.edges labels must be in [0, edge_types={cfg.edge_types})")
-            rel = F.one_hot(labels, cfg.edge_types).to(pos.dtype)
-            hard = True
-        else:
-            if logits is None:
-                raise ValueError(
-                    "edge_source='inferred' needs inp.context_positions and inp.context_actions"
-                )
-            if self.training:
-                rel, hard = gumbel_softmax(logits, cfg.tau, hard=False), False
-            elif cfg.hard_eval:
-                rel, hard = F.one_hot(logits.argmax(-1), cfg.edge_types).to(pos.dtype), True
-            else:
-                rel, hard = prob, False
-        groups = self.decoder.messages.groups(rel, senders, receivers, n) if hard else None
-        preds = self._rollout(pos, inp.actions, rel, senders, receivers, groups, steps)
-        return ModelOutput(predictions=preds, edge_logits=logits, edge_prob=prob)
+            return F.one_hot(labels, cfg.edge_types).to(dtype), True, logits, prob
+        if logits is None:
+            raise ValueError(
+                "edge_source='inferred' needs inp.context_positions and inp.context_actions"
+            )
+        if self.training:
+            return gumbel_softmax(logits, cfg.tau, hard=False), False, logits, prob
+        if cfg.hard_eval:
+            return F.one_hot(logits.argmax(-1), cfg.edge_types).to(dtype), True, logits, prob
+        return prob, False, logits, prob
 
     def _step_actions(self, actions: Tensor, t0: int, count: int, n: int) -> Tensor:
         """Actions of the steps from frames t0 .. t0+count-1, per node: [count, B*N, A*F]."""

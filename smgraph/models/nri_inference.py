@@ -30,10 +30,9 @@ import warnings
 from typing import TYPE_CHECKING, Literal
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
-from smgraph.graph import edges_to_labels, fully_connected
+from smgraph.graph import fully_connected
 from smgraph.models.base import ModelInput, ModelOutput, step_actions
 
 if TYPE_CHECKING:
@@ -297,28 +296,10 @@ class RNNInference:
             )
         if pos.device.type != "cpu":
             raise ValueError(f"for_inference runs on the CPU, got positions on {pos.device}")
-        cfg = model.cfg
         with torch.inference_mode():
-            pos = inp.positions
-            n = pos.shape[1]
-            senders, receivers = fully_connected(n, pos.device)
-            logits = prob = None
-            if inp.context_positions is not None and inp.context_actions is not None:
-                logits = model.encode(inp.context_positions, inp.context_actions)
-                prob = torch.softmax(logits, dim=-1)
-            if edge_source == "true":
-                labels = edges_to_labels(inp.edges, senders, receivers)
-                if labels.min() < 0 or labels.max() >= cfg.edge_types:
-                    raise ValueError(
-                        f"inp.edges labels must be in [0, edge_types={cfg.edge_types})"
-                    )
-            else:
-                if logits is None:
-                    raise ValueError(
-                        "edge_source='inferred' needs inp.context_positions and inp.context_actions"
-                    )
-                labels = logits.argmax(-1)
-            rel = F.one_hot(labels, cfg.edge_types).to(pos.dtype)
+            senders, receivers = fully_connected(pos.shape[1], pos.device)
+            # the snapshot is in eval mode with hard_eval: one-hot edges
+            rel, _, logits, prob = model.decoding_edges(inp, edge_source, senders, receivers)
             preds = self._rollout(pos, inp.actions, rel, senders, receivers, steps)
         return ModelOutput(predictions=preds, edge_logits=logits, edge_prob=prob)
 
