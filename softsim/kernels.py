@@ -747,8 +747,10 @@ for (int l = 0; l < count; ++l) {
     }
     UNROLL for (int k = 0; k < 3; ++k) sg[k][l] = sv.c[k];
 }
-// forces and the stiffness blocks K[a, c] (a >= c) of the ten corner pairs
+// forces, and per corner the vectors the stiffness blocks are made of
 double force[12][LANES], blk[90][LANES];
+double rg[12][LANES], rg1[12][LANES], rg2[12][LANES], qg[36][LANES], qgw[36][LANES];
+double lap[10][LANES];
 LANE_LOOP {
     double ul[9], vl[9], r[9], fl[9], g[4][3];
     UNROLL for (int k = 0; k < 9; ++k) { ul[k] = uo[k][l]; vl[k] = v[k][l]; fl[k] = f[k][l]; }
@@ -814,30 +816,63 @@ LANE_LOOP {
         const double gam = (la * (trs - 3.0) - 2.0 * m) * 2.0 / den;
         wq[t] = gam > -2.0 * m ? gam : -2.0 * m;
     }
-    // per corner: R g, Q_t g
-    double rg[4][3], qg[3][4][3];
+    // per corner: R g, Q_t g, and the same scaled by the rank-one terms' weights
+    const double k1 = vo * (la + cd * la), k2 = vo * cd * m;
+    const double kq[3] = {vo * wq[0], vo * wq[1], vo * wq[2]};
+    const double lap_coeff = vo * (2.0 + cd) * m;
     UNROLL for (int a = 0; a < 4; ++a)
         UNROLL for (int i = 0; i < 3; ++i) {
-            rg[a][i] = r[3 * i] * g[a][0] + r[3 * i + 1] * g[a][1] + r[3 * i + 2] * g[a][2];
-            UNROLL for (int t = 0; t < 3; ++t)
-                qg[t][a][i] = q[t][3 * i] * g[a][0] + q[t][3 * i + 1] * g[a][1]
+            const double x = r[3 * i] * g[a][0] + r[3 * i + 1] * g[a][1] + r[3 * i + 2] * g[a][2];
+            rg[3 * a + i][l] = x;
+            rg1[3 * a + i][l] = k1 * x;
+            rg2[3 * a + i][l] = k2 * x;
+            UNROLL for (int t = 0; t < 3; ++t) {
+                const double y = q[t][3 * i] * g[a][0] + q[t][3 * i + 1] * g[a][1]
                     + q[t][3 * i + 2] * g[a][2];
+                qg[12 * t + 3 * a + i][l] = y;
+                qgw[12 * t + 3 * a + i][l] = kq[t] * y;
+            }
         }
-    const double k1 = vo * (la + cd * la), k2 = vo * cd * m;
-    const double kq0 = vo * wq[0], kq1 = vo * wq[1], kq2 = vo * wq[2];
-    const double lap_coeff = vo * (2.0 + cd) * m;
     int pair = 0;
     UNROLL for (int a = 0; a < 4; ++a)
-        UNROLL for (int c = 0; c <= a; ++c, ++pair) {
-            const double lap = lap_coeff * (g[a][0] * g[c][0] + g[a][1] * g[c][1]
-                + g[a][2] * g[c][2]);
+        UNROLL for (int c = 0; c <= a; ++c, ++pair)
+            lap[pair][l] = lap_coeff * (g[a][0] * g[c][0] + g[a][1] * g[c][1] + g[a][2] * g[c][2]);
+}
+// the stiffness blocks K[a, c] (a >= c) of the ten corner pairs. Corner 0's shape gradient
+// is minus the sum of the others', and every term is linear in each corner's vectors, so
+// K[a, 0] = -sum_{c > 0} K[a, c] and K[0, 0] = -sum_{a > 0} K[a, 0]: only the six blocks
+// of corners 1-3 are products (a separate loop: fewer live values, less spilling).
+LANE_LOOP {
+    double kk[4][4][9];  // kk[a][c] for a, c >= 1 (both triangles), then column 0
+    UNROLL for (int a = 1; a < 4; ++a)
+        UNROLL for (int c = 1; c <= a; ++c)
             UNROLL for (int i = 0; i < 3; ++i)
-                UNROLL for (int j = 0; j < 3; ++j)
-                    blk[9 * pair + 3 * i + j][l] = k1 * rg[a][i] * rg[c][j]
-                        + rg[c][i] * (k2 * rg[a][j]) + kq0 * qg[0][a][i] * qg[0][c][j]
-                        + kq1 * qg[1][a][i] * qg[1][c][j] + kq2 * qg[2][a][i] * qg[2][c][j]
-                        + (i == j ? lap : 0.0);
-        }
+                UNROLL for (int j = 0; j < 3; ++j) {
+                    const int ai = 3 * a + i, aj = 3 * a + j, ci = 3 * c + i, cj = 3 * c + j;
+                    const double x = rg1[ai][l] * rg[cj][l] + rg[ci][l] * rg2[aj][l]
+                        + qgw[ai][l] * qg[cj][l] + qgw[12 + ai][l] * qg[12 + cj][l]
+                        + qgw[24 + ai][l] * qg[24 + cj][l];
+                    kk[a][c][3 * i + j] = x;
+                    kk[c][a][3 * j + i] = x;  // K[c, a] = K[a, c]^T
+                }
+    int pair = 0;
+    UNROLL for (int a = 1; a < 4; ++a)
+        UNROLL for (int c = 1; c <= a; ++c)
+            UNROLL for (int i = 0; i < 3; ++i) {
+                const int p = a * (a + 1) / 2 + c;
+                kk[a][c][4 * i] += lap[p][l];
+                if (c != a) kk[c][a][4 * i] += lap[p][l];
+            }
+    UNROLL for (int a = 1; a < 4; ++a)
+        UNROLL for (int k = 0; k < 9; ++k)
+            kk[a][0][k] = -(kk[a][1][k] + kk[a][2][k] + kk[a][3][k]);
+    UNROLL for (int i = 0; i < 3; ++i)
+        UNROLL for (int j = 0; j < 3; ++j)
+            kk[0][0][3 * i + j] =
+                -(kk[1][0][3 * j + i] + kk[2][0][3 * j + i] + kk[3][0][3 * j + i]);
+    UNROLL for (int a = 0; a < 4; ++a)
+        UNROLL for (int c = 0; c <= a; ++c, ++pair)
+            UNROLL for (int k = 0; k < 9; ++k) blk[9 * pair + k][l] = kk[a][c][k];
 }
 // write the forces, flag inversions, add the lower band through the precomputed slots
 // (element_band_slots: in corotated_element_system's order, each entry once per tet)
