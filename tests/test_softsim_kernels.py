@@ -300,10 +300,10 @@ def _native_element_system(sim, st, damping, num_tets):
         ],
         outputs=[st["corner_force"], st["inverted"], st["band"]],
     )  # fmt: skip
-    return (
-        st["corner_force"].numpy()[: b * num_tets * 4],
-        st["band"].numpy().reshape(b, n, bw + 1),
-        st["inverted"].numpy(),
+    return (  # copies: on the CPU .numpy() is a view of the state's arrays
+        st["corner_force"].numpy()[: b * num_tets * 4].copy(),
+        st["band"].numpy().reshape(b, n, bw + 1).copy(),
+        st["inverted"].numpy().copy(),
     )
 
 
@@ -323,10 +323,10 @@ def _warp_element_system(sim, st, damping, num_tets):
         ],
         outputs=[st["corner_force"], st["inverted"], st["band"]],
     )  # fmt: skip
-    return (
-        st["corner_force"].numpy()[: b * num_tets * 4],
-        st["band"].numpy().reshape(b, n, bw + 1),
-        st["inverted"].numpy(),
+    return (  # copies: on the CPU .numpy() is a view of the state's arrays
+        st["corner_force"].numpy()[: b * num_tets * 4].copy(),
+        st["band"].numpy().reshape(b, n, bw + 1).copy(),
+        st["inverted"].numpy().copy(),
     )
 
 
@@ -365,10 +365,12 @@ def test_native_element_kernel_matches_warp_on_degenerate_tets(sim, bent):
     nrm = np.cross(p1 - p0, p2 - p0)
     nrm /= np.linalg.norm(nrm)
     u[1, t_inv[3]] -= 2.0 * np.dot(p3 - p0, nrm) * nrm
-    # finger 2: corners 2 and 3 onto the edge 0-1 (F of rank 1)
-    q0, q1 = x[2, t_line[0]], x[2, t_line[1]]
-    u[2, t_line[2]] = q0 + 0.4 * (q1 - q0) - m.vertices[t_line[2]]
-    u[2, t_line[3]] = q0 + 0.7 * (q1 - q0) - m.vertices[t_line[3]]
+    # finger 2: the tet squashed onto a line, F = d e_x^T (rank 1, its large singular value
+    # in the first column, which is what the Gram-Schmidt step cannot handle)
+    d = np.array([0.3, -0.9, 0.5])
+    for k in (1, 2, 3):
+        rest_edge = m.vertices[t_line[k]] - m.vertices[t_line[0]]
+        u[2, t_line[k]] = x[2, t_line[0]] + rest_edge[0] * d - m.vertices[t_line[k]]
     st = _state(sim, u.reshape(-1, 3), u_prev.reshape(-1, 3))
     ref = _warp_element_system(sim, st, 4.8, m.num_tets)
     np.testing.assert_array_equal(ref[2], [0, 1, 1])
