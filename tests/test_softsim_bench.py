@@ -20,7 +20,7 @@ def test_benchmark_rows_and_profile(tmp_path):
     np.testing.assert_allclose(row["finger_seconds_per_s"], 2 * 2 / 8.0 / row["wall_s"])
     share = row["kernel_share"]
     np.testing.assert_allclose(sum(share.values()), 1.0)
-    assert {"corotated_element_system", "band_cholesky_cpu", "band_solve_cpu"} <= set(share)
+    assert {"corotated_element_system_cpu", "band_cholesky_cpu", "band_solve_cpu"} <= set(share)
     assert 0 < row["launch_fraction_of_wall"] <= 1
 
 
