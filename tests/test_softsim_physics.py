@@ -53,3 +53,23 @@ def test_cantilever_matches_euler_bernoulli_under_refinement():
     assert ratios[0] < ratios[1] < ratios[2] < 1.0  # monotone, from the stiff side
     limit = (4 * ratios[2] - ratios[1]) / 3  # Richardson, h -> h/2, order 2
     assert abs(limit - 1.0) < 0.05, (ratios, limit)
+
+
+@pytest.mark.slow
+def test_production_settings_are_converged_at_every_material_corner():
+    """The 2 % bound at the two softer corners too (3e5/0.30, 1.2e6/0.30), and the time
+    step, not the iterations, is what limits it: 3 steps per frame stay above 1.5 % at
+    3e5/0.30 even with 8 iterations, so fewer steps cannot be made up by iterating."""
+    mesh = finger_mesh(resolution=1)
+    t = np.arange(8) / 8.0
+    cable = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 4)
+    e, nu = [3e5, 6e5, 1.2e6, 1.2e6], [0.30, 0.45, 0.30, 0.49]
+    fine = FingerSimulator(mesh, SimSettings(substeps=16, iterations=8)).run(e, nu, cable)
+    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
+
+    def error(settings: SimSettings) -> np.ndarray:
+        res = FingerSimulator(mesh, settings).run(e, nu, cable)
+        return np.linalg.norm(res.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+
+    assert np.all(error(SimSettings()) < 0.02)
+    assert error(SimSettings(substeps=3, iterations=8))[0] > 0.015
