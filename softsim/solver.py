@@ -42,6 +42,64 @@ __all__ = ["FingerSimulator", "SimResult", "SimSettings"]
 #: noise (0.94-1.18x), the chunks being balanced over the threads.
 _CPU_CHUNK_BYTES = 8 << 20
 
+wp.set_module_options({"enable_backward": False})
+
+#: First Newton iterate of a BDF2 step (``SimSettings.predictor``).
+PREDICTORS = ("velocity", "linear", "quadratic", "taylor", "bdf2")
+
+
+@wp.kernel
+def predict_tension(
+    tension_hist: wp.array(dtype=real),
+    # in/out
+    tension: wp.array(dtype=real),
+):
+    """Linear extrapolation of finger b's tension, ``max(2 T_n - T_{n-1}, 0)``, for the
+    geometric stiffness of a step's first iteration; ``tension_hist`` <- ``T_n``."""
+    b = wp.tid()
+    tn = tension[b]
+    tension[b] = wp.max(real(2.0) * tn - tension_hist[b], real(0.0))
+    tension_hist[b] = tn
+
+
+@wp.kernel
+def predict_step(
+    mode: int,
+    h: real,
+    k: real,
+    u_n: wp.array(dtype=vec3),
+    v_n: wp.array(dtype=vec3),
+    u_ref: wp.array(dtype=vec3),
+    v_ref: wp.array(dtype=vec3),
+    # in/out
+    u_hist: wp.array(dtype=vec3),
+    # outputs
+    u: wp.array(dtype=vec3),
+):
+    """Overwrite the first iterate u of a BDF2 step (after ``kernels.bdf2_begin``).
+
+    ``u_n``, ``v_n`` are the last state, ``u_ref = (4 u_n - u_{n-1}) / 3`` and
+    ``v_ref = (4 v_n - v_{n-1}) / 3`` give the one before; ``u_hist`` holds
+    ``u_{n-2}`` on entry and ``u_{n-1}`` on exit. Modes (index into ``PREDICTORS``):
+    1 linear ``2 u_n - u_{n-1}``, 2 quadratic ``3 u_n - 3 u_{n-1} + u_{n-2}``,
+    3 taylor ``u_n + h (3 v_n - v_{n-1}) / 2``, 4 bdf2 ``x_r + k (2 v_n - v_{n-1})``.
+    """
+    i = wp.tid()
+    un = u_n[i]
+    vn = v_n[i]
+    u1 = real(4.0) * un - real(3.0) * u_ref[i]
+    v1 = real(4.0) * vn - real(3.0) * v_ref[i]
+    u2 = u_hist[i]
+    u_hist[i] = u1
+    if mode == 1:
+        u[i] = real(2.0) * un - u1
+    elif mode == 2:
+        u[i] = real(3.0) * (un - u1) + u2
+    elif mode == 3:
+        u[i] = un + h * (real(1.5) * vn - real(0.5) * v1)
+    elif mode == 4:
+        u[i] = u_ref[i] + k * (real(2.0) * vn - v1)
+
 
 @dataclass(frozen=True)
 class SimSettings:
@@ -67,6 +125,10 @@ class SimSettings:
     """Most iterations of the static solve that settles the rest state."""
     settle_tolerance: float = 1e-9
     """The settle stops when no vertex moves more than this [m] in an iteration."""
+    predict_tension: bool = False
+    """Start each step's iterations from the linearly extrapolated cable tension."""
+    predictor: str = "velocity"
+    """First Newton iterate of a step, one of ``PREDICTORS``: "velocity" ``u_n + h v_n``."""
 
     def __post_init__(self) -> None:
         for name in ("substeps", "iterations", "cpu_threads", "settle_iterations"):
@@ -78,6 +140,10 @@ class SimSettings:
         if not (math.isfinite(self.settle_tolerance) and self.settle_tolerance > 0):
             raise ValueError(
                 f"SimSettings.settle_tolerance must be > 0 m, got {self.settle_tolerance!r}"
+            )
+        if self.predictor not in PREDICTORS:
+            raise ValueError(
+                f"SimSettings.predictor must be one of {PREDICTORS}, got {self.predictor!r}"
             )
         # density and damping are validated by Material.
         self.material(6e5, 0.45)
@@ -138,6 +204,9 @@ class FingerSimulator:
             raise ValueError(f"band_solver must be 'auto', 'native' or 'warp', got {band_solver!r}")
         wp.init()
         self.device = wp.get_device(device)
+        # load this module's kernels now: a first launch from run's threads would load it
+        # concurrently (measured: a segmentation fault)
+        wp.load_module(__name__, device=self.device)
         if band_solver == "native" and self.device.is_cuda:
             raise ValueError("band_solver='native' runs on the CPU only; use 'warp' or 'auto'")
         self.band_solver = (
@@ -471,6 +540,28 @@ class FingerSimulator:
                 outputs=[st["u_prev"], st["v_prev"]],
                 device=self.device,
             )
+            mode = PREDICTORS.index(s.predictor)
+            if mode > 0:
+                self._launch(
+                    ops,
+                    predict_step,
+                    dim=batch * nv,
+                    inputs=[
+                        mode, h, k, st["u_old"], st["v_old"], st["u_prev"], st["v_prev"],
+                        st["u_hist"],
+                    ],
+                    outputs=[st["u"]],
+                    device=self.device,
+                )  # fmt: skip
+            if s.predict_tension:
+                self._launch(
+                    ops,
+                    predict_tension,
+                    dim=batch,
+                    inputs=[st["tension_hist"]],
+                    outputs=[st["tension"]],
+                    device=self.device,
+                )
             for _ in range(s.iterations):
                 self._iterate(st, batch, st["target"], coeffs, ops)
             self._launch(
@@ -689,6 +780,8 @@ class FingerSimulator:
         st["target"] = wp.zeros(batch, dtype=real, device=self.device)
         st["rest_length"] = wp.clone(st["length"])
         st["u_old"], st["v_old"] = wp.clone(st["u"]), wp.clone(st["v_prev"])  # at rest
+        st["u_hist"] = wp.clone(st["u"])
+        st["tension_hist"] = wp.clone(st["tension"])
         frame_graph = None
         frame_ops: list | None = None
         for frame in range(frames):
