@@ -126,6 +126,18 @@ def test_parameter_range_full_pull_at_1hz_is_stable(sim):
     assert np.all(res.tension[:, 10:] == 0)  # a released cable goes slack
 
 
+def test_square_wave_command_is_stable_at_every_corner(sim):
+    """Full pull within one frame, held, released within one frame, pulled again: the
+    harshest command (6 steps x 1 iteration from an extrapolating predictor inverts an
+    element here at 3e5/0.49; docs/simulator.md, Convergence)."""
+    e = np.array([3e5, 3e5, 1.2e6, 1.2e6])
+    nu = np.array([0.3, 0.49, 0.3, 0.49])
+    wave = np.array([0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 0, 1, 0, 0], float) * MAX_PULL
+    res = sim.run(e, nu, np.repeat(wave[None], 4, axis=0))  # raises on NaN or inversion
+    assert np.all(np.isfinite(res.keypoints)) and np.all(res.tension >= 0)
+    assert np.all(res.keypoints[:, 4, 2, 0] > 0.02)  # bent while held
+
+
 def test_unstable_setting_names_the_parameter():
     coarse = FingerSimulator(finger_mesh(), SimSettings(substeps=1, iterations=1))
     with pytest.raises(FloatingPointError, match=r"SimSettings\.substeps"):
