@@ -10,8 +10,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from smgraph.bench import random_model
 from smgraph.graph import edges_to_labels, fully_connected
-from smgraph.models import ModelConfig, ModelInput, build_model
+from smgraph.models import ModelConfig, ModelInput
 from smgraph.models.base import step_actions
 from smgraph.models.nri import EdgeMessages, NRIModel, gumbel_softmax
 
@@ -23,9 +24,9 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _model(name: str, **kw) -> NRIModel:
-    torch.manual_seed(0)
     cfg = ModelConfig(name=name, n_nodes=N, n_dims=2, n_actions=3, **{**SMALL, **kw})
-    model = build_model(cfg).double()
+    # the output layer starts at zero, which would hide every message: draw it too
+    model = random_model(cfg, 0).double()
     assert isinstance(model, NRIModel)
     return model
 
@@ -161,9 +162,8 @@ def test_training_forward_and_gradients_match_reference(name: str, kw: dict) -> 
 
 def test_float32_rnn_rollout_matches_reference_to_1e5() -> None:
     """The default precision at the benchmark's width, one-hot eval edges."""
-    torch.manual_seed(0)
     cfg = ModelConfig(name="nri-rnn", n_nodes=N, n_dims=2, n_actions=3, encoder_frames=6)
-    model = build_model(cfg).eval()
+    model = random_model(cfg, 0).eval()
     inp = _input(model)
     inp = ModelInput(
         **{k: (v.float() if v.is_floating_point() else v) for k, v in vars(inp).items()}
