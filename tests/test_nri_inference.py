@@ -182,8 +182,7 @@ def test_packed_linear_matches_addmm(precision):
 
 
 def test_default_size_fp32_rollout_equals_the_model_to_1e5():
-    torch.manual_seed(0)
-    model = build_model(ModelConfig(name="nri-rnn", n_nodes=12)).eval()
+    model = random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval()
     from smgraph.bench import BenchConfig, _bench_input
 
     for source in ("inferred", "true"):
