@@ -40,29 +40,12 @@ def _state(sim, u, u_prev):
     return st
 
 
-def _element_system(sim, st, damping):
-    """(corner forces [B E 4, 3], band [B, n, bw + 1]) from the fused kernel."""
-    w, b = sim._w, len(E)
-    nv, ne, n, bw = sim.mesh.num_vertices, sim.mesh.num_tets, 3 * sim.num_free, sim.bandwidth
-    st["band"].zero_()
-    wp.launch(
-        kernels.corotated_element_system,
-        dim=b * ne,
-        inputs=[
-            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-            damping, w["free_index"], ne, nv, n, bw,
-        ],
-        outputs=[st["corner_force"], st["inverted"], st["band"]],
-    )  # fmt: skip
-    return st["corner_force"].numpy(), st["band"].numpy().reshape(b, n, bw + 1)
-
-
 @pytest.mark.parametrize("damping", [0.0, 0.1 / (2 / 3 / 32)])
 def test_fused_element_kernel_matches_separate_kernels(sim, bent, damping):
     w, b = sim._w, len(E)
     nv, ne, n, bw = sim.mesh.num_vertices, sim.mesh.num_tets, 3 * sim.num_free, sim.bandwidth
     st = _state(sim, *bent)
-    force, band = _element_system(sim, st, damping)
+    force, band, _ = _element_outputs(sim, st, damping, sim.mesh.num_tets, native=False)
     inverted = st["inverted"].numpy()
     ref_force = wp.zeros(b * ne * 4, dtype=wp.vec3d)
     ref_inverted = wp.zeros(b, dtype=wp.int32)
@@ -104,7 +87,7 @@ def _system(sim, bent, tension=3.0):
     st = _state(sim, *bent)
     w, m, b = sim._w, sim.mesh, len(E)
     nv, n, bw = m.num_vertices, 3 * sim.num_free, sim.bandwidth
-    _element_system(sim, st, 4.8)
+    _element_outputs(sim, st, 4.8, m.num_tets, native=False)
     st["tension"].fill_(tension)
     wp.launch(
         cable_length_kernel,
@@ -283,8 +266,9 @@ def test_band_solver_validation():
         FingerSimulator(mesh, band_solver="lapack")
 
 
-def _native_element_system(sim, st, damping, num_tets):
-    """(corner forces, band, inverted) of the C++ element kernel over the first ``num_tets``."""
+def _element_outputs(sim, st, damping, num_tets, native):
+    """(corner forces, band, inverted) over the first ``num_tets`` from the C++ element
+    kernel (``native``) or the Warp-language fused kernel (the reference)."""
     w, b = sim._w, len(E)
     nv, n, bw = sim.mesh.num_vertices, 3 * sim.num_free, sim.bandwidth
     st["band"].zero_()
@@ -292,34 +276,11 @@ def _native_element_system(sim, st, damping, num_tets):
     st["inverted"].zero_()
     chunks = -(-num_tets // kernels.ELEMENT_LANES)
     wp.launch(
-        kernels.corotated_element_system_cpu,
-        dim=b * chunks,
+        kernels.corotated_element_system_cpu if native else kernels.corotated_element_system,
+        dim=b * chunks if native else b * num_tets,
         inputs=[
             st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-            damping, w["band_slots"], num_tets, nv, n, bw,
-        ],
-        outputs=[st["corner_force"], st["inverted"], st["band"]],
-    )  # fmt: skip
-    return (  # copies: on the CPU .numpy() is a view of the state's arrays
-        st["corner_force"].numpy()[: b * num_tets * 4].copy(),
-        st["band"].numpy().reshape(b, n, bw + 1).copy(),
-        st["inverted"].numpy().copy(),
-    )
-
-
-def _warp_element_system(sim, st, damping, num_tets):
-    """The same outputs from the Warp-language fused kernel (the reference)."""
-    w, b = sim._w, len(E)
-    nv, n, bw = sim.mesh.num_vertices, 3 * sim.num_free, sim.bandwidth
-    st["band"].zero_()
-    st["corner_force"].zero_()
-    st["inverted"].zero_()
-    wp.launch(
-        kernels.corotated_element_system,
-        dim=b * num_tets,
-        inputs=[
-            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-            damping, w["free_index"], num_tets, nv, n, bw,
+            damping, w["band_slots"] if native else w["free_index"], num_tets, nv, n, bw,
         ],
         outputs=[st["corner_force"], st["inverted"], st["band"]],
     )  # fmt: skip
@@ -347,8 +308,8 @@ def test_native_element_kernel_matches_warp(sim, bent, damping):
     st = _state(sim, *bent)
     for num_tets in (ne, ne - 3):
         assert num_tets % kernels.ELEMENT_LANES != 0 or num_tets == ne
-        ref = _warp_element_system(sim, st, damping, num_tets)
-        _assert_same_system(_native_element_system(sim, st, damping, num_tets), ref)
+        ref = _element_outputs(sim, st, damping, num_tets, native=False)
+        _assert_same_system(_element_outputs(sim, st, damping, num_tets, native=True), ref)
 
 
 def test_native_element_kernel_matches_warp_on_degenerate_tets(sim, bent):
@@ -372,9 +333,9 @@ def test_native_element_kernel_matches_warp_on_degenerate_tets(sim, bent):
         rest_edge = m.vertices[t_line[k]] - m.vertices[t_line[0]]
         u[2, t_line[k]] = x[2, t_line[0]] + rest_edge[0] * d - m.vertices[t_line[k]]
     st = _state(sim, u.reshape(-1, 3), u_prev.reshape(-1, 3))
-    ref = _warp_element_system(sim, st, 4.8, m.num_tets)
+    ref = _element_outputs(sim, st, 4.8, m.num_tets, native=False)
     np.testing.assert_array_equal(ref[2], [0, 1, 1])
-    _assert_same_system(_native_element_system(sim, st, 4.8, m.num_tets), ref)
+    _assert_same_system(_element_outputs(sim, st, 4.8, m.num_tets, native=True), ref)
 
 
 def test_element_kernels_give_the_same_trajectories():
