@@ -204,9 +204,10 @@ class FingerSimulator:
             raise ValueError(f"band_solver must be 'auto', 'native' or 'warp', got {band_solver!r}")
         wp.init()
         self.device = wp.get_device(device)
-        # load this module's kernels now: a first launch from run's threads would load it
-        # concurrently (measured: a segmentation fault)
-        wp.load_module(__name__, device=self.device)
+        # load every module whose kernels run launches, now: a first launch from run's
+        # threads would load one concurrently (measured: a segmentation fault)
+        for module in ("softsim.kernels", "softsim.banded", "softsim.cable", __name__):
+            wp.load_module(module, device=self.device)
         if band_solver == "native" and self.device.is_cuda:
             raise ValueError("band_solver='native' runs on the CPU only; use 'warp' or 'auto'")
         self.band_solver = (
