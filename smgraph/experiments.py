@@ -631,14 +631,7 @@ def _check_identity(where: Path, cached: dict[str, Any], identity: dict[str, Any
 
 def dataset_sizes(data: Path) -> dict[str, int]:
     """Samples per split store present under ``data``."""
-    import zarr
-
-    out = {}
-    for split in SPLITS:
-        path = _store_path(data, split)
-        if path.is_dir():
-            out[split] = int(zarr.open_group(str(path), mode="r")["positions"].shape[0])
-    return out
+    return {split: ident["samples"] for split, ident in store_identity(data, SPLITS).items()}
 
 
 def generate_command(settings: ExperimentSettings, splits: Sequence[str] = SPLITS) -> list[str]:
