@@ -47,12 +47,13 @@ def _tip_deflection_ratio(cells: tuple[int, int, int]) -> float:
 @pytest.mark.slow
 def test_cantilever_matches_euler_bernoulli_under_refinement():
     """Slender bar (L/t = 10, shear correction < 1 %), Poisson ratio 0.3, tip load giving a
-    1e-3 L deflection, no gravity. Linear tets lock in bending, so the deflection approaches
-    beam theory from below as O(h^2); the extrapolated limit must be within 5 %."""
-    ratios = [_tip_deflection_ratio((n, n, 10 * n)) for n in (2, 3, 6)]
+    1e-3 L deflection, no gravity. At 10 x 10 x 100 cells (60 000 tets) the tip deflection is
+    within 5 % of beam theory; linear tets lock in bending, so coarser meshes are stiffer and
+    the error falls as O(h^2) under refinement (from n = 6 to 10 by (10/6)^2 = 2.8 ideally)."""
+    ratios = [_tip_deflection_ratio((n, n, 10 * n)) for n in (3, 6, 10)]
     assert ratios[0] < ratios[1] < ratios[2] < 1.0  # monotone, from the stiff side
-    limit = (4 * ratios[2] - ratios[1]) / 3  # Richardson, h -> h/2, order 2
-    assert abs(limit - 1.0) < 0.05, (ratios, limit)
+    assert abs(ratios[2] - 1.0) < 0.05, ratios
+    assert (1.0 - ratios[1]) / (1.0 - ratios[2]) > 2.0, ratios  # close to second order
 
 
 @pytest.mark.slow
