@@ -24,11 +24,25 @@ LOW = [
 ]
 
 
+def _random_batchnorm(model: NRIModel, seed: int = 0) -> NRIModel:
+    """Draw the encoder's batch-norm statistics and affine weights (a trained model's are not
+    the identity that a fresh model's are)."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for m in model.encoder.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.5)
+                m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+                m.weight.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+                m.bias.copy_(torch.randn(m.num_features, generator=g) * 0.2)
+    return model
+
+
 def _model(**kw) -> NRIModel:
     cfg = ModelConfig(name="nri-rnn", n_nodes=N, n_dims=2, n_actions=3, **{**SMALL, **kw})
     model = random_model(cfg, 0).eval()  # the decoder's zero output layer drawn too
     assert isinstance(model, NRIModel)
-    return model
+    return _random_batchnorm(model)
 
 
 def _input(model: NRIModel, seed: int = 1) -> ModelInput:
@@ -71,7 +85,10 @@ def test_fp32_rollout_equals_the_model(kw, edge_source):
     out = _fast(model, "fp32")(inp, STEPS, edge_source)
     assert out.predictions.shape == (B, N, STEPS, 2)
     assert _rel_diff(out.predictions, ref.predictions) < TOLERANCE["fp32"]
-    assert torch.equal(out.edge_logits, ref.edge_logits)
+    # batch norm folded into the layers: the same logits to float rounding, the same graph
+    assert _rel_diff(out.edge_logits, ref.edge_logits) < TOLERANCE["fp32"]
+    assert torch.equal(out.edge_logits.argmax(-1), ref.edge_logits.argmax(-1))
+    assert _rel_diff(out.edge_prob, ref.edge_prob) < TOLERANCE["fp32"]
 
 
 @pytest.mark.parametrize("precision", LOW)

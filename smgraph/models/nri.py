@@ -487,6 +487,12 @@ class NRIModel(DynamicsModel):
 
     def encode(self, context_positions: Tensor, context_actions: Tensor) -> Tensor:
         """Edge logits [B, E, K] from the context window [B, N, Lc, D], [B, Lc, F]."""
+        x = self.encoder_input(context_positions, context_actions)
+        senders, receivers = fully_connected(x.shape[1], x.device)
+        return self.encoder(x, senders, receivers)
+
+    def encoder_input(self, context_positions: Tensor, context_actions: Tensor) -> Tensor:
+        """The encoder's node features [B, N, Lc * (S + F)] from [B, N, Lc, D], [B, Lc, F]."""
         cfg = self.cfg
         if context_positions.ndim != 4 or context_positions.shape[-1] != cfg.n_dims:
             raise ValueError(
@@ -505,19 +511,20 @@ class NRIModel(DynamicsModel):
             )
         states = node_states(context_positions, cfg.use_velocity)
         acts = context_actions.unsqueeze(1).expand(b, n, lc, cfg.n_actions)
-        x = torch.cat([states, acts], dim=-1).reshape(b, n, -1)
-        senders, receivers = fully_connected(n, x.device)
-        return self.encoder(x, senders, receivers)
+        return torch.cat([states, acts], dim=-1).reshape(b, n, -1)
 
-    def for_inference(self, precision: str = "fp32", script: bool = True) -> RNNInference:
+    def for_inference(
+        self, precision: str = "fp32", script: bool = True, encoder_precision: str = "fp32"
+    ) -> RNNInference:
         """Eval-mode rollout from a snapshot of these weights (nri-rnn with hard_eval only).
 
-        ``precision``: "fp32" (the same function, fused products), "bf16" (bfloat16
-        weights of the large products, oneDNN / AMX) or "int8" (dynamic int8); see
-        :mod:`smgraph.models.nri_inference`. Call it like the model:
-        ``fast(inp, steps, edge_source) -> ModelOutput``. Rebuild after training further.
+        ``precision`` (the decoder's products) and ``encoder_precision``: "fp32" (the
+        same function, fused products), "bf16" (bfloat16 weights of the large products,
+        oneDNN / AMX) or "int8" (dynamic int8); see :mod:`smgraph.models.nri_inference`.
+        Call it like the model: ``fast(inp, steps, edge_source) -> ModelOutput``.
+        Rebuild after training further.
         """
-        return RNNInference(self, precision, script)
+        return RNNInference(self, precision, script, encoder_precision)
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)

@@ -32,14 +32,15 @@ from typing import TYPE_CHECKING, Literal
 import torch
 from torch import Tensor, nn
 
-from smgraph.graph import fully_connected
-from smgraph.models.base import ModelInput, ModelOutput, step_actions
+from smgraph.graph import edges_to_labels, fully_connected
+from smgraph.models.base import ModelInput, ModelOutput
 
 if TYPE_CHECKING:
     from smgraph.models.nri import NRIModel
 
 __all__ = [
     "PRECISIONS",
+    "FastEncoder",
     "Precision",
     "RNNInference",
     "RolloutDecoder",
@@ -151,20 +152,109 @@ def packed_linear(
     return _LinearInt8(w, b, act)
 
 
+def _fold_batchnorm(bn: nn.BatchNorm1d | None, n: int) -> tuple[Tensor, Tensor]:
+    """Eval-mode batch norm as y = x * scale + shift: (scale [n], shift [n]); identity if None."""
+    if bn is None:
+        return torch.ones(n), torch.zeros(n)
+    scale = bn.weight.detach() / torch.sqrt(bn.running_var + bn.eps)
+    return scale, bn.bias.detach() - bn.running_mean * scale
+
+
+def _folded(weight: Tensor, bias: Tensor, scale: Tensor, shift: Tensor) -> tuple[Tensor, Tensor]:
+    """W, b of x W + b for an input x = x' * scale + shift, as a layer of x': (diag(scale) W,
+    b + shift W)."""
+    return weight * scale.unsqueeze(1), bias + shift @ weight
+
+
+class FastEncoder(nn.Module):
+    """The eval-mode :class:`MLPEncoder` on node-major flat tensors, batch norm folded, scriptable.
+
+    ``forward(x [BN, n_in], rows_s, rows_r [BE] rows of the pair products viewed [2 BN, H],
+    recv [BE] receivers, inv_in: 1 / incoming edges per node) -> logits [BE, K]``.
+    Every batch norm is an affine map of its layer's output, so it is folded into the
+    layers that read it (the next MLP's first layer, the skip connection's product and
+    the output layer); the mean over incoming edges is a scaled ``index_add_``.
+    """
+
+    hid: int
+    fp32_skip: bool
+    bf16: bool
+
+    def __init__(self, encoder: nn.Module, precision: str) -> None:
+        super().__init__()
+        h = encoder.mlp1.fc2.weight.shape[1]
+        self.hid = h
+        m1, m2, m3, m4 = encoder.mlp1, encoder.mlp2, encoder.mlp3, encoder.mlp4
+        s1, c1 = _fold_batchnorm(m1.bn, h)
+        s2, c2 = _fold_batchnorm(m2.bn, h)
+        s3, c3 = _fold_batchnorm(m3.bn, h)
+        s4, c4 = _fold_batchnorm(m4.bn, h)
+        zero = torch.zeros(h)
+        # pair layers: [sender | receiver] halves; the bias rides on the sender half
+        w2, b2 = _folded(m2.fc1.weight_nodes, torch.cat([m2.fc1.bias, zero]), s1, c1)
+        w3a, b3a = _folded(m3.fc1.weight, m3.fc1.bias, s2, c2)
+        w4e, b4e = _folded(m4.fc1.weight_edge, zero, s2, c2)
+        w4, b4 = _folded(m4.fc1.weight_nodes, torch.cat([m4.fc1.bias + b4e, zero]), s3, c3)
+        wo, bo = _folded(encoder.fc_out.weight, encoder.fc_out.bias, s4, c4)
+        p = precision
+        self.l1a = packed_linear(m1.fc1.weight, m1.fc1.bias, p, rows_hint=12)
+        self.l1b = packed_linear(m1.fc2.weight, m1.fc2.bias, p, rows_hint=12)
+        self.l2 = packed_linear(w2, b2, p, rows_hint=12)
+        self.l2b = packed_linear(m2.fc2.weight, m2.fc2.bias, p, rows_hint=132)
+        self.l3a = packed_linear(w3a, b3a, p, rows_hint=12)
+        self.l3b = packed_linear(m3.fc2.weight, m3.fc2.bias, p, rows_hint=12)
+        self.l4 = packed_linear(w4, b4, p, rows_hint=12)
+        self.l4b = packed_linear(m4.fc2.weight, m4.fc2.bias, p, rows_hint=132)
+        self.fp32_skip = p == "fp32"  # float32: the skip product is one addmm onto the gather
+        self.bf16 = p == "bf16"
+        self.l4e = packed_linear(w4e, zero, p, rows_hint=132)
+        self.register_buffer("w4e", w4e.detach().clone(), persistent=False)
+        self.register_buffer("w_out", wo.detach().clone(), persistent=False)
+        self.register_buffer("b_out", bo.detach().clone(), persistent=False)
+
+    def _f32(self, y: Tensor) -> Tensor:
+        return y.float() if self.bf16 else y
+
+    def _elu(self, y: Tensor) -> Tensor:
+        return torch.nn.functional.elu(self._f32(y), inplace=True)
+
+    def forward(
+        self, x: Tensor, rows_s: Tensor, rows_r: Tensor, recv: Tensor, inv_in: float
+    ) -> Tensor:
+        h = self.hid
+        bn = x.shape[0]
+        x = self._elu(self.l1b(self._elu(self.l1a(x))))
+        rows = self._f32(self.l2(x)).view(-1, h)
+        e = self._elu(torch.index_select(rows, 0, rows_s).add_(torch.index_select(rows, 0, rows_r)))
+        e = self._elu(self.l2b(e))  # [BE, H], batch norm 2 folded into l3a and the skip product
+        x = torch.zeros(bn, h, dtype=e.dtype).index_add_(0, recv, e, alpha=inv_in)
+        x = self._elu(self.l3b(self._elu(self.l3a(x))))
+        rows = self._f32(self.l4(x)).view(-1, h)
+        pre = torch.index_select(rows, 0, rows_s).add_(torch.index_select(rows, 0, rows_r))
+        if self.fp32_skip:
+            pre = torch.addmm(pre, e, self.w4e)
+        else:
+            pre = pre.add_(self._f32(self.l4e(e)))
+        e = self._elu(self.l4b(self._elu(pre)))
+        return torch.addmm(self.b_out, e, self.w_out)
+
+
 class RolloutDecoder(nn.Module):
     """The GRU loop of the rollout on node-major flat tensors, scriptable.
 
-    ``forward(frames [bi, BN, D], gi_act [S, 3H] or [S, BN, 3H], agg0 [BN, H], rows_s,
-    rows_r [M], recv [t] receivers of each type's edges, starts [t + 1] type offsets,
-    total = S steps, bi, vel) -> predictions [BN, steps, D]``.
+    ``forward(frames [bi, BN, D], gi_act [S, BN or 1, 3H], agg0 [BN, H], rows_s, rows_r [M],
+    recv [t] receivers of each type's edges, starts [t + 1] type offsets, total = S
+    steps, bi, vel) -> predictions [BN, steps, D]``.
     """
 
     hid: int
     stride: int
+    bf16: bool
 
     def __init__(
         self,
         fused: nn.Module,
+        head: nn.Module,
         second: list[nn.Module],
         gates: nn.Module,
         fc2: nn.Module,
@@ -172,15 +262,20 @@ class RolloutDecoder(nn.Module):
         fc3_b: Tensor,
         w_state: Tensor,
         hid: int,
+        bf16: bool,
     ) -> None:
         super().__init__()
-        self.fused, self.gates, self.fc2 = fused, gates, fc2
+        self.fused, self.head, self.gates, self.fc2 = fused, head, gates, fc2
         self.second = nn.ModuleList(second)
         self.register_buffer("fc3_w", fc3_w, persistent=False)
         self.register_buffer("fc3_b", fc3_b, persistent=False)
         self.register_buffer("w_state", w_state, persistent=False)
         self.hid = hid
         self.stride = 2 * len(second) + 1  # rows of one node in the fused product
+        self.bf16 = bf16
+
+    def _f32(self, y: Tensor) -> Tensor:
+        return y.float() if self.bf16 else y
 
     def forward(
         self,
@@ -211,21 +306,25 @@ class RolloutDecoder(nn.Module):
             if s > 0:  # messages of the hidden state; step 0's are agg0 (zero state)
                 agg = torch.zeros(bn, hid, dtype=frames.dtype)
                 if rows_s.shape[0] > 0:
-                    rows = fused.view(-1, hid).float()
+                    rows = self._f32(fused).view(-1, hid)
                     torch.index_select(rows, 0, rows_s, out=ga)
                     torch.index_select(rows, 0, rows_r, out=gb)
                     a = ga.add_(gb).tanh_()
                     for k, layer in enumerate(self.second):
                         lo, hi = starts[k], starts[k + 1]
                         if hi > lo:
-                            agg.index_add_(0, recv[k], layer(a[lo:hi]).float())
-            g = self.gates(agg).float()
-            rz = torch.sigmoid(gi[:, : 2 * hid] + g[:, : 2 * hid])
-            cand = torch.tanh(torch.addcmul(gi[:, 2 * hid :], rz[:, :hid], g[:, 2 * hid :]))
+                            agg.index_add_(0, recv[k], self._f32(layer(a[lo:hi])))
+            g = self._f32(self.gates(agg))
+            rz = g[:, : 2 * hid].add_(gi[:, : 2 * hid]).sigmoid_()
+            cand = torch.addcmul(gi[:, 2 * hid :], rz[:, :hid], g[:, 2 * hid :]).tanh_()
             hidden = torch.lerp(cand, hidden, rz[:, hid:])
-            fused = self.fused(hidden)  # [BN, stride * H]: message node products | Wo1 h
+            if s + 1 < total:  # message node products of the next step | Wo1 h
+                fused = self.fused(hidden)
+                o = fused.view(-1, hid)[stride - 1 :: stride]
+            else:  # the last step needs only the output MLP
+                o = self.head(hidden)
             if s >= bi - 1:
-                y = self.fc2(fused.view(-1, hid)[stride - 1 :: stride].relu()).float()
+                y = self._f32(self.fc2(self._f32(o).relu()))
                 preds.append(torch.addmm(self.fc3_b, y, self.fc3_w).add_(x))
             prev = x
         return torch.stack(preds, dim=1)
@@ -236,26 +335,40 @@ class RNNInference:
 
     ``__call__(inp, steps, edge_source)`` -> :class:`ModelOutput` like ``model.eval()(...)``;
     predictions [B, N, steps, D] float32. Built by :meth:`NRIModel.for_inference`; a
-    snapshot: rebuild it after the model's weights change.
+    snapshot: rebuild it after the model's weights change. ``precision`` applies to the
+    decoder's products, ``encoder_precision`` to the encoder's (float32 by default, so the
+    inferred graph is the model's own up to float rounding).
     """
 
-    def __init__(self, model: "NRIModel", precision: str = "fp32", script: bool = True) -> None:
+    def __init__(
+        self,
+        model: "NRIModel",
+        precision: str = "fp32",
+        script: bool = True,
+        encoder_precision: str = "fp32",
+    ) -> None:
         from smgraph.models.nri import RNNDecoder
 
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if encoder_precision not in PRECISIONS:
+            raise ValueError(
+                f"encoder_precision must be one of {PRECISIONS}, got {encoder_precision!r}"
+            )
         if not isinstance(model.decoder, RNNDecoder):
             raise ValueError(f"for_inference needs an 'nri-rnn' model, got {model.name!r}")
         if not model.cfg.hard_eval:
             raise ValueError("for_inference needs ModelConfig.hard_eval=True (one-hot edges)")
-        # a snapshot: the encoder and the checks run on a frozen eval-mode copy
+        # a snapshot: the checks and the features run on a frozen eval-mode copy
         model = copy.deepcopy(model).eval().requires_grad_(False)
         self.model = model
         self.precision = precision
+        self.encoder_precision = encoder_precision
         dec = model.decoder
         msg = dec.messages
         t, h = msg.types, msg.n_hid
-        self.types, self.n_hid = t, h
+        self.types, self.n_hid, self.first_type = t, h, msg.first_type
+        self.edge_types = model.cfg.edge_types
         with torch.no_grad():
             out = dec.out
             w_cat = torch.cat([msg.w1, out.fc1.weight], dim=1)  # [H, (2t + 1) H]
@@ -266,6 +379,7 @@ class RNNInference:
             self.ig_b = ig.bias.detach().clone()
             decoder = RolloutDecoder(
                 fused=packed_linear(w_cat, b_cat, precision),
+                head=packed_linear(out.fc1.weight, out.fc1.bias, precision),
                 second=[packed_linear(msg.w2[k], msg.b2[k], precision, "tanh") for k in range(t)],
                 gates=packed_linear(dec.hidden_gates.weight, None, precision),
                 fc2=packed_linear(out.fc2.weight, out.fc2.bias, precision, "relu"),
@@ -273,17 +387,42 @@ class RNNInference:
                 fc3_b=out.fc3.bias.detach().clone(),
                 w_state=ig.weight[:s_dim].detach().clone(),
                 hid=h,
+                bf16=precision == "bf16",
             )
+            encoder = FastEncoder(model.encoder, encoder_precision)
             # every edge of type k from a zero state carries m_k (EdgeMessages.flat_zero)
             self.zero_msgs = msg.act(
                 torch.baddbmm(msg.b2.unsqueeze(1), msg.act(msg.b1).unsqueeze(1), msg.w2)
             ).squeeze(1)  # [t, H]
         self.scripted = script
         self.decoder: nn.Module = decoder
+        self.encoder: nn.Module = encoder
         if script:
             with warnings.catch_warnings():  # torch 2.15 marks torch.jit.script deprecated
                 warnings.simplefilter("ignore", FutureWarning)
                 self.decoder = torch.jit.script(decoder)
+                self.encoder = torch.jit.script(encoder)
+        self._flat_edges: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
+
+    def flat_edges(self, b: int, n: int) -> tuple[Tensor, Tensor]:
+        """Flat sender and receiver nodes [B * E] (b * n + node) of B fully connected graphs."""
+        key = (b, n)
+        if key not in self._flat_edges:
+            senders, receivers = fully_connected(n)
+            base = (torch.arange(b) * n).unsqueeze(1)
+            self._flat_edges[key] = (
+                (base + senders).reshape(-1),
+                (base + receivers).reshape(-1),
+            )
+        return self._flat_edges[key]
+
+    def encode(self, context_positions: Tensor, context_actions: Tensor) -> Tensor:
+        """Edge logits [B, E, K] of the context window, as ``NRIModel.encode``."""
+        x = self.model.encoder_input(context_positions, context_actions)
+        b, n, _ = x.shape
+        fs, fr = self.flat_edges(b, n)
+        logits = self.encoder(x.reshape(b * n, -1), 2 * fs, 2 * fr + 1, fr, 1.0 / (n - 1))
+        return logits.view(b, n * (n - 1), -1)
 
     def __call__(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         model = self.model
@@ -297,45 +436,70 @@ class RNNInference:
         if pos.device.type != "cpu":
             raise ValueError(f"for_inference runs on the CPU, got positions on {pos.device}")
         with torch.inference_mode():
-            senders, receivers = fully_connected(pos.shape[1], pos.device)
-            # the snapshot is in eval mode with hard_eval: one-hot edges
-            rel, _, logits, prob = model.decoding_edges(inp, edge_source, senders, receivers)
-            preds = self._rollout(pos, inp.actions, rel, senders, receivers, steps)
+            logits = prob = None
+            if inp.context_positions is not None and inp.context_actions is not None:
+                logits = self.encode(inp.context_positions, inp.context_actions)
+                prob = torch.softmax(logits, dim=-1)
+            if edge_source == "true":
+                senders, receivers = fully_connected(pos.shape[1])
+                labels = edges_to_labels(inp.edges, senders, receivers).long()
+                if labels.min() < 0 or labels.max() >= self.edge_types:
+                    raise ValueError(
+                        f"inp.edges labels must be in [0, edge_types={self.edge_types})"
+                    )
+            elif logits is None:
+                raise ValueError(
+                    "edge_source='inferred' needs inp.context_positions and inp.context_actions"
+                )
+            else:  # the snapshot is in eval mode with hard_eval: the argmax edges
+                labels = logits.argmax(-1)
+            preds = self._rollout(pos, inp.actions, labels, steps)
         return ModelOutput(predictions=preds, edge_logits=logits, edge_prob=prob)
 
-    def _rollout(
-        self, pos: Tensor, actions: Tensor, rel: Tensor, senders: Tensor, receivers: Tensor, steps
-    ) -> Tensor:
-        """Burn-in + rollout -> [B, N, steps, D] float32."""
+    def _rollout(self, pos: Tensor, actions: Tensor, labels: Tensor, steps: int) -> Tensor:
+        """Burn-in + rollout with edge labels [B, E] -> [B, N, steps, D] float32."""
         model = self.model
         b, n, _, d = pos.shape
-        groups = model.decoder.messages.groups(rel, senders, receivers, n)
-        t = self.types
-        # rows of the fused product viewed [B*N*(2t+1), H]: (f, half, k) -> f*(2t+1) + half*t + k
-        two_t, stride = 2 * t, 2 * t + 1
-        rows_s = groups.rows_s // two_t * stride + groups.rows_s % two_t
-        rows_r = groups.rows_r // two_t * stride + t + groups.rows_r % t
-        counts = torch.bincount(groups.types, minlength=t).tolist()
+        t, stride = self.types, 2 * self.types + 1
+        # the message-carrying edges sorted by type (stable: (b, e) order within a type)
+        keys = labels.reshape(-1)
+        order = torch.argsort(keys, stable=True)
+        counts = torch.bincount(keys, minlength=self.edge_types).tolist()
+        ids = order[sum(counts[: self.first_type]) :]
+        kind = keys[ids] - self.first_type
+        fs, fr = self.flat_edges(b, n)
+        send, recv = fs[ids], fr[ids]
+        # fused product rows [B*N*(2t+1), H]: (node, half, k) -> node * (2t+1) + half * t + k
+        rows_s = send * stride + kind
+        rows_r = recv * stride + t + kind
         starts = [0]
-        for c in counts:
+        for c in counts[self.first_type :]:
             starts.append(starts[-1] + c)
-        recv = [groups.receivers[lo:hi] for lo, hi in itertools.pairwise(starts)]
+        recv_k = [recv[lo:hi] for lo, hi in itertools.pairwise(starts)]
         bi = model.burn_in
         bn = b * n
         frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, bn, d)
         total = bi - 1 + steps
         # the actions are the same for every node of a window: their part of the input
         # gates is one [B, 3H] row per step, broadcast over the nodes
-        acts = torch.stack(
-            [step_actions(actions, s, model.cfg.action_frames) for s in range(total)]
-        )
-        gi_act = torch.addmm(self.ig_b, acts.reshape(-1, acts.shape[-1]), self.ig_w_act)
-        if b > 1:
-            gi_act = gi_act.view(total, b, 1, -1).expand(-1, b, n, -1).reshape(total, bn, -1)
-        agg0 = pos.new_zeros(bn, self.n_hid)
-        if groups.types.numel():
-            agg0.index_add_(0, groups.receivers, self.zero_msgs.index_select(0, groups.types))
+        if model.cfg.action_frames == 1:  # step s reads actions[:, s + 1]
+            acts = actions[:, 1 : total + 1]
+        else:  # and actions[:, s]
+            acts = torch.cat([actions[:, :total], actions[:, 1 : total + 1]], dim=-1)
+        acts = acts.transpose(0, 1).reshape(total * b, -1)
+        gi_act = torch.addmm(self.ig_b, acts, self.ig_w_act).view(total, b, 1, -1)
+        gi_act = gi_act.expand(-1, b, n, -1).reshape(total, bn, -1) if b > 1 else gi_act[:, 0, 0]
+        agg0 = pos.new_zeros(bn, self.n_hid).index_add_(0, recv, self.zero_msgs[kind])
         preds = self.decoder(
-            frames, gi_act, agg0, rows_s, rows_r, recv, starts, total, bi, model.cfg.use_velocity
+            frames,
+            gi_act,
+            agg0,
+            rows_s,
+            rows_r,
+            recv_k,
+            starts,
+            total,
+            bi,
+            model.cfg.use_velocity,
         )
         return preds.view(b, n, steps, d)
