@@ -242,9 +242,10 @@ class FastEncoder(nn.Module):
 class RolloutDecoder(nn.Module):
     """The GRU loop of the rollout on node-major flat tensors, scriptable.
 
-    ``forward(frames [bi, BN, D], gi_act [S, BN or 1, 3H], agg0 [BN, H], rows_s, rows_r [M],
-    recv [t] receivers of each type's edges, starts [t + 1] type offsets, total = S
-    steps, bi, vel) -> predictions [BN, steps, D]``.
+    ``forward(frames [bi, BN, D], gi_act [S, BN or 1, 3H], agg0 [BN, H], pairs [M, 2] rows
+    (sender, receiver) of the fused product per message edge, recv [t] receivers of each
+    type's edges, starts [t + 1] type offsets, total = S steps, vel) -> predictions
+    [BN, steps, D]``, steps = S - bi + 1.
     """
 
     hid: int
@@ -282,34 +283,37 @@ class RolloutDecoder(nn.Module):
         frames: Tensor,
         gi_act: Tensor,
         agg0: Tensor,
-        rows_s: Tensor,
-        rows_r: Tensor,
+        pairs: Tensor,
         recv: list[Tensor],
         starts: list[int],
         total: int,
-        bi: int,
         vel: bool,
     ) -> Tensor:
         hid, stride = self.hid, self.stride
-        bn = frames.shape[1]
+        bi, bn = frames.shape[0], frames.shape[1]
+        # the burn-in frames are given: their state part of the input gates in one product
+        st = frames
+        if vel:  # v = 0 at the first frame
+            st = torch.cat([frames, frames - torch.cat([frames[:1], frames[:-1]])], dim=2)
+        gi_burn = torch.matmul(st, self.w_state).add_(gi_act[:bi])
         hidden = torch.zeros(bn, hid, dtype=frames.dtype)
         agg = agg0
-        ga = torch.empty(rows_s.shape[0], hid, dtype=frames.dtype)
-        gb = torch.empty(rows_s.shape[0], hid, dtype=frames.dtype)
         fused = torch.empty(0, dtype=frames.dtype)
         preds: list[Tensor] = []
-        prev = frames[0]
+        x = prev = frames[0]
         for s in range(total):
-            x = frames[s] if s < bi else preds[-1]
-            st = torch.cat([x, x - prev], dim=1) if vel else x  # v = 0 at the first frame
-            gi = torch.addmm(gi_act[s], st, self.w_state)
+            if s < bi:
+                x = frames[s]
+                gi = gi_burn[s]
+            else:
+                x = preds[-1]
+                st = torch.cat([x, x - prev], dim=1) if vel else x
+                gi = torch.addmm(gi_act[s], st, self.w_state)
             if s > 0:  # messages of the hidden state; step 0's are agg0 (zero state)
                 agg = torch.zeros(bn, hid, dtype=frames.dtype)
-                if rows_s.shape[0] > 0:
+                if pairs.shape[0] > 0:  # tanh of (sender row + receiver row) per edge
                     rows = self._f32(fused).view(-1, hid)
-                    torch.index_select(rows, 0, rows_s, out=ga)
-                    torch.index_select(rows, 0, rows_r, out=gb)
-                    a = ga.add_(gb).tanh_()
+                    a = torch.nn.functional.embedding_bag(pairs, rows, mode="sum").tanh_()
                     for k, layer in enumerate(self.second):
                         lo, hi = starts[k], starts[k + 1]
                         if hi > lo:
@@ -470,8 +474,7 @@ class RNNInference:
         fs, fr = self.flat_edges(b, n)
         send, recv = fs[ids], fr[ids]
         # fused product rows [B*N*(2t+1), H]: (node, half, k) -> node * (2t+1) + half * t + k
-        rows_s = send * stride + kind
-        rows_r = recv * stride + t + kind
+        pairs = torch.stack([send * stride + kind, recv * stride + t + kind], dim=1)
         starts = [0]
         for c in counts[self.first_type :]:
             starts.append(starts[-1] + c)
@@ -488,18 +491,9 @@ class RNNInference:
             acts = torch.cat([actions[:, :total], actions[:, 1 : total + 1]], dim=-1)
         acts = acts.transpose(0, 1).reshape(total * b, -1)
         gi_act = torch.addmm(self.ig_b, acts, self.ig_w_act).view(total, b, 1, -1)
-        gi_act = gi_act.expand(-1, b, n, -1).reshape(total, bn, -1) if b > 1 else gi_act[:, 0, 0]
+        gi_act = gi_act.expand(-1, b, n, -1).reshape(total, bn, -1) if b > 1 else gi_act[:, 0]
         agg0 = pos.new_zeros(bn, self.n_hid).index_add_(0, recv, self.zero_msgs[kind])
         preds = self.decoder(
-            frames,
-            gi_act,
-            agg0,
-            rows_s,
-            rows_r,
-            recv_k,
-            starts,
-            total,
-            bi,
-            model.cfg.use_velocity,
+            frames, gi_act, agg0, pairs, recv_k, starts, total, model.cfg.use_velocity
         )
         return preds.view(b, n, steps, d)
