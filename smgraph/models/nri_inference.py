@@ -169,8 +169,8 @@ def _folded(weight: Tensor, bias: Tensor, scale: Tensor, shift: Tensor) -> tuple
 class FastEncoder(nn.Module):
     """The eval-mode :class:`MLPEncoder` on node-major flat tensors, batch norm folded, scriptable.
 
-    ``forward(x [BN, n_in], rows_s, rows_r [BE] rows of the pair products viewed [2 BN, H],
-    recv [BE] receivers, inv_in: 1 / incoming edges per node) -> logits [BE, K]``.
+    ``forward(x [BN, n_in], pairs [BE, 2] rows (sender, receiver) of the pair products viewed
+    [2 BN, H], recv [BE] receivers, inv_in: 1 / incoming edges per node) -> logits [BE, K]``.
     Every batch norm is an affine map of its layer's output, so it is folded into the
     layers that read it (the next MLP's first layer, the skip connection's product and
     the output layer); the mean over incoming edges is a scaled ``index_add_``.
@@ -218,24 +218,28 @@ class FastEncoder(nn.Module):
     def _elu(self, y: Tensor) -> Tensor:
         return torch.nn.functional.elu(self._f32(y), inplace=True)
 
-    def forward(
-        self, x: Tensor, rows_s: Tensor, rows_r: Tensor, recv: Tensor, inv_in: float
-    ) -> Tensor:
+    def _elu_edges(self, y: Tensor) -> Tensor:
+        """ELU of an edge tensor as max(y, exp(min(y, 0)) - 1): torch's ELU evaluates expm1
+        unvectorised, 3x slower than these three vectorised ops on [132, 256]."""
+        y = self._f32(y)
+        return torch.maximum(y, torch.clamp_max(y, 0.0).exp_().sub_(1.0))
+
+    def forward(self, x: Tensor, pairs: Tensor, recv: Tensor, inv_in: float) -> Tensor:
         h = self.hid
         bn = x.shape[0]
         x = self._elu(self.l1b(self._elu(self.l1a(x))))
         rows = self._f32(self.l2(x)).view(-1, h)
-        e = self._elu(torch.index_select(rows, 0, rows_s).add_(torch.index_select(rows, 0, rows_r)))
-        e = self._elu(self.l2b(e))  # [BE, H], batch norm 2 folded into l3a and the skip product
+        e = torch.nn.functional.embedding_bag(pairs, rows, mode="sum")  # sender + receiver
+        e = self._elu_edges(self.l2b(self._elu_edges(e)))  # [BE, H]; its batch norm is in l3a, l4e
         x = torch.zeros(bn, h, dtype=e.dtype).index_add_(0, recv, e, alpha=inv_in)
         x = self._elu(self.l3b(self._elu(self.l3a(x))))
         rows = self._f32(self.l4(x)).view(-1, h)
-        pre = torch.index_select(rows, 0, rows_s).add_(torch.index_select(rows, 0, rows_r))
+        pre = torch.nn.functional.embedding_bag(pairs, rows, mode="sum")
         if self.fp32_skip:
             pre = torch.addmm(pre, e, self.w4e)
         else:
             pre = pre.add_(self._f32(self.l4e(e)))
-        e = self._elu(self.l4b(self._elu(pre)))
+        e = self._elu_edges(self.l4b(self._elu_edges(pre)))
         return torch.addmm(self.b_out, e, self.w_out)
 
 
@@ -425,7 +429,8 @@ class RNNInference:
         x = self.model.encoder_input(context_positions, context_actions)
         b, n, _ = x.shape
         fs, fr = self.flat_edges(b, n)
-        logits = self.encoder(x.reshape(b * n, -1), 2 * fs, 2 * fr + 1, fr, 1.0 / (n - 1))
+        pairs = torch.stack([2 * fs, 2 * fr + 1], dim=1)
+        logits = self.encoder(x.reshape(b * n, -1), pairs, fr, 1.0 / (n - 1))
         return logits.view(b, n * (n - 1), -1)
 
     def __call__(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
