@@ -371,3 +371,207 @@ def band_solve_cpu(
     """:func:`band_solve` for two right-hand sides ``rhs[b, 0:2]`` as vectorised C++ (CPU
     only; contiguous arrays, one thread per finger b)."""
     _solve_cpu(n, bw, row_start, band, rhs, wp.tid())
+
+
+# -------------------------------------------------------------------------- CUDA
+# The same factor and solve as CUDA, one warp (32 threads) per finger instead of
+# one thread: a single thread's chain of dependent loads left the GPU idle
+# (about 0.9 s per frame at 12 000 fingers, whatever the batch). Lane l holds the
+# entries l and l + 32 of the row or window at hand in registers, so the band
+# may be at most 63 wide (bw + 1 <= 64; wider bands take the Warp kernels).
+#
+# Factor, row j: the row's entries L[j, i], i = lo .. j - 1, solve a triangular
+# system whose column k is L[., k]; the lanes' loads of one column are
+# contiguous in a column-major copy ``lcol[w q + (p - q)] = L[p, q]`` written
+# beside the row-major band (which receives L too, so the CPU and CUDA bands
+# agree). Each step broadcasts one finished entry (one shuffle), so a row costs
+# its envelope width in shuffle latencies. ``inv_diag`` keeps 1 / L[j, j] for
+# the solve. Solve: forward by columns (lcol), backward by rows (band), a ring
+# of 64 right-hand-side entries in registers, one broadcast per step.
+
+_CHOLESKY_CUDA = r"""
+#if defined(__CUDA_ARCH__)
+const unsigned full = 0xffffffffu;
+const int w = bw + 1;
+double* a = band.data + (size_t)b * (size_t)n * (size_t)w;  // a[w p + (p - q)] = L[p, q]
+double* c = lcol.data + (size_t)b * (size_t)n * (size_t)w;  // c[w q + (p - q)] = L[p, q]
+double* d = inv_diag.data + (size_t)b * (size_t)n;
+const int* start = row_start.data;
+bool bad = false;
+for (int j = 0; j < n; ++j) {
+    const int lo = start[j];
+    const int m = j - lo;
+    const int i0 = lo + lane, i1 = lo + lane + 32;  // this lane's entries of row j
+    double acc0 = i0 < j ? a[(size_t)w * j + (j - i0)] : 0.0;
+    double acc1 = i1 < j ? a[(size_t)w * j + (j - i1)] : 0.0;
+    for (int t = 0; t < m; ++t) {
+        // entry k = lo + t is complete (every column before k is subtracted): scale,
+        // broadcast, subtract column k from the entries after it
+        const int k = lo + t;
+        const double mine = (t < 32 ? acc0 : acc1) * d[k];
+        const double v = __shfl_sync(full, mine, t & 31);
+        if (lane == (t & 31)) {
+            if (t < 32) acc0 = v; else acc1 = v;
+        }
+        const double* ck = c + (size_t)w * k;  // ck[p - k] = L[p, k]
+        if (i0 > k && i0 < j) acc0 -= v * ck[i0 - k];
+        if (i1 > k && i1 < j) acc1 -= v * ck[i1 - k];
+    }
+    if (i0 < j) {
+        a[(size_t)w * j + (j - i0)] = acc0;
+        c[(size_t)w * i0 + (j - i0)] = acc0;
+    }
+    if (i1 < j) {
+        a[(size_t)w * j + (j - i1)] = acc1;
+        c[(size_t)w * i1 + (j - i1)] = acc1;
+    }
+    double s = acc0 * acc0 + acc1 * acc1;
+    for (int off = 16; off > 0; off >>= 1) s += __shfl_xor_sync(full, s, off);
+    double diag = a[(size_t)w * j] - s;
+    if (!(diag > 0.0)) {
+        bad = true;
+        diag = 1.0e-300;
+    }
+    const double ljj = wp::sqrt(diag);
+    __syncwarp();  // every lane has read a[w j] before lane 0 overwrites it
+    if (lane == 0) {
+        a[(size_t)w * j] = ljj;
+        c[(size_t)w * j] = ljj;
+        d[j] = 1.0 / ljj;
+    }
+    __syncwarp();  // row j's stores are visible to every lane before row j + 1
+}
+if (bad && lane == 0) failed.data[b] = 1;
+#endif
+"""
+
+
+@wp.func_native(_CHOLESKY_CUDA)
+def _cholesky_cuda(
+    n: int, bw: int, row_start: wp.array(dtype=wp.int32), band: wp.array(dtype=real),
+    lcol: wp.array(dtype=real), inv_diag: wp.array(dtype=real),
+    failed: wp.array(dtype=wp.int32), b: int, lane: int,
+): ...  # fmt: skip
+
+
+@wp.kernel
+def band_cholesky_cuda(
+    n: int,
+    bw: int,
+    row_start: wp.array(dtype=wp.int32),
+    # in/out
+    band: wp.array(dtype=real),
+    lcol: wp.array(dtype=real),
+    inv_diag: wp.array(dtype=real),
+    failed: wp.array(dtype=wp.int32),
+):
+    """:func:`band_cholesky` with one warp per finger (thread 32 b + lane; CUDA only,
+    ``bw + 1 <= 64``). Also writes L column-major to ``lcol`` (same size as ``band``,
+    zero outside the envelope: allocate it zeroed) and 1 / L[j, j] to ``inv_diag[b n + j]``."""
+    tid = wp.tid()
+    b = tid // 32
+    _cholesky_cuda(n, bw, row_start, band, lcol, inv_diag, failed, b, tid - 32 * b)
+
+
+_SOLVE_CUDA = r"""
+#if defined(__CUDA_ARCH__)
+const unsigned full = 0xffffffffu;
+const int w = bw + 1;
+const double* a = band.data + (size_t)b * (size_t)n * (size_t)w;
+const double* c = lcol.data + (size_t)b * (size_t)n * (size_t)w;
+const double* d = inv_diag.data + (size_t)b * (size_t)n;
+double* z0 = rhs.data + (size_t)b * 2 * (size_t)n;
+double* z1 = z0 + n;
+// Lane l, slot s holds the entry p = l + 32 s (mod 64) of the 64 after (forward) or
+// before (backward) the current one; r<rhs><slot>.
+double r00, r01, r10, r11;
+{
+    const int p0 = lane, p1 = lane + 32;
+    r00 = p0 < n ? z0[p0] : 0.0;
+    r10 = p0 < n ? z1[p0] : 0.0;
+    r01 = p1 < n ? z0[p1] : 0.0;
+    r11 = p1 < n ? z1[p1] : 0.0;
+}
+// forward, L y = r by columns: y_k = r_k / L[k, k]; r_p -= L[p, k] y_k, p = k + 1 .. k + bw
+for (int k = 0; k < n; ++k) {
+    const int owner = k & 31;
+    const bool hi = (k >> 5) & 1;
+    const double y0 = __shfl_sync(full, hi ? r01 : r00, owner) * d[k];
+    const double y1 = __shfl_sync(full, hi ? r11 : r10, owner) * d[k];
+    const double* ck = c + (size_t)w * k;
+    const int q0 = (lane - k) & 63, q1 = (lane + 32 - k) & 63;  // p - k of each slot
+    if (q0 >= 1 && q0 <= bw && k + q0 < n) {
+        r00 -= ck[q0] * y0;
+        r10 -= ck[q0] * y1;
+    }
+    if (q1 >= 1 && q1 <= bw && k + q1 < n) {
+        r01 -= ck[q1] * y0;
+        r11 -= ck[q1] * y1;
+    }
+    if (q0 == 0 || q1 == 0) {  // the owner: store y_k, take over entry k + 64
+        z0[k] = y0;
+        z1[k] = y1;
+        const int p = k + 64;
+        const double n0 = p < n ? z0[p] : 0.0, n1 = p < n ? z1[p] : 0.0;
+        if (q0 == 0) { r00 = n0; r10 = n1; } else { r01 = n0; r11 = n1; }
+    }
+}
+__syncwarp();  // every y is stored before the backward pass reads them
+// backward, L^T x = y by rows: x_i = y_i / L[i, i]; y_k -= L[i, k] x_i, k = i - bw .. i - 1
+{
+    const int p0 = (n - 1) - ((n - 1 - lane) & 63), p1 = (n - 1) - ((n - 1 - lane - 32) & 63);
+    r00 = p0 >= 0 ? z0[p0] : 0.0;
+    r10 = p0 >= 0 ? z1[p0] : 0.0;
+    r01 = p1 >= 0 ? z0[p1] : 0.0;
+    r11 = p1 >= 0 ? z1[p1] : 0.0;
+}
+for (int i = n - 1; i >= 0; --i) {
+    const int owner = i & 31;
+    const bool hi = (i >> 5) & 1;
+    const double x0 = __shfl_sync(full, hi ? r01 : r00, owner) * d[i];
+    const double x1 = __shfl_sync(full, hi ? r11 : r10, owner) * d[i];
+    const double* ai = a + (size_t)w * i;  // ai[i - k] = L[i, k]
+    const int q0 = (i - lane) & 63, q1 = (i - lane - 32) & 63;  // i - k of each slot
+    if (q0 >= 1 && q0 <= bw && i - q0 >= 0) {
+        r00 -= ai[q0] * x0;
+        r10 -= ai[q0] * x1;
+    }
+    if (q1 >= 1 && q1 <= bw && i - q1 >= 0) {
+        r01 -= ai[q1] * x0;
+        r11 -= ai[q1] * x1;
+    }
+    if (q0 == 0 || q1 == 0) {  // the owner: store x_i, take over entry i - 64
+        z0[i] = x0;
+        z1[i] = x1;
+        const int p = i - 64;
+        const double n0 = p >= 0 ? z0[p] : 0.0, n1 = p >= 0 ? z1[p] : 0.0;
+        if (q0 == 0) { r00 = n0; r10 = n1; } else { r01 = n0; r11 = n1; }
+    }
+}
+#endif
+"""
+
+
+@wp.func_native(_SOLVE_CUDA)
+def _solve_cuda(
+    n: int, bw: int, band: wp.array(dtype=real), lcol: wp.array(dtype=real),
+    inv_diag: wp.array(dtype=real), rhs: wp.array3d(dtype=real), b: int, lane: int,
+): ...  # fmt: skip
+
+
+@wp.kernel
+def band_solve_cuda(
+    band: wp.array(dtype=real),
+    lcol: wp.array(dtype=real),
+    inv_diag: wp.array(dtype=real),
+    n: int,
+    bw: int,
+    # in/out
+    rhs: wp.array3d(dtype=real),
+):
+    """:func:`band_solve` for two right-hand sides ``rhs[b, 0:2]`` with one warp per
+    finger (thread 32 b + lane; CUDA only, ``bw + 1 <= 64``), from the factor of
+    :func:`band_cholesky_cuda`. The envelope needs no table: L is zero outside it."""
+    tid = wp.tid()
+    b = tid // 32
+    _solve_cuda(n, bw, band, lcol, inv_diag, rhs, b, tid - 32 * b)

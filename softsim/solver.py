@@ -178,9 +178,10 @@ class FingerSimulator:
 
     ``device`` is a Warp device name ("cpu", "cuda", "cuda:0"); the same code
     runs on both. ``band_solver`` picks the kernels that factor and solve the
-    banded system: "native" (vectorised C++, CPU only), "warp" (Warp's kernel
-    language, any device) or "auto" (native on the CPU, warp on CUDA). They
-    agree to rounding. ``element_kernel`` picks the element forces and stiffness
+    banded system: "native" (vectorised C++ on the CPU, one warp per finger in
+    CUDA on a GPU, for bands at most 63 wide), "warp" (Warp's kernel language,
+    one thread per finger, any device) or "auto" (native on the CPU, warp on
+    CUDA). They agree to rounding. ``element_kernel`` picks the element forces and stiffness
     the same way: "native" (C++ vectorised across tets, CPU only,
     :func:`softsim.kernels.corotated_element_system_cpu`), "warp"
     (:func:`softsim.kernels.corotated_element_system`) or "auto".
@@ -208,11 +209,7 @@ class FingerSimulator:
         # threads would load one concurrently (measured: a segmentation fault)
         for module in ("softsim.kernels", "softsim.banded", "softsim.cable", __name__):
             wp.load_module(module, device=self.device)
-        if band_solver == "native" and self.device.is_cuda:
-            raise ValueError("band_solver='native' runs on the CPU only; use 'warp' or 'auto'")
-        self.band_solver = (
-            ("warp" if self.device.is_cuda else "native") if band_solver == "auto" else band_solver
-        )
+        self._band_solver_request = band_solver
         if element_kernel not in ("auto", "native", "warp"):
             raise ValueError(
                 f"element_kernel must be 'auto', 'native' or 'warp', got {element_kernel!r}"
@@ -304,6 +301,18 @@ class FingerSimulator:
                     pairs = [abs(p - q) for p in cverts[i] for q in cverts[j] if p >= 0 and q >= 0]
                     bw = max(bw, *pairs, 0)
         self.bandwidth = int(3 * bw + 2)
+        # the CUDA band kernels hold a row in two registers per lane of a warp
+        cuda_native_ok = self.bandwidth + 1 <= 64
+        if self._band_solver_request == "native" and self.device.is_cuda and not cuda_native_ok:
+            raise ValueError(
+                f"band_solver='native' on CUDA takes bands at most 63 wide; this mesh's is "
+                f"{self.bandwidth}: use 'warp' or 'auto'"
+            )
+        self.band_solver = (
+            ("warp" if self.device.is_cuda else "native")
+            if self._band_solver_request == "auto"
+            else self._band_solver_request
+        )
         # On the CPU, run splits batches into chunks of at most this many fingers
         # (the band is the largest per-iteration array), simulated one after another
         # in each thread.
@@ -330,6 +339,11 @@ class FingerSimulator:
             slots = kernels.element_band_slots(tets, free_index, self.bandwidth)
             self._w["band_slots"] = wp.array(slots.ravel(), dtype=wp.int32, device=dev)
 
+    @property
+    def _cuda_native(self) -> bool:
+        """The factor and solve run as the one-warp-per-finger CUDA kernels."""
+        return self.band_solver == "native" and self.device.is_cuda
+
     # --------------------------------------------------------------- the solve
     def _state(self, batch: int) -> dict:
         dev, nv, ne = self.device, self.mesh.num_vertices, self.mesh.num_tets
@@ -345,6 +359,15 @@ class FingerSimulator:
                 batch * 3 * self.num_free * (self.bandwidth + 1), dtype=real, device=dev
             ),
             "not_spd": wp.zeros(batch, dtype=wp.int32, device=dev),
+            # CUDA native factor: L column-major (zero outside the envelope) and 1 / L[j, j]
+            "lcol": wp.zeros(
+                batch * 3 * self.num_free * (self.bandwidth + 1) if self._cuda_native else 0,
+                dtype=real,
+                device=dev,
+            ),
+            "inv_diag": wp.zeros(
+                batch * 3 * self.num_free if self._cuda_native else 0, dtype=real, device=dev
+            ),
             "z": wp.zeros((batch, 2, 3 * self.num_free), dtype=real, device=dev),
             "inverted": wp.zeros(batch, dtype=wp.int32, device=dev),
             "mu": wp.zeros(batch, dtype=real, device=dev),
@@ -441,7 +464,16 @@ class FingerSimulator:
         )  # fmt: skip
         self._factor(st, batch, inertia + mass_damping, ops)
         self._do(ops, functools.partial(wp.copy, st["z"], st["rhs"]))
-        if self.band_solver == "native":
+        if self._cuda_native:
+            self._launch(
+                ops,
+                banded.band_solve_cuda,
+                dim=batch * 32,
+                inputs=[band, st["lcol"], st["inv_diag"], n, bw],
+                outputs=[st["z"]],
+                device=dev,
+            )
+        elif self.band_solver == "native":
             self._launch(
                 ops,
                 banded.band_solve_cpu,
@@ -507,6 +539,16 @@ class FingerSimulator:
             outputs=[band],
             device=dev,
         )  # fmt: skip
+        if self._cuda_native:
+            self._launch(
+                ops,
+                banded.band_cholesky_cuda,
+                dim=batch * 32,
+                inputs=[n, bw, w["row_start"]],
+                outputs=[band, st["lcol"], st["inv_diag"], st["not_spd"]],
+                device=dev,
+            )
+            return
         native = self.band_solver == "native"
         cholesky = banded.band_cholesky_cpu if native else banded.band_cholesky
         self._launch(

@@ -193,6 +193,67 @@ def test_band_solvers_give_the_same_trajectories():
     assert np.abs(runs[0].keypoints[:, -1] - runs[0].keypoints[:, 0]).max() > 5e-3
 
 
+CUDA = wp.is_cuda_available()
+
+
+@pytest.mark.skipif(not CUDA, reason="needs a CUDA device")
+def test_cuda_factor_and_solve_match_warp(sim, bent):
+    """The one-warp-per-finger CUDA factor and solve against the one-thread Warp kernels on
+    the same device: the same L in the row-major band, its column-major copy, 1 / L[j, j],
+    the same solutions; and an indefinite finger is flagged alone."""
+    band = _system(sim, bent)
+    b, n, w = band.shape
+    start = wp.array(sim._row_start.astype(np.int32), dtype=wp.int32, device="cuda")
+    ref = wp.array(band.ravel(), dtype=wp.float64, device="cuda")
+    ref_failed = wp.zeros(b, dtype=wp.int32, device="cuda")
+    wp.launch(banded.band_cholesky, dim=b, inputs=[n, w - 1, start], outputs=[ref, ref_failed],
+              device="cuda")  # fmt: skip
+    arr = wp.array(band.ravel(), dtype=wp.float64, device="cuda")
+    lcol = wp.zeros(band.size, dtype=wp.float64, device="cuda")
+    inv = wp.zeros(b * n, dtype=wp.float64, device="cuda")
+    failed = wp.zeros(b, dtype=wp.int32, device="cuda")
+    wp.launch(banded.band_cholesky_cuda, dim=b * 32, inputs=[n, w - 1, start],
+              outputs=[arr, lcol, inv, failed], device="cuda")  # fmt: skip
+    assert not ref_failed.numpy().any() and not failed.numpy().any()
+    lr, ln = ref.numpy().reshape(b, n, w), arr.numpy().reshape(b, n, w)
+    np.testing.assert_allclose(ln, lr, rtol=0, atol=1e-10 * np.abs(lr).max())
+    lc = lcol.numpy().reshape(b, n, w)
+    p = np.arange(n)
+    for d in range(w):  # lcol[w q + (p - q)] = L[p, q]
+        q = p[d:] - d
+        np.testing.assert_array_equal(lc[:, q, d], ln[:, p[d:], d])
+    np.testing.assert_allclose(inv.numpy().reshape(b, n), 1.0 / ln[:, :, 0], rtol=1e-15)
+    rhs = np.random.default_rng(4).standard_normal((b, 2, n))
+    z_ref = wp.array(rhs, dtype=wp.float64, device="cuda")
+    z = wp.array(rhs, dtype=wp.float64, device="cuda")
+    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2], outputs=[z_ref],
+              device="cuda")  # fmt: skip
+    wp.launch(banded.band_solve_cuda, dim=b * 32, inputs=[arr, lcol, inv, n, w - 1], outputs=[z],
+              device="cuda")  # fmt: skip
+    zr = z_ref.numpy()
+    np.testing.assert_allclose(z.numpy(), zr, rtol=0, atol=1e-10 * np.abs(zr).max())
+    band[1, 100, 0] = -1.0
+    arr = wp.array(band.ravel(), dtype=wp.float64, device="cuda")
+    failed.zero_()
+    wp.launch(banded.band_cholesky_cuda, dim=b * 32, inputs=[n, w - 1, start],
+              outputs=[arr, lcol, inv, failed], device="cuda")  # fmt: skip
+    np.testing.assert_array_equal(failed.numpy(), [0, 1, 0])
+
+
+@pytest.mark.skipif(not CUDA, reason="needs a CUDA device")
+def test_cuda_band_solvers_give_the_cpu_trajectories():
+    mesh = finger_mesh(resolution=1)
+    t = np.arange(4) / 8.0
+    cable = MAX_PULL * np.stack([np.sin(np.pi * t), 0.5 * t])
+    cpu = FingerSimulator(mesh, SimSettings(cpu_threads=1)).run(E[:2], NU[:2], cable)
+    for k in ("native", "warp"):
+        gpu = FingerSimulator(mesh, device="cuda", band_solver=k)
+        assert gpu.band_solver == k
+        res = gpu.run(E[:2], NU[:2], cable)
+        np.testing.assert_allclose(res.keypoints, cpu.keypoints, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(res.tension, cpu.tension, rtol=1e-6, atol=1e-7)
+
+
 @wp.kernel
 def _svd(f: wp.array(dtype=wp.mat33d), u: wp.array(dtype=wp.mat33d),
          s: wp.array(dtype=wp.vec3d), v: wp.array(dtype=wp.mat33d)):  # fmt: skip
