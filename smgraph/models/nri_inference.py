@@ -299,7 +299,8 @@ class RolloutDecoder(nn.Module):
         st = frames
         if vel:  # v = 0 at the first frame
             st = torch.cat([frames, frames - torch.cat([frames[:1], frames[:-1]])], dim=2)
-        gi_burn = torch.matmul(st, self.w_state).add_(gi_act[:bi])
+        gi_burn = torch.mm(st.reshape(bi * bn, -1), self.w_state).view(bi, bn, -1)
+        gi_burn = gi_burn.add_(gi_act[:bi])
         hidden = torch.zeros(bn, hid, dtype=frames.dtype)
         agg = agg0
         fused = torch.empty(0, dtype=frames.dtype)
@@ -475,9 +476,9 @@ class RNNInference:
         order = torch.argsort(keys, stable=True)
         counts = torch.bincount(keys, minlength=self.edge_types).tolist()
         ids = order[sum(counts[: self.first_type]) :]
-        kind = keys[ids] - self.first_type
+        kind = keys.index_select(0, ids) - self.first_type
         fs, fr = self.flat_edges(b, n)
-        send, recv = fs[ids], fr[ids]
+        send, recv = fs.index_select(0, ids), fr.index_select(0, ids)
         # fused product rows [B*N*(2t+1), H]: (node, half, k) -> node * (2t+1) + half * t + k
         pairs = torch.stack([send * stride + kind, recv * stride + t + kind], dim=1)
         starts = [0]
@@ -497,7 +498,9 @@ class RNNInference:
         acts = acts.transpose(0, 1).reshape(total * b, -1)
         gi_act = torch.addmm(self.ig_b, acts, self.ig_w_act).view(total, b, 1, -1)
         gi_act = gi_act.expand(-1, b, n, -1).reshape(total, bn, -1) if b > 1 else gi_act[:, 0]
-        agg0 = pos.new_zeros(bn, self.n_hid).index_add_(0, recv, self.zero_msgs[kind])
+        agg0 = pos.new_zeros(bn, self.n_hid).index_add_(
+            0, recv, self.zero_msgs.index_select(0, kind)
+        )
         preds = self.decoder(
             frames, gi_act, agg0, pairs, recv_k, starts, total, model.cfg.use_velocity
         )
