@@ -84,7 +84,8 @@ __all__ = [
 OPTIONAL = ("tension", "config_index", "elasticity_index", "draw", "noise_std")
 EXECUTION_SETTINGS = ("cpu_threads", "cuda_graph")
 """SimSettings fields that change how fast, not what, is simulated (stored under
-``attrs["execution"]``, which a resume does not compare)."""
+``attrs["execution"]`` with the device, workers and batch size, which a resume does
+not compare: CUDA and CPU runs agree to about 1e-14 m)."""
 CUDA_FINGERS_PER_CALL = 16384
 """Default finger trials per simulator call on CUDA: the paper's 11 068 in one call
 (a CUDA frame costs about the same for any batch up to thousands of fingers)."""
@@ -244,8 +245,8 @@ def split_attrs(split: str, cfg: GenerateConfig, sims: _Simulators) -> dict[str,
             "simulator": {
                 k: v for k, v in _jsonable(sims.settings).items() if k not in EXECUTION_SETTINGS
             },
-            "device": cfg.device,
             "execution": {
+                "device": cfg.device,
                 "workers": cfg.workers,
                 "batch_fingers": cfg.fingers_per_call,
                 **{k: v for k, v in _jsonable(sims.settings).items() if k in EXECUTION_SETTINGS},

@@ -302,8 +302,8 @@ _RESERVED_ATTRS = ("schema_version", "frames", "units", "package_version")
 
 UNCOMPARED_ATTRS: tuple[str, ...] = ("package_version", "execution")
 """Attributes that may differ when a store is resumed: the package version and
-``execution`` (how a store was made: threads, workers, batch sizes; nothing that
-changes its content)."""
+``execution`` (how a store was made: device, threads, workers, batch sizes; nothing
+that changes its content)."""
 
 
 def _package_version() -> str:

@@ -127,6 +127,27 @@ def test_shuffle_unpermutes_to_the_unshuffled_sample(tiny):
         np.testing.assert_array_equal(ds.positions[i], ref["positions"][i][:, p])
 
 
+def test_a_store_made_on_another_device_resumes_here(tiny, tmp_path):
+    """The device is execution detail (CUDA and CPU agree to ~1e-14 m): a split whose store
+    records CUDA is finished on the CPU, and its other attributes are still compared."""
+    import zarr
+
+    cfg, _ = tiny
+    out = tmp_path / "moved"
+    first = dataclasses.replace(cfg, out=out, splits=("valid",))
+    generate(first)
+    group = zarr.open_group(out / "valid.zarr", mode="r+")
+    execution = dict(group.attrs["execution"])
+    assert execution["device"] == "cpu" and "device" not in group.attrs
+    group.attrs["execution"] = {**execution, "device": "cuda"}
+    assert completed(out / "valid.zarr").all()
+    again = generate(first)
+    assert [s.computed for s in again.splits] == [0]
+    other = dataclasses.replace(first, protocol=dataclasses.replace(TINY, seed=6))
+    with pytest.raises(ValueError, match="seed"):
+        generate(other)
+
+
 @pytest.mark.parametrize(
     ("splits", "batch"),
     [(["train"], "0"), (["train", "valid"], "8")],
