@@ -18,6 +18,10 @@ trained for ``--trained-steps`` Adam steps on synthetic finger-chain windows
 (:func:`synthetic_hand_windows`); ``--compile`` also times ``torch.compile`` of the
 float32 model (inductor).
 
+``--inference-against PATH`` (with ``--inference``) also times the ``RNNInference`` of
+another revision of ``smgraph/models/nri_inference.py`` in every precision, interleaved
+with this one's (``git show REV:smgraph/models/nri_inference.py > old.py``).
+
 ``--against PATH`` also times the NRI variants of another revision of
 ``smgraph/models/nri.py`` (e.g. ``git show REV:smgraph/models/nri.py > old.py``)
 with the same weights, interleaved pass by pass in this process, and reports the
@@ -222,6 +226,19 @@ def _bench_input(model, cfg: ModelConfig, edge_source: str, bc: BenchConfig) -> 
     )
 
 
+def _load_module(path: Path, name: str, option: str, what: str):
+    """Import the Python file ``path`` as module ``name`` (for another revision's code)."""
+    if not Path(path).is_file():
+        raise ValueError(f"{option} must name an existing {what} copy, got {str(path)!r}")
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ValueError(f"{option} must be a Python file, got {str(path)!r}")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def run_against(reference: Path, bc: BenchConfig) -> list[dict[str, Any]]:
     """NRI variants of ``reference`` (a copy of nri.py) vs this one, interleaved.
 
@@ -229,14 +246,7 @@ def run_against(reference: Path, bc: BenchConfig) -> list[dict[str, Any]]:
     alternating order. Returns per variant the median wall / CPU ms of both and the
     largest |new - reference| / max |reference| of the predictions.
     """
-    if not Path(reference).is_file():
-        raise ValueError(f"--against must name an existing nri.py copy, got {str(reference)!r}")
-    spec = importlib.util.spec_from_file_location("_nri_reference", reference)
-    if spec is None or spec.loader is None:
-        raise ValueError(f"--against must be a Python file, got {str(reference)!r}")
-    ref_mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = ref_mod  # dataclasses look their module up
-    spec.loader.exec_module(ref_mod)
+    ref_mod = _load_module(reference, "_nri_reference", "--against", "nri.py")
     threads_before = torch.get_num_threads()
     torch.set_num_threads(1)
     rows = []
@@ -410,15 +420,19 @@ def run_inference(
     compile: bool = False,
     profile: bool = False,
     batch_sizes: tuple[int, ...] = (),
+    against: Path | None = None,
 ) -> dict[str, Any]:
     """nri-rnn (default config) as the float32 model and through ``for_inference``.
 
-    Per edge source (inferred end to end, given edges decoder-only) and precision: median
-    wall / CPU ms, the CPU ratio against the float32 model timed in the same loop, and the
-    relative difference of the predictions (random weights). Then the same differences
-    for a briefly trained model on synthetic finger-chain windows (batch of 16), with each
-    variant's RMSE to the true frames. ``profile``: :func:`profile_rollout` of the
-    decoder-only float32 model and of every precision; ``compile``: ``torch.compile``;
+    Per edge source (inferred end to end, given edges decoder-only) and variant (each
+    precision; int8 with the int8 encoder too; eager loops; with ``against``, a copy of
+    another revision's ``nri_inference.py``, in each precision): median wall / CPU ms,
+    the CPU ratio against the float32 model timed in the same loop, the relative
+    difference of the predictions and, end to end, the fraction of inferred edge types
+    equal to the model's (random weights). Then the same for a briefly trained model on
+    synthetic finger-chain windows (batch of 16), with each variant's RMSE to the true
+    frames. ``profile``: :func:`profile_rollout` of the decoder-only float32 model and of
+    every precision, and of the fastest end-to-end variant; ``compile``: ``torch.compile``;
     ``batch_sizes``: decoder-only batches of that many windows (:func:`_batched_rows`).
     """
     precisions = [p for p in PRECISIONS if p != "bf16" or bf16_supported()]
@@ -428,20 +442,23 @@ def run_inference(
     rows: list[dict[str, Any]] = []
     try:
         model = random_model(cfg, bc.seed).eval()
-        fast = {p: model.for_inference(p) for p in precisions}
+        fast = _fast_variants(model, precisions)
         fast |= {f"{p} eager": model.for_inference(p, script=False) for p in precisions}
+        variants = {f"for_inference {p}": f for p, f in fast.items()}
+        if against is not None:
+            old = _load_module(against, "_nri_inference_reference", "--inference-against", "")
+            variants |= {f"previous {p}": old.RNNInference(model, p) for p in precisions}
         for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
             inp = _bench_input(model, cfg, source, bc)
             calls: dict[str, Any] = {
                 "model fp32": lambda inp=inp, source=source: model(inp, bc.steps, source)
             }
-            for p, f in fast.items():
-                calls[f"for_inference {p}"] = lambda f=f, inp=inp, source=source: f(
-                    inp, bc.steps, source
-                )
+            for key, f in variants.items():
+                calls[key] = lambda f=f, inp=inp, source=source: f(inp, bc.steps, source)
             with torch.inference_mode():
-                ref = model(inp, bc.steps, edge_source=source).predictions
-                preds = {k: call().predictions for k, call in calls.items()}
+                ref_out = model(inp, bc.steps, edge_source=source)
+                outs = {k: call() for k, call in calls.items()}
+            ref = ref_out.predictions
             times = _interleaved(calls, bc)
             ref_cpu = statistics.median(times["model fp32"][1])
             for key, (wall, cpu) in times.items():
@@ -455,7 +472,8 @@ def run_inference(
                         "cpu_median_ms": round(cpu_ms, 4),
                         "cpu_min_ms": round(min(cpu), 4),
                         "cpu_ratio_vs_fp32": round(ref_cpu / cpu_ms, 3),
-                        **_diffs(preds[key], ref),
+                        **_diffs(outs[key].predictions, ref),
+                        **_edge_agreement(outs[key], ref_out, source),
                     }
                 )
         trained: dict[str, Any] = {"train_steps": train_steps}
@@ -468,7 +486,7 @@ def run_inference(
             inp = _windows_input(tmodel, pos, actions, edges, bc.steps)
             target = inp.positions[:, :, tmodel.burn_in :]
             trained["train_mse_first_last"] = [losses[0], losses[-1]]
-            tfast = {p: tmodel.for_inference(p) for p in precisions}
+            tfast = _fast_variants(tmodel, precisions)
             for source in ("inferred", "true"):
                 with torch.inference_mode():
                     out = tmodel(inp, bc.steps, edge_source=source)
@@ -477,10 +495,11 @@ def run_inference(
                     "model fp32": {"rmse_to_target": _rmse(ref, target)},
                 }
                 for p, f in tfast.items():
-                    pred = f(inp, bc.steps, source).predictions
+                    fout = f(inp, bc.steps, source)
                     res[f"for_inference {p}"] = {
-                        **_diffs(pred, ref),
-                        "rmse_to_target": _rmse(pred, target),
+                        **_diffs(fout.predictions, ref),
+                        **_edge_agreement(fout, out, source),
+                        "rmse_to_target": _rmse(fout.predictions, target),
                     }
                 trained[source] = res
         report: dict[str, Any] = {"results": rows, "trained": trained}
@@ -494,17 +513,43 @@ def run_inference(
                         lambda f=f: f(inp, bc.steps, "true"), reps
                     )
                     for p, f in fast.items()
-                    if not p.endswith("eager")
+                    if p in precisions
                 },
             }
+            inp = _bench_input(model, cfg, "inferred", bc)
+            report["profile_end_to_end"] = {
+                f"for_inference {FASTEST}": profile_rollout(
+                    lambda f=fast[FASTEST]: f(inp, bc.steps, "inferred"), reps, top=25
+                )
+            }
         if batch_sizes:
-            scripted = {p: f for p, f in fast.items() if not p.endswith("eager")}
+            scripted = {p: f for p, f in fast.items() if p in precisions}
             report["batched_decoder_only"] = _batched_rows(model, scripted, bc, batch_sizes)
         if compile:
             report["compile"] = _compile_rows(model, cfg, bc)
     finally:
         torch.set_num_threads(threads_before)
     return report
+
+
+# the end-to-end variant of NRIModel.for_inference profiled with --profile
+FASTEST = "int8 encoder int8"
+
+
+def _fast_variants(model, precisions: list[str]) -> dict[str, Any]:
+    """``for_inference`` of ``model`` per precision (float32 encoder) and the all-int8 one."""
+    fast: dict[str, Any] = {p: model.for_inference(p) for p in precisions}
+    fast[FASTEST] = model.for_inference("int8", encoder_precision="int8")
+    return fast
+
+
+def _edge_agreement(out, ref, source: str) -> dict[str, float]:
+    """Fraction of edges whose inferred type (logits argmax) equals the reference's;
+    empty unless the edges were inferred."""
+    if source != "inferred" or out.edge_logits is None or ref.edge_logits is None:
+        return {}
+    same = out.edge_logits.argmax(-1) == ref.edge_logits.argmax(-1)
+    return {"edge_agreement": round(float(same.float().mean()), 4)}
 
 
 def profile_rollout(call, repeats: int = 20, top: int = 15) -> dict[str, Any]:
@@ -613,6 +658,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--against", type=Path, default=None, help="another nri.py to time side by side"
     )
     parser.add_argument(
+        "--inference-against",
+        type=Path,
+        default=None,
+        help="with --inference: another nri_inference.py to time side by side",
+    )
+    parser.add_argument(
         "--inference",
         action="store_true",
         help="also time nri-rnn through NRIModel.for_inference (fp32, bf16, int8)",
@@ -664,6 +715,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             compile=args.compile,
             profile=args.profile,
             batch_sizes=batch_sizes,
+            against=args.inference_against,
         )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -681,11 +733,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             print(
                 f"{r['model'] + ' ' + r['variant']:48s} {r['median_ms']:10.3f} "
                 f"{r['cpu_median_ms']:8.3f}  x{r['cpu_ratio_vs_fp32']:.2f} vs fp32 "
-                f"(max rel diff {r['max_rel_diff']:.1e}, mean {r['mean_rel_diff']:.1e})"
+                f"(max rel diff {r['max_rel_diff']:.1e}, mean {r['mean_rel_diff']:.1e}"
+                + (f", edges {r['edge_agreement']:.3f})" if "edge_agreement" in r else ")")
             )
         for source in ("inferred", "true"):
             for key, r in inference["trained"].get(source, {}).items():
                 diff = f", max rel diff {r['max_rel_diff']:.1e}" if "max_rel_diff" in r else ""
+                if "edge_agreement" in r:
+                    diff += f", edges {r['edge_agreement']:.3f}"
                 print(f"trained {source:8s} {key:24s} rmse {r['rmse_to_target']:.4g}{diff}")
         for r in inference.get("batched_decoder_only", []):
             print(
