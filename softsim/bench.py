@@ -11,7 +11,9 @@ runs, all of them in the JSON). An element-iteration is one element visited
 by one Newton iteration (forces, Hessian, assembly) of one substep of one
 finger. ``--profile`` adds each kernel's share of the launch time (CPU
 launches are synchronous) and the launches' share of the wall time (per
-thread; the rest is Python and host work).
+thread; the rest is Python and host work); on CUDA, from Warp's CUDA activity
+timing of one more run without graph capture, and kernel time over that run's
+wall time.
 
 ``--baseline DIR`` compares side by side: DIR holds another copy of the
 ``softsim`` package (e.g. an older commit's); each of ``--rounds`` rounds runs
@@ -88,6 +90,13 @@ def _kernel_timer(totals: dict[str, float]):
         wp.launch = launch
 
 
+def _kernel_name(activity: str) -> str:
+    """``"forward kernel band_cholesky_cuda_1a2b3c4d"`` -> ``"band_cholesky_cuda"``."""
+    name = activity.split()[-1]
+    head, _, tail = name.rpartition("_")
+    return head if head and len(tail) == 8 and all(c in "0123456789abcdef" for c in tail) else name
+
+
 def benchmark(
     batches: list[int],
     frames: int,
@@ -105,6 +114,11 @@ def benchmark(
     mesh = finger_mesh(resolution=resolution)
     settings = SimSettings() if threads is None else replace(SimSettings(), cpu_threads=threads)
     sim = FingerSimulator(mesh, settings, device=device, band_solver=band_solver)
+    cuda_profile = profile and sim.device.is_cuda
+    if cuda_profile:  # kernel times come from CUDA activity timing, outside graphs
+        profiled = FingerSimulator(
+            mesh, replace(settings, cuda_graph=False), device=device, band_solver=band_solver
+        )
     fps = 8.0
     rows = []
     for batch in batches:
@@ -115,12 +129,24 @@ def benchmark(
         kernel_s: dict[str, float] = collections.defaultdict(float)
         for _ in range(repeats):
             wp.synchronize_device(sim.device)
-            with _kernel_timer(kernel_s) if profile else contextlib.nullcontext():
+            with (
+                _kernel_timer(kernel_s)
+                if profile and not cuda_profile
+                else contextlib.nullcontext()
+            ):
                 t0 = time.perf_counter()
                 res = sim.run(mats[:, 0], mats[:, 1], cable, fps=fps)
                 wp.synchronize_device(sim.device)
                 walls.append(time.perf_counter() - t0)
             assert np.all(np.isfinite(res.keypoints))
+        if cuda_profile:
+            profiled.run(mats[:, 0], mats[:, 1], cable[:, :1], fps=fps)
+            wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+            t0 = time.perf_counter()
+            profiled.run(mats[:, 0], mats[:, 1], cable, fps=fps)
+            profiled_wall = time.perf_counter() - t0
+            for activity in wp.timing_end():
+                kernel_s[_kernel_name(activity.name)] += activity.elapsed / 1000.0
         wall = min(walls)
         finger_seconds = batch * frames / fps
         elem_iters = batch * mesh.num_tets * frames * settings.substeps * settings.iterations
@@ -134,7 +160,9 @@ def benchmark(
         }
         if profile:
             row["launch_fraction_of_wall"] = (
-                sum(kernel_s.values()) / sum(walls) / max(1, min(settings.cpu_threads, batch))
+                sum(kernel_s.values()) / profiled_wall
+                if cuda_profile
+                else sum(kernel_s.values()) / sum(walls) / max(1, min(settings.cpu_threads, batch))
             )
             total = sum(kernel_s.values())
             row["kernel_share"] = {
