@@ -113,19 +113,32 @@ def hand_edges(n_nodes: int, n_fingers: int) -> torch.Tensor:
     return edges
 
 
-def _variants(bc: BenchConfig) -> list[tuple[str, ModelConfig, str]]:
+def _variants(bc: BenchConfig) -> list[tuple[str, ModelConfig, str, tuple[str, str] | None]]:
     base = {"n_nodes": bc.n_nodes, "n_actions": bc.n_actions}
-    out: list[tuple[str, ModelConfig, str]] = []
+    out: list[tuple[str, ModelConfig, str, tuple[str, str] | None]] = []
     for name in ("last", "linear", "mlp", "lstm"):
-        out.append((name, ModelConfig(name=name, **base), "inferred"))
+        out.append((name, ModelConfig(name=name, **base), "inferred", None))
     for name in ("nri-mlp", "nri-rnn"):
-        out.append((name, ModelConfig(name=name, **base), "inferred"))
-        out.append((f"{name} decoder-only", ModelConfig(name=name, **base), "true"))
+        out.append((name, ModelConfig(name=name, **base), "inferred", None))
+        out.append((f"{name} decoder-only", ModelConfig(name=name, **base), "true", None))
         h256 = ModelConfig(name=name, decoder_hidden=256, **base)
-        out.append((f"{name} H=256", h256, "inferred"))
+        out.append((f"{name} H=256", h256, "inferred", None))
         sparse = ModelConfig(name=name, decoder_hidden=256, skip_first=True, **base)
-        out.append((f"{name} H=256 skip_first hand-graph decoder-only", sparse, "true"))
+        out.append((f"{name} H=256 skip_first hand-graph decoder-only", sparse, "true", None))
     return out
+
+
+def _inference_variants(
+    bc: BenchConfig,
+) -> list[tuple[str, ModelConfig, str, tuple[str, str] | None]]:
+    """The default nri-rnn through ``for_inference``: (label, cfg, edge source,
+    (precision, encoder_precision))."""
+    cfg = ModelConfig(name="nri-rnn", n_nodes=bc.n_nodes, n_actions=bc.n_actions)
+    return [
+        ("nri-rnn for_inference int8", cfg, "inferred", ("int8", "fp32")),
+        ("nri-rnn for_inference int8 encoder int8", cfg, "inferred", ("int8", "int8")),
+        ("nri-rnn decoder-only for_inference int8", cfg, "true", ("int8", "fp32")),
+    ]
 
 
 def _time_model(
@@ -151,7 +164,7 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
     try:
         results = []
         edges = hand_edges(bc.n_nodes, bc.n_actions)
-        for label, cfg, edge_source in _variants(bc):
+        for label, cfg, edge_source, fast in _variants(bc) + _inference_variants(bc):
             model = random_model(cfg, bc.seed).eval()
             g = torch.Generator().manual_seed(bc.seed)
             length = model.burn_in + bc.steps
@@ -171,7 +184,10 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
                 ),
                 edges=edges if edge_source == "true" else None,
             )
-            times, cpu = _time_model(model, inp, bc.steps, edge_source, bc)
+            call = (
+                model if fast is None else model.for_inference(fast[0], encoder_precision=fast[1])
+            )
+            times, cpu = _time_model(call, inp, bc.steps, edge_source, bc)
             median = statistics.median(times)
             paper = PAPER_TABLE_VII_MS.get(label)
             results.append(
@@ -251,7 +267,7 @@ def run_against(reference: Path, bc: BenchConfig) -> list[dict[str, Any]]:
     torch.set_num_threads(1)
     rows = []
     try:
-        for label, cfg, edge_source in _variants(bc):
+        for label, cfg, edge_source, _ in _variants(bc):
             if not cfg.name.startswith("nri"):
                 continue
             new = random_model(cfg, bc.seed).eval()

@@ -212,31 +212,42 @@ def test_default_size_fp32_rollout_equals_the_model_to_1e5():
 def test_bench_inference_section(tmp_path):
     import json
 
+    import smgraph.models.nri_inference as this_revision
     from smgraph.bench import main, synthetic_hand_windows
 
     out = tmp_path / "bench.json"
     args = ["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"]
     inference_args = ["--inference", "--trained-steps", "2", "--profile", "--batch-sizes", "1,2"]
-    report = main([*args, "--nodes", "8", *inference_args])
+    against = ["--inference-against", this_revision.__file__]
+    report = main([*args, "--nodes", "8", *inference_args, *against])
     inference = json.loads(out.read_text())["inference"]
     assert inference == report["inference"]
+    plain = {r["model"]: r for r in report["results"]}
+    assert plain["nri-rnn for_inference int8 encoder int8"]["cpu_median_ms"] > 0
+    assert plain["nri-rnn decoder-only for_inference int8"]["edge_source"] == "true"
     variants = {(r["model"], r["variant"]) for r in inference["results"]}
     precisions = [f"for_inference {p}" for p in PRECISIONS if p != "bf16" or bf16_supported()]
     assert ("nri-rnn decoder-only", "for_inference int8") in variants
     assert ("nri-rnn", "for_inference fp32 eager") in variants
+    assert ("nri-rnn", "for_inference int8 encoder int8") in variants
+    assert ("nri-rnn", "previous int8") in variants
     for r in inference["results"]:
         assert r["cpu_median_ms"] > 0 and r["cpu_ratio_vs_fp32"] > 0
+        assert ("edge_agreement" in r) == (r["edge_source"] == "inferred")
         precision = r["variant"].split()[1] if r["variant"] != "model fp32" else "fp32"
         if precision == "fp32":
-            assert r["max_rel_diff"] < 1e-5
+            assert r["max_rel_diff"] < 1e-5 and r.get("edge_agreement", 1.0) == 1.0
         else:
             assert 0 < r["max_rel_diff"] < TOLERANCE[precision]
+            assert r.get("edge_agreement", 1.0) > 0.9
     batched = {(r["batch"], r["variant"]): r for r in inference["batched_decoder_only"]}
     assert set(batched) == {(b, v) for b in (1, 2) for v in ("model fp32", *precisions)}
     r = batched[2, "for_inference int8"]
     assert r["cpu_ms_per_rollout"] == pytest.approx(r["cpu_median_ms"] / 2, rel=1e-3)
     prof = inference["profile_decoder_only"]["for_inference fp32"]
     assert prof["self_cpu_ms_per_call"] > 0 and prof["ops"][0]["calls"] > 0
+    prof = inference["profile_end_to_end"]["for_inference int8 encoder int8"]
+    assert prof["self_cpu_ms_per_call"] > 0 and len(prof["ops"]) > 15
     trained = inference["trained"]
     assert trained["train_steps"] == 2 and len(trained["train_mse_first_last"]) == 2
     assert trained["true"]["for_inference int8"]["rmse_to_target"] > 0
