@@ -136,6 +136,24 @@ def test_fast_rollout_is_permutation_equivariant(precision):
         assert _rel_diff(b, a) < 1e-5
 
 
+@pytest.mark.parametrize("precision", LOW)
+@pytest.mark.parametrize("batchnorm", [True, False])
+def test_low_precision_encoder_is_close_to_fp32(precision, batchnorm):
+    model = _model(encoder_batchnorm=batchnorm)
+    inp = _input(model)
+    with torch.inference_mode():
+        ref = model.encode(inp.context_positions, inp.context_actions)
+    fast = model.for_inference("fp32", encoder_precision=precision)
+    logits = fast(inp, STEPS).edge_logits
+    exact = _fast(model, "fp32")(inp, STEPS).edge_logits
+    assert _rel_diff(exact, ref) < TOLERANCE["fp32"]
+    assert 0 < _rel_diff(logits, ref) < TOLERANCE[precision]
+    # given edges: the encoder's precision does not touch the rollout
+    a = fast(inp, STEPS, "true").predictions
+    b = _fast(model, "fp32")(inp, STEPS, "true").predictions
+    assert torch.equal(a, b)
+
+
 def test_snapshot_and_default_behaviour_unchanged():
     model = _model()
     inp = _input(model)
@@ -156,6 +174,8 @@ def test_snapshot_and_default_behaviour_unchanged():
 def test_for_inference_errors():
     with pytest.raises(ValueError, match="precision must be one of"):
         _model().for_inference("fp16")
+    with pytest.raises(ValueError, match="encoder_precision must be one of"):
+        _model().for_inference("int8", encoder_precision="int4")
     torch.manual_seed(0)
     mlp = build_model(ModelConfig(name="nri-mlp", n_dims=2, n_actions=3, **SMALL))
     with pytest.raises(ValueError, match="needs an 'nri-rnn' model"):
@@ -199,14 +219,18 @@ def test_packed_linear_matches_addmm(precision):
 
 
 def test_default_size_fp32_rollout_equals_the_model_to_1e5():
-    model = random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval()
+    model = _random_batchnorm(random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval())
     from smgraph.bench import BenchConfig, _bench_input
 
     for source in ("inferred", "true"):
         inp = _bench_input(model, model.cfg, source, BenchConfig())
         with torch.inference_mode():
             ref = model(inp, 10, edge_source=source).predictions
-        assert _rel_diff(_fast(model, "fp32")(inp, 10, source).predictions, ref) < 1e-5
+        out = _fast(model, "fp32")(inp, 10, source)
+        assert _rel_diff(out.predictions, ref) < 1e-5
+        if source == "inferred":
+            ref_logits = model.encode(inp.context_positions, inp.context_actions)
+            assert _rel_diff(out.edge_logits, ref_logits) < 1e-5
 
 
 def test_bench_inference_section(tmp_path):
