@@ -229,7 +229,8 @@ def test_default_size_fp32_rollout_equals_the_model_to_1e5():
         out = _fast(model, "fp32")(inp, 10, source)
         assert _rel_diff(out.predictions, ref) < 1e-5
         if source == "inferred":
-            ref_logits = model.encode(inp.context_positions, inp.context_actions)
+            with torch.inference_mode():
+                ref_logits = model.encode(inp.context_positions, inp.context_actions)
             assert _rel_diff(out.edge_logits, ref_logits) < 1e-5
 
 
