@@ -532,6 +532,7 @@ def run_inference(
                     if p in precisions
                 },
             }
+            report["products_floor"] = [products_floor(model, p, bc) for p in precisions]
             inp = _bench_input(model, cfg, "inferred", bc)
             report["profile_end_to_end"] = {
                 f"for_inference {FASTEST}": profile_rollout(
@@ -546,6 +547,74 @@ def run_inference(
     finally:
         torch.set_num_threads(threads_before)
     return report
+
+
+class _ProductsOnly(torch.nn.Module):
+    """The products of a :class:`RolloutDecoder` loop alone, in its order and shapes:
+    ``forward(h [BN, H], a [M, H], starts, total, bi)`` -> every product's output."""
+
+    def __init__(self, decoder: torch.nn.Module) -> None:
+        super().__init__()
+        self.fused, self.head, self.gates, self.fc2 = (
+            decoder.fused,
+            decoder.head,
+            decoder.gates,
+            decoder.fc2,
+        )
+        self.second = decoder.second
+
+    def forward(
+        self, h: torch.Tensor, a: torch.Tensor, starts: list[int], total: int, bi: int
+    ) -> list[torch.Tensor]:
+        out: list[torch.Tensor] = []
+        for s in range(total):
+            if s > 0:
+                for k, layer in enumerate(self.second):
+                    if starts[k + 1] > starts[k]:
+                        out.append(layer(a[starts[k] : starts[k + 1]]))
+            out.append(self.gates(h))
+            out.append(self.fused(h) if s + 1 < total else self.head(h))
+            if s >= bi - 1:
+                out.append(self.fc2(h))
+        return out
+
+
+def products_floor(model, precision: str, bc: BenchConfig) -> dict[str, Any]:
+    """CPU ms of a decoder-only ``for_inference(precision)`` rollout (hand graph) against
+    its products alone (same layers, shapes and order, no other op), interleaved."""
+    import warnings
+
+    from smgraph.graph import edges_to_labels, fully_connected
+
+    fast = model.for_inference(precision)
+    eager = model.for_inference(precision, script=False)
+    with warnings.catch_warnings():  # torch.jit.script is marked deprecated
+        warnings.simplefilter("ignore", FutureWarning)
+        products = torch.jit.script(_ProductsOnly(eager.decoder))
+    inp = _bench_input(model, model.cfg, "true", bc)
+    n, h = bc.n_nodes, model.cfg.decoder_hidden
+    labels = edges_to_labels(inp.edges, *fully_connected(n)).reshape(-1)
+    counts = torch.bincount(labels, minlength=model.cfg.edge_types).tolist()
+    counts = counts[model.decoder.messages.first_type :]
+    starts = [0]
+    for c in counts:
+        starts.append(starts[-1] + c)
+    g = torch.Generator().manual_seed(bc.seed)
+    hid = torch.rand(n, h, generator=g) * 2 - 1
+    a = torch.rand(starts[-1], h, generator=g) * 2 - 1
+    total = model.burn_in - 1 + bc.steps
+    calls = {
+        "decoder_only": lambda: fast(inp, bc.steps, "true"),
+        "products_only": lambda: products(hid, a, starts, total, model.burn_in),
+    }
+    with torch.inference_mode():
+        n_products = len(calls["products_only"]())
+    times = _interleaved(calls, bc)
+    return {
+        "precision": precision,
+        "products_per_rollout": n_products,
+        **{f"{k}_cpu_median_ms": round(statistics.median(v[1]), 4) for k, v in times.items()},
+    }
 
 
 # the end-to-end variant of NRIModel.for_inference profiled with --profile
@@ -758,6 +827,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 if "edge_agreement" in r:
                     diff += f", edges {r['edge_agreement']:.3f}"
                 print(f"trained {source:8s} {key:24s} rmse {r['rmse_to_target']:.4g}{diff}")
+        for r in inference.get("products_floor", []):
+            print(
+                f"decoder-only for_inference {r['precision']}: "
+                f"{r['decoder_only_cpu_median_ms']:.3f} cpu ms, "
+                f"its {r['products_per_rollout']} products alone "
+                f"{r['products_only_cpu_median_ms']:.3f}"
+            )
         for r in inference.get("batched_decoder_only", []):
             print(
                 f"decoder-only B={r['batch']:<3d} {r['variant']:24s} "
