@@ -271,6 +271,10 @@ def test_bench_inference_section(tmp_path):
     assert r["cpu_ms_per_rollout"] == pytest.approx(r["cpu_median_ms"] / 2, rel=1e-3)
     prof = inference["profile_decoder_only"]["for_inference fp32"]
     assert prof["self_cpu_ms_per_call"] > 0 and prof["ops"][0]["calls"] > 0
+    # 6 steps (4 warm-up + 2): 2 edge types x 5 steps, 6 gates, 6 fused / head, 2 outputs
+    for r in inference["products_floor"]:
+        assert r["products_per_rollout"] == 24
+        assert 0 < r["products_only_cpu_median_ms"] and 0 < r["decoder_only_cpu_median_ms"]
     prof = inference["profile_end_to_end"]["for_inference int8 encoder int8"]
     assert prof["self_cpu_ms_per_call"] > 0 and len(prof["ops"]) > 15
     trained = inference["trained"]
