@@ -169,8 +169,9 @@ def _folded(weight: Tensor, bias: Tensor, scale: Tensor, shift: Tensor) -> tuple
 class FastEncoder(nn.Module):
     """The eval-mode :class:`MLPEncoder` on node-major flat tensors, batch norm folded, scriptable.
 
-    ``forward(x [BN, n_in], pairs [BE, 2] rows (sender, receiver) of the pair products viewed
-    [2 BN, H], recv [BE] receivers, inv_in: 1 / incoming edges per node) -> logits [BE, K]``.
+    ``forward(x [BN, n_in], pairs [2 BE] rows (sender, receiver) of the pair products viewed
+    [2 BN, H] per edge, offsets [BE] = 0, 2, 4, ..., recv [BE] receivers, inv_in: 1 /
+    incoming edges per node) -> logits [BE, K]``.
     Every batch norm is an affine map of its layer's output, so it is folded into the
     layers that read it (the next MLP's first layer, the skip connection's product and
     the output layer); the mean over incoming edges is a scaled ``index_add_``.
@@ -224,17 +225,19 @@ class FastEncoder(nn.Module):
         y = self._f32(y)
         return torch.maximum(y, torch.clamp_max(y, 0.0).exp_().sub_(1.0))
 
-    def forward(self, x: Tensor, pairs: Tensor, recv: Tensor, inv_in: float) -> Tensor:
+    def forward(
+        self, x: Tensor, pairs: Tensor, offsets: Tensor, recv: Tensor, inv_in: float
+    ) -> Tensor:
         h = self.hid
         bn = x.shape[0]
         x = self._elu(self.l1b(self._elu(self.l1a(x))))
         rows = self._f32(self.l2(x)).view(-1, h)
-        e = torch.nn.functional.embedding_bag(pairs, rows, mode="sum")  # sender + receiver
+        e = torch.nn.functional.embedding_bag(pairs, rows, offsets, mode="sum")  # sender + receiver
         e = self._elu_edges(self.l2b(self._elu_edges(e)))  # [BE, H]; its batch norm is in l3a, l4e
         x = torch.zeros(bn, h, dtype=e.dtype).index_add_(0, recv, e, alpha=inv_in)
         x = self._elu(self.l3b(self._elu(self.l3a(x))))
         rows = self._f32(self.l4(x)).view(-1, h)
-        pre = torch.nn.functional.embedding_bag(pairs, rows, mode="sum")
+        pre = torch.nn.functional.embedding_bag(pairs, rows, offsets, mode="sum")
         if self.fp32_skip:
             pre = torch.addmm(pre, e, self.w4e)
         else:
@@ -304,6 +307,9 @@ class RolloutDecoder(nn.Module):
         hidden = torch.zeros(bn, hid, dtype=frames.dtype)
         agg = agg0
         fused = torch.empty(0, dtype=frames.dtype)
+        # embedding_bag with 1-D indices and given offsets (2-D ones build offsets per call)
+        flat = pairs.reshape(-1)
+        offsets = torch.arange(0, flat.shape[0], 2)
         preds: list[Tensor] = []
         x = prev = frames[0]
         for s in range(total):
@@ -318,7 +324,7 @@ class RolloutDecoder(nn.Module):
                 agg = torch.zeros(bn, hid, dtype=frames.dtype)
                 if pairs.shape[0] > 0:  # tanh of (sender row + receiver row) per edge
                     rows = self._f32(fused).view(-1, hid)
-                    a = torch.nn.functional.embedding_bag(pairs, rows, mode="sum").tanh_()
+                    a = torch.nn.functional.embedding_bag(flat, rows, offsets, mode="sum").tanh_()
                     for k, layer in enumerate(self.second):
                         lo, hi = starts[k], starts[k + 1]
                         if hi > lo:
@@ -412,6 +418,7 @@ class RNNInference:
                 self.decoder = torch.jit.script(decoder)
                 self.encoder = torch.jit.script(encoder)
         self._flat_edges: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
+        self._encoder_pairs: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
 
     def flat_edges(self, b: int, n: int) -> tuple[Tensor, Tensor]:
         """Flat sender and receiver nodes [B * E] (b * n + node) of B fully connected graphs."""
@@ -425,13 +432,23 @@ class RNNInference:
             )
         return self._flat_edges[key]
 
+    def encoder_pairs(self, b: int, n: int) -> tuple[Tensor, Tensor]:
+        """Rows (2 sender, 2 receiver + 1) [2 B E] of the encoder's pair products per edge,
+        and the embedding_bag offsets [B E]."""
+        key = (b, n)
+        if key not in self._encoder_pairs:
+            fs, fr = self.flat_edges(b, n)
+            pairs = torch.stack([2 * fs, 2 * fr + 1], dim=1).reshape(-1)
+            self._encoder_pairs[key] = (pairs, torch.arange(0, pairs.shape[0], 2))
+        return self._encoder_pairs[key]
+
     def encode(self, context_positions: Tensor, context_actions: Tensor) -> Tensor:
         """Edge logits [B, E, K] of the context window, as ``NRIModel.encode``."""
         x = self.model.encoder_input(context_positions, context_actions)
         b, n, _ = x.shape
-        fs, fr = self.flat_edges(b, n)
-        pairs = torch.stack([2 * fs, 2 * fr + 1], dim=1)
-        logits = self.encoder(x.reshape(b * n, -1), pairs, fr, 1.0 / (n - 1))
+        fr = self.flat_edges(b, n)[1]
+        pairs, offsets = self.encoder_pairs(b, n)
+        logits = self.encoder(x.reshape(b * n, -1), pairs, offsets, fr, 1.0 / (n - 1))
         return logits.view(b, n * (n - 1), -1)
 
     def __call__(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
