@@ -1,27 +1,37 @@
 """Inference-only rollout of a trained nri-rnn: fused products, optional bf16 or int8 weights.
 
-``NRIModel.for_inference(precision)`` returns an :class:`RNNInference`, a snapshot of
-the model's weights prepacked for one precision; calling it is ``model(inp, steps,
-edge_source)`` in eval mode (one-hot edges, no dropout), inside ``torch.inference_mode``.
+``NRIModel.for_inference(precision, encoder_precision=...)`` returns an
+:class:`RNNInference`, a snapshot of the model's weights prepacked for the chosen
+precisions; calling it is ``model(inp, steps, edge_source)`` in eval mode (one-hot edges,
+no dropout), inside ``torch.inference_mode``.
 
 What it changes (all exact in float32):
 
+* the encoder (:class:`FastEncoder`) runs on node-major flat tensors with every batch
+  norm folded into the layers that read its output (an eval-mode batch norm is an
+  affine map), the pair gathers as one ``embedding_bag`` each, and the edge ELUs as
+  max(y, exp(min(y, 0)) - 1) (torch's ELU is unvectorised here);
 * the new hidden state feeds two products, the next step's message node products
   (``h W1``) and the output MLP's first layer (``h Wo1``): one product with the
-  concatenated ``[W1 | Wo1]`` ([H, (2t + 1) H]); the edge gathers index its rows;
-* the action part of the input gates is one row per step (the actions are the
-  same for every node), the gathers write into buffers reused by every step;
-* the GRU loop is a TorchScript module (:class:`RolloutDecoder`), so the ~30 ops of a
-  step run without the Python interpreter between them (``script=False`` keeps it eager).
+  concatenated ``[W1 | Wo1]`` ([H, (2t + 1) H]); the edge gathers index its rows
+  (sender row + receiver row per edge, one ``embedding_bag``); the last step computes
+  only ``h Wo1``;
+* the input gates: the action part is one row per step (the actions are the same for
+  every node), the state part of the burn-in frames one product before the loop;
+* the edges are sorted by type once per call (one ``argsort``);
+* the GRU loop and the encoder are TorchScript modules (:class:`RolloutDecoder`,
+  :class:`FastEncoder`), so their ops run without the Python interpreter between them
+  (``script=False`` keeps them eager).
 
-Precisions (``PRECISIONS``): ``"fp32"`` is the same function as the model (to float
-rounding); ``"bf16"`` stores the weights of the five large products in bfloat16,
-prepacked for oneDNN (AMX / AVX512-BF16 on CPUs that have it), and rounds their
-inputs to bfloat16; everything else (the encoder, gathers, activations, the GRU
-state, the sums at the receivers, the position update) stays float32. ``"int8"``
-quantises the same weights per output channel, activations dynamically per tensor
-(the kernels behind ``torch.ao.quantization.quantize_dynamic``). The encoder always
-runs in float32, so the inferred graph is the model's own.
+Precisions (``PRECISIONS``), chosen separately for the decoder (``precision``) and the
+encoder (``encoder_precision``, float32 by default so that the inferred graph is the
+model's own): ``"fp32"`` is the same function as the model (to float rounding);
+``"bf16"`` stores the weights of the large products in bfloat16, prepacked for oneDNN
+(AMX / AVX512-BF16 on CPUs that have it), and rounds their inputs to bfloat16;
+everything else (gathers, activations, the GRU state, the sums at the receivers, the
+position update, the encoder's last layer) stays float32. ``"int8"`` quantises the same
+weights per output channel, activations dynamically per tensor (the kernels behind
+``torch.ao.quantization.quantize_dynamic``).
 """
 
 import copy
