@@ -519,6 +519,8 @@ def run_inference(
                     }
                 trained[source] = res
         report: dict[str, Any] = {"results": rows, "trained": trained}
+        if against is not None:
+            report["previous"] = str(against)
         if profile:
             inp = _bench_input(model, cfg, "true", bc)
             reps = min(bc.repeats, 20)
