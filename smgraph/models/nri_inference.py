@@ -35,7 +35,6 @@ weights per output channel, activations dynamically per tensor (the kernels behi
 """
 
 import copy
-import itertools
 import warnings
 from typing import TYPE_CHECKING, Literal
 
@@ -257,17 +256,23 @@ class FastEncoder(nn.Module):
 
 
 class RolloutDecoder(nn.Module):
-    """The GRU loop of the rollout on node-major flat tensors, scriptable.
+    """Burn-in + rollout of the GRU decoder on node-major flat tensors, scriptable.
 
-    ``forward(frames [bi, BN, D], gi_act [S, BN or 1, 3H], agg0 [BN, H], pairs [M, 2] rows
-    (sender, receiver) of the fused product per message edge, recv [t] receivers of each
-    type's edges, starts [t + 1] type offsets, total = S steps, vel) -> predictions
-    [BN, steps, D]``, steps = S - bi + 1.
+    ``forward(pos [B, N, L, D], actions [B, L, F], labels [B, E] edge types, fs, fr [B E]
+    flat sender / receiver nodes, steps) -> predictions [B, N, steps, D]``: sorts the
+    message-carrying edges by type, prepares the input gates and the zero-state messages
+    and runs :meth:`loop`.
     """
 
     hid: int
     stride: int
     bf16: bool
+    types: int
+    first_type: int
+    edge_types: int
+    action_frames: int
+    burn_in: int
+    vel: bool
 
     def __init__(
         self,
@@ -279,23 +284,83 @@ class RolloutDecoder(nn.Module):
         fc3_w: Tensor,
         fc3_b: Tensor,
         w_state: Tensor,
+        w_act: Tensor,
+        b_gates: Tensor,
+        zero_msgs: Tensor,
         hid: int,
         bf16: bool,
+        first_type: int,
+        action_frames: int,
+        burn_in: int,
+        vel: bool,
     ) -> None:
         super().__init__()
         self.fused, self.head, self.gates, self.fc2 = fused, head, gates, fc2
         self.second = nn.ModuleList(second)
         self.register_buffer("fc3_w", fc3_w, persistent=False)
         self.register_buffer("fc3_b", fc3_b, persistent=False)
-        self.register_buffer("w_state", w_state, persistent=False)
+        self.register_buffer("w_state", w_state, persistent=False)  # [S, 3H]
+        self.register_buffer("w_act", w_act, persistent=False)  # [A F, 3H]
+        self.register_buffer("b_gates", b_gates, persistent=False)  # [3H]
+        self.register_buffer("zero_msgs", zero_msgs, persistent=False)  # [t, H]
         self.hid = hid
+        self.types = len(second)
         self.stride = 2 * len(second) + 1  # rows of one node in the fused product
         self.bf16 = bf16
+        self.first_type = first_type
+        self.edge_types = first_type + len(second)
+        self.action_frames = action_frames
+        self.burn_in = burn_in
+        self.vel = vel
 
     def _f32(self, y: Tensor) -> Tensor:
         return y.float() if self.bf16 else y
 
     def forward(
+        self, pos: Tensor, actions: Tensor, labels: Tensor, fs: Tensor, fr: Tensor, steps: int
+    ) -> Tensor:
+        b, n, d = pos.shape[0], pos.shape[1], pos.shape[3]
+        t, stride, first, bi = self.types, self.stride, self.first_type, self.burn_in
+        bn = b * n
+        # the message-carrying edges sorted by type (stable: (b, e) order within a type)
+        keys = labels.reshape(-1)
+        order = torch.argsort(keys, stable=True)
+        counts = torch.jit.annotate(
+            list[int], torch.bincount(keys, minlength=self.edge_types).tolist()
+        )
+        skipped = 0
+        for c in counts[:first]:
+            skipped += c
+        ids = order[skipped:]
+        kind = keys.index_select(0, ids) - first
+        send, recv = fs.index_select(0, ids), fr.index_select(0, ids)
+        # fused product rows [B*N*(2t+1), H]: (node, half, k) -> node * (2t+1) + half * t + k
+        pairs = torch.stack([send * stride + kind, recv * stride + t + kind], dim=1)
+        starts = [0]
+        for c in counts[first:]:
+            starts.append(starts[-1] + c)
+        recv_k = [recv[starts[k] : starts[k + 1]] for k in range(t)]
+        frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, bn, d)
+        total = bi - 1 + steps
+        # the actions are the same for every node of a window: their part of the input
+        # gates is one [B, 3H] row per step, broadcast over the nodes
+        if self.action_frames == 1:  # step s reads actions[:, s + 1]
+            acts = actions[:, 1 : total + 1]
+        else:  # and actions[:, s]
+            acts = torch.cat([actions[:, :total], actions[:, 1 : total + 1]], dim=-1)
+        acts = acts.transpose(0, 1).reshape(total * b, -1)
+        gi_act = torch.addmm(self.b_gates, acts, self.w_act).view(total, b, 1, -1)
+        if b > 1:
+            gi_act = gi_act.expand(-1, b, n, -1).reshape(total, bn, -1)
+        else:
+            gi_act = gi_act[:, 0]
+        # every edge of type k from a zero state carries m_k (EdgeMessages.flat_zero)
+        agg0 = torch.zeros(bn, self.hid, dtype=pos.dtype)
+        agg0 = agg0.index_add_(0, recv, self.zero_msgs.index_select(0, kind))
+        preds = self.loop(frames, gi_act, agg0, pairs, recv_k, starts, total)
+        return preds.view(b, n, steps, d)
+
+    def loop(
         self,
         frames: Tensor,
         gi_act: Tensor,
@@ -304,9 +369,12 @@ class RolloutDecoder(nn.Module):
         recv: list[Tensor],
         starts: list[int],
         total: int,
-        vel: bool,
     ) -> Tensor:
-        hid, stride = self.hid, self.stride
+        """The GRU loop: frames [bi, BN, D], gi_act [S, BN or 1, 3H] the action part of the
+        input gates, agg0 [BN, H] the zero state's messages, pairs [M, 2] rows (sender,
+        receiver) of the fused product per message edge, recv [t] receivers of each type's
+        edges, starts [t + 1] type offsets, total = S steps -> predictions [BN, steps, D]."""
+        hid, stride, vel = self.hid, self.stride, self.vel
         bi, bn = frames.shape[0], frames.shape[1]
         # the burn-in frames are given: their state part of the input gates in one product
         st = frames
@@ -400,8 +468,7 @@ class RNNInference:
             b_cat = torch.cat([msg.b1.reshape(-1), msg.b1.new_zeros(t * h), out.fc1.bias])
             ig = dec.input_gates
             s_dim = model.state_dim
-            self.ig_w_act = ig.weight[s_dim:].detach().clone()
-            self.ig_b = ig.bias.detach().clone()
+            cfg = model.cfg
             decoder = RolloutDecoder(
                 fused=packed_linear(w_cat, b_cat, precision),
                 head=packed_linear(out.fc1.weight, out.fc1.bias, precision),
@@ -411,14 +478,20 @@ class RNNInference:
                 fc3_w=out.fc3.weight.detach().clone(),
                 fc3_b=out.fc3.bias.detach().clone(),
                 w_state=ig.weight[:s_dim].detach().clone(),
+                w_act=ig.weight[s_dim:].detach().clone(),
+                b_gates=ig.bias.detach().clone(),
+                # every edge of type k from a zero state carries m_k (EdgeMessages.flat_zero)
+                zero_msgs=msg.act(
+                    torch.baddbmm(msg.b2.unsqueeze(1), msg.act(msg.b1).unsqueeze(1), msg.w2)
+                ).squeeze(1),  # [t, H]
                 hid=h,
                 bf16=precision == "bf16",
+                first_type=msg.first_type,
+                action_frames=cfg.action_frames,
+                burn_in=model.burn_in,
+                vel=cfg.use_velocity,
             )
             encoder = FastEncoder(model.encoder, encoder_precision)
-            # every edge of type k from a zero state carries m_k (EdgeMessages.flat_zero)
-            self.zero_msgs = msg.act(
-                torch.baddbmm(msg.b2.unsqueeze(1), msg.act(msg.b1).unsqueeze(1), msg.w2)
-            ).squeeze(1)  # [t, H]
         self.scripted = script
         self.decoder: nn.Module = decoder
         self.encoder: nn.Module = encoder
@@ -490,45 +563,6 @@ class RNNInference:
                 )
             else:  # the snapshot is in eval mode with hard_eval: the argmax edges
                 labels = logits.argmax(-1)
-            preds = self._rollout(pos, inp.actions, labels, steps)
+            fs, fr = self.flat_edges(pos.shape[0], pos.shape[1])
+            preds = self.decoder(pos, inp.actions, labels, fs, fr, steps)
         return ModelOutput(predictions=preds, edge_logits=logits, edge_prob=prob)
-
-    def _rollout(self, pos: Tensor, actions: Tensor, labels: Tensor, steps: int) -> Tensor:
-        """Burn-in + rollout with edge labels [B, E] -> [B, N, steps, D] float32."""
-        model = self.model
-        b, n, _, d = pos.shape
-        t, stride = self.types, 2 * self.types + 1
-        # the message-carrying edges sorted by type (stable: (b, e) order within a type)
-        keys = labels.reshape(-1)
-        order = torch.argsort(keys, stable=True)
-        counts = torch.bincount(keys, minlength=self.edge_types).tolist()
-        ids = order[sum(counts[: self.first_type]) :]
-        kind = keys.index_select(0, ids) - self.first_type
-        fs, fr = self.flat_edges(b, n)
-        send, recv = fs.index_select(0, ids), fr.index_select(0, ids)
-        # fused product rows [B*N*(2t+1), H]: (node, half, k) -> node * (2t+1) + half * t + k
-        pairs = torch.stack([send * stride + kind, recv * stride + t + kind], dim=1)
-        starts = [0]
-        for c in counts[self.first_type :]:
-            starts.append(starts[-1] + c)
-        recv_k = [recv[lo:hi] for lo, hi in itertools.pairwise(starts)]
-        bi = model.burn_in
-        bn = b * n
-        frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, bn, d)
-        total = bi - 1 + steps
-        # the actions are the same for every node of a window: their part of the input
-        # gates is one [B, 3H] row per step, broadcast over the nodes
-        if model.cfg.action_frames == 1:  # step s reads actions[:, s + 1]
-            acts = actions[:, 1 : total + 1]
-        else:  # and actions[:, s]
-            acts = torch.cat([actions[:, :total], actions[:, 1 : total + 1]], dim=-1)
-        acts = acts.transpose(0, 1).reshape(total * b, -1)
-        gi_act = torch.addmm(self.ig_b, acts, self.ig_w_act).view(total, b, 1, -1)
-        gi_act = gi_act.expand(-1, b, n, -1).reshape(total, bn, -1) if b > 1 else gi_act[:, 0]
-        agg0 = pos.new_zeros(bn, self.n_hid).index_add_(
-            0, recv, self.zero_msgs.index_select(0, kind)
-        )
-        preds = self.decoder(
-            frames, gi_act, agg0, pairs, recv_k, starts, total, model.cfg.use_velocity
-        )
-        return preds.view(b, n, steps, d)
