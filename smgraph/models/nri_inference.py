@@ -19,9 +19,9 @@ What it changes (all exact in float32):
 * the input gates: the action part is one row per step (the actions are the same for
   every node), the state part of the burn-in frames one product before the loop;
 * the edges are sorted by type once per call (one ``argsort``);
-* the GRU loop and the encoder are TorchScript modules (:class:`RolloutDecoder`,
-  :class:`FastEncoder`), so their ops run without the Python interpreter between them
-  (``script=False`` keeps them eager).
+* the rollout (its preparation and the GRU loop) and the encoder are TorchScript modules
+  (:class:`RolloutDecoder`, :class:`FastEncoder`), so their ops run without the Python
+  interpreter between them (``script=False`` keeps them eager).
 
 Precisions (``PRECISIONS``), chosen separately for the decoder (``precision``) and the
 encoder (``encoder_precision``, float32 by default so that the inferred graph is the
