@@ -5,21 +5,26 @@ matrix (and the cable's geometric stiffness, whose points sit on grid layers)
 is banded: ``A[p, q] = 0`` for ``|p - q| > bw``. The lower band of finger b is
 stored as ``band[b * bs + (bw + 1) * p + (p - q)]`` (``bs = n (bw + 1)``), so
 factorisation costs ``n bw^2 / 2`` multiply-adds instead of ``n^3 / 6``.
-One thread factors or solves one finger; assembly runs one thread per
-element and adds into the band with atomics (elements share entries). On CPU a
-launch runs serially, so the sums are reproducible; on CUDA their order, and
-with it the last bits of the band, can change from run to run. Everything is
-float64.
+Assembly runs one thread per element and adds into the band with atomics
+(elements share entries). On CPU a launch runs serially, so the sums are
+reproducible; on CUDA their order, and with it the last bits of the band, can
+change from run to run. Everything is float64.
 
-Two implementations of the factor and solve, same layout, same algorithm:
-:func:`band_cholesky` / :func:`band_solve` in Warp's kernel language (any
-device; the CUDA path and the reference), and :func:`band_cholesky_cpu` /
-:func:`band_solve_cpu`, the same loops as native C++ snippets for the CPU,
-where the compiler vectorises the inner products (``#pragma clang fp
-reassociate``; Warp builds CPU kernels with ``-march=native``) and keeps the
-rows in registers across both right-hand sides. They agree to rounding
-(tested to 1e-10 relative); the C++ ones are about 3x faster on an AVX-512
-Xeon (``docs/simulator.md``, Speed).
+Three implementations of the factor and solve, the same factorisation (row
+by row over each row's envelope):
+
+* :func:`band_cholesky` / :func:`band_solve`: Warp's kernel language, one
+  thread per finger, any device; the reference.
+* :func:`band_cholesky_cpu` / :func:`band_solve_cpu`: C++ for the CPU, eight
+  fingers per thread, each scalar of the reference an 8-wide vector (AVX-512;
+  Warp builds CPU kernels with ``-march=native``); L goes to a separate array
+  with the eight fingers' entries side by side.
+* :func:`band_cholesky_cuda` / :func:`band_solve_cuda`: CUDA, one warp of 32
+  threads per finger, L also copied column-major so that a warp's loads are
+  contiguous.
+
+They agree to rounding (tested to 1e-10 relative); see ``docs/simulator.md``
+(Speed) for what each gains.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ __all__ = [
     "band_cholesky_cpu",
     "band_solve",
     "band_solve_cpu",
+    "unpack_interleaved",
 ]
 
 
@@ -241,62 +247,86 @@ def band_solve(
 
 
 # --------------------------------------------------------------------------- CPU
-# The same factor and solve as above as C++ (CPU only; compiled away on CUDA).
-# Inner products run with reassociation allowed, so clang vectorises them; the
-# loops are otherwise those of band_cholesky and band_solve (the factor
-# multiplies by the pivots' reciprocals).
+# The same factor and solve as C++ for the CPU (compiled away on CUDA), eight
+# fingers at a time: thread g factors fingers 8 g .. 8 g + 7 together, each
+# scalar of band_cholesky becoming an 8-wide vector (one AVX-512 register) of the
+# eight fingers' entries, so the short inner products need no horizontal sums
+# and eight independent chains share each instruction (the envelope is the same
+# for every finger). The factor reads A from the band (which it leaves as it is)
+# and writes L interleaved, ``l8[8 (g bs + w p + (p - q)) + lane] = L[p, q]`` of
+# finger 8 g + lane (``bs = n w``); the solve reads l8. A last group of fewer
+# than eight fingers repeats its first finger in the spare lanes (computed,
+# never stored or flagged).
 
 _CHOLESKY_CPU = r"""
 #if !defined(__CUDA_ARCH__)
+#pragma clang diagnostic ignored "-Wvla-cxx-extension"
+typedef double v8 __attribute__((vector_size(64), aligned(8)));
 const int w = bw + 1;
-double* a = band.data + (size_t)b * (size_t)n * (size_t)w;
+const size_t bs = (size_t)n * (size_t)w;
+v8* l8 = (v8*)l_interleaved.data + (size_t)g * bs;
 const int* start = row_start.data;
-double inv_diag[n];  // 1 / L[i, i]: a multiply instead of a divide in the chain below
-// Row j's entries depend on each other in sequence (L[j, i] needs L[j, i - 1]); the
-// inner product therefore leaves out the newest term, which is added last, so that
-// the sums of neighbouring entries overlap instead of waiting on each other. The
-// products are short (a few dozen terms): 8 lanes without interleaving beat clang's
-// default 16 (15 % faster factor, measured).
+const int lanes = batch - 8 * g < 8 ? batch - 8 * g : 8;
+const double* src[8];
+for (int l = 0; l < 8; ++l) src[l] = band.data + (size_t)(8 * g + (l < lanes ? l : 0)) * bs;
+v8 inv_diag[n];  // 1 / L[i, i]: a multiply instead of a divide in the chain below
+int bad = 0;  // lanes with a non-positive pivot
 for (int j = 0; j < n; ++j) {
     const int lo_j = start[j];
-    double* rj = a + (size_t)w * j;  // rj[j - k] = L[j, k]
-    double prev = 0.0;  // L[j, i - 1], not yet in the inner product
+    v8* rj = l8 + (size_t)w * j;  // rj[j - k] = L[j, k]
+    for (int d = 0; d <= j - lo_j; ++d) {  // A[j, j - d] of the eight fingers
+        v8 x;
+        for (int l = 0; l < 8; ++l) x[l] = src[l][(size_t)w * j + d];
+        rj[d] = x;
+    }
     for (int i = lo_j; i < j; ++i) {
-        const double* x = rj + (j - i) + 1;  // L[j, i - 1 - t]
-        const double* y = a + (size_t)w * i + 1;  // L[i, i - 1 - t]
+        // L[j, i] = (A[j, i] - sum_k L[j, k] L[i, k]) / L[i, i], k from max(lo_j, lo_i)
+        const v8* x = rj + (j - i) + 1;  // L[j, i - 1 - t]
+        const v8* y = l8 + (size_t)w * i + 1;  // L[i, i - 1 - t]
         const int count = i - (lo_j > start[i] ? lo_j : start[i]);
-        double s = 0.0;
-        {
-#pragma clang fp reassociate(on)
-#pragma clang loop vectorize_width(8) interleave_count(1)
-            for (int t = count - 1; t >= 1; --t) s += x[t] * y[t];
+        v8 s0 = {0.0}, s1 = {0.0}, s2 = {0.0}, s3 = {0.0};
+        int t = 0;
+        for (; t + 4 <= count; t += 4) {
+            s0 += x[t] * y[t];
+            s1 += x[t + 1] * y[t + 1];
+            s2 += x[t + 2] * y[t + 2];
+            s3 += x[t + 3] * y[t + 3];
         }
-        if (count > 0) s += prev * y[0];
-        prev = (rj[j - i] - s) * inv_diag[i];
-        rj[j - i] = prev;
+        for (; t < count; ++t) s0 += x[t] * y[t];
+        rj[j - i] = (rj[j - i] - ((s0 + s1) + (s2 + s3))) * inv_diag[i];
     }
     const int count = j - lo_j;
-    double s = 0.0;
-    {
-#pragma clang fp reassociate(on)
-        for (int t = 0; t < count; ++t) s += rj[1 + t] * rj[1 + t];
+    v8 s0 = {0.0}, s1 = {0.0};
+    int t = 0;
+    for (; t + 2 <= count; t += 2) {
+        s0 += rj[1 + t] * rj[1 + t];
+        s1 += rj[2 + t] * rj[2 + t];
     }
-    double diag = rj[0] - s;
-    if (!(diag > 0.0)) {
-        failed.data[b] = 1;
-        diag = 1.0e-300;
+    if (t < count) s0 += rj[1 + t] * rj[1 + t];
+    v8 diag = rj[0] - (s0 + s1), root, inv;
+    for (int l = 0; l < 8; ++l) {
+        double dl = diag[l];
+        if (!(dl > 0.0)) {
+            if (l < lanes) bad |= 1 << l;
+            dl = 1.0e-300;
+        }
+        root[l] = wp::sqrt(dl);
+        inv[l] = 1.0 / root[l];
     }
-    rj[0] = wp::sqrt(diag);
-    inv_diag[j] = 1.0 / rj[0];
+    rj[0] = root;
+    inv_diag[j] = inv;
 }
+for (int l = 0; l < lanes; ++l)
+    if ((bad >> l) & 1) failed.data[8 * g + l] = 1;
 #endif
 """
 
 
 @wp.func_native(_CHOLESKY_CPU)
 def _cholesky_cpu(
-    n: int, bw: int, row_start: wp.array(dtype=wp.int32), band: wp.array(dtype=real),
-    failed: wp.array(dtype=wp.int32), b: int,
+    n: int, bw: int, row_start: wp.array(dtype=wp.int32), batch: int,
+    band: wp.array(dtype=real), l_interleaved: wp.array(dtype=real),
+    failed: wp.array(dtype=wp.int32), g: int,
 ): ...  # fmt: skip
 
 
@@ -305,47 +335,64 @@ def band_cholesky_cpu(
     n: int,
     bw: int,
     row_start: wp.array(dtype=wp.int32),
-    # in/out
+    batch: int,
     band: wp.array(dtype=real),
+    # outputs
+    l_interleaved: wp.array(dtype=real),
     failed: wp.array(dtype=wp.int32),
 ):
-    """:func:`band_cholesky` as vectorised C++ (CPU only; contiguous arrays)."""
-    _cholesky_cpu(n, bw, row_start, band, failed, wp.tid())
+    """:func:`band_cholesky` of eight fingers per thread as vectorised C++ (CPU only;
+    contiguous arrays; ``dim = ceil(batch / 8)``). ``band`` is read, not overwritten;
+    L goes to ``l_interleaved`` [ceil(batch / 8) * 8 * n * (bw + 1)], the eight
+    fingers of a group side by side (see the comment above)."""
+    _cholesky_cpu(n, bw, row_start, batch, band, l_interleaved, failed, wp.tid())
 
 
 _SOLVE_CPU = r"""
 #if !defined(__CUDA_ARCH__)
+#pragma clang diagnostic ignored "-Wvla-cxx-extension"
+typedef double v8 __attribute__((vector_size(64), aligned(8)));
 const int w = bw + 1;
-const double* a = band.data + (size_t)b * (size_t)n * (size_t)w;
+const size_t bs = (size_t)n * (size_t)w;
+const v8* l8 = (const v8*)l_interleaved.data + (size_t)g * bs;
 const int* start = row_start.data;
-double* z0 = rhs.data + (size_t)b * 2 * (size_t)n;
-double* z1 = z0 + n;
+const int lanes = batch - 8 * g < 8 ? batch - 8 * g : 8;
+v8 z0[n], z1[n];  // the two right-hand sides of the eight fingers
+for (int l = 0; l < 8; ++l) {
+    const double* r = rhs.data + (size_t)(8 * g + (l < lanes ? l : 0)) * 2 * (size_t)n;
+    for (int p = 0; p < n; ++p) {
+        z0[p][l] = r[p];
+        z1[p][l] = r[n + p];
+    }
+}
 // forward: L y = r, z_i = (r_i - sum_{k < i} L[i, k] z_k) / L[i, i]
 for (int i = 0; i < n; ++i) {
-    const double* ri = a + (size_t)w * i;  // ri[i - k] = L[i, k]
-    const int lo = start[i];
-    double s0 = 0.0, s1 = 0.0;
-    {
-#pragma clang fp reassociate(on)
-        for (int k = lo; k < i; ++k) {
-            s0 += ri[i - k] * z0[k];
-            s1 += ri[i - k] * z1[k];
-        }
+    const v8* ri = l8 + (size_t)w * i;  // ri[i - k] = L[i, k]
+    v8 s0 = {0.0}, s1 = {0.0};
+    for (int k = start[i]; k < i; ++k) {
+        s0 += ri[i - k] * z0[k];
+        s1 += ri[i - k] * z1[k];
     }
     z0[i] = (z0[i] - s0) / ri[0];
     z1[i] = (z1[i] - s1) / ri[0];
 }
 // backward: L^T z = y, column by column: z_i /= L[i, i]; z_k -= L[i, k] z_i (k < i)
 for (int i = n - 1; i >= 0; --i) {
-    const double* ri = a + (size_t)w * i;
-    const double x0 = z0[i] / ri[0];
-    const double x1 = z1[i] / ri[0];
+    const v8* ri = l8 + (size_t)w * i;
+    const v8 x0 = z0[i] / ri[0];
+    const v8 x1 = z1[i] / ri[0];
     z0[i] = x0;
     z1[i] = x1;
-    const int lo = start[i];
-    for (int k = lo; k < i; ++k) {
+    for (int k = start[i]; k < i; ++k) {
         z0[k] -= ri[i - k] * x0;
         z1[k] -= ri[i - k] * x1;
+    }
+}
+for (int l = 0; l < lanes; ++l) {
+    double* r = rhs.data + (size_t)(8 * g + l) * 2 * (size_t)n;
+    for (int p = 0; p < n; ++p) {
+        r[p] = z0[p][l];
+        r[n + p] = z1[p][l];
     }
 }
 #endif
@@ -354,23 +401,33 @@ for (int i = n - 1; i >= 0; --i) {
 
 @wp.func_native(_SOLVE_CPU)
 def _solve_cpu(
-    n: int, bw: int, row_start: wp.array(dtype=wp.int32), band: wp.array(dtype=real),
-    rhs: wp.array3d(dtype=real), b: int,
+    l_interleaved: wp.array(dtype=real), n: int, bw: int, row_start: wp.array(dtype=wp.int32),
+    batch: int, rhs: wp.array3d(dtype=real), g: int,
 ): ...  # fmt: skip
 
 
 @wp.kernel
 def band_solve_cpu(
-    band: wp.array(dtype=real),
+    l_interleaved: wp.array(dtype=real),
     n: int,
     bw: int,
     row_start: wp.array(dtype=wp.int32),
+    batch: int,
     # in/out
     rhs: wp.array3d(dtype=real),
 ):
-    """:func:`band_solve` for two right-hand sides ``rhs[b, 0:2]`` as vectorised C++ (CPU
-    only; contiguous arrays, one thread per finger b)."""
-    _solve_cpu(n, bw, row_start, band, rhs, wp.tid())
+    """:func:`band_solve` for two right-hand sides ``rhs[b, 0:2]`` from the factor of
+    :func:`band_cholesky_cpu`, eight fingers per thread as vectorised C++ (CPU only;
+    contiguous arrays; ``dim = ceil(batch / 8)``)."""
+    _solve_cpu(l_interleaved, n, bw, row_start, batch, rhs, wp.tid())
+
+
+def unpack_interleaved(l_interleaved, batch: int, n: int, bw: int):
+    """[ceil(B / 8) * 8 * n * (bw + 1)] (the layout of :func:`band_cholesky_cpu`) ->
+    float64 [B, n, bw + 1], finger-major like the band."""
+    flat = l_interleaved.numpy() if hasattr(l_interleaved, "numpy") else l_interleaved
+    groups = -(-batch // 8)
+    return flat.reshape(groups, n, bw + 1, 8).transpose(0, 3, 1, 2).reshape(-1, n, bw + 1)[:batch]
 
 
 # -------------------------------------------------------------------------- CUDA

@@ -36,7 +36,7 @@ from softsim.mesh import TetMesh
 
 __all__ = ["FingerSimulator", "SimResult", "SimSettings"]
 
-#: Band memory per CPU chunk of fingers (``FingerSimulator.cpu_chunk``; 28 fingers at
+#: Band memory per CPU chunk of fingers (``FingerSimulator.cpu_chunk``; 24 fingers at
 #: resolution 1): bounds the per-iteration memory of large CPU batches. On a 2-core
 #: Xeon chunked and unchunked runs of 16-128 fingers were equally fast within the
 #: noise (0.94-1.18x), the chunks being balanced over the threads.
@@ -317,7 +317,8 @@ class FingerSimulator:
         # (the band is the largest per-iteration array), simulated one after another
         # in each thread.
         band_bytes = 8 * 3 * self.num_free * (self.bandwidth + 1)
-        self.cpu_chunk = max(1, _CPU_CHUNK_BYTES // band_bytes)
+        # (a multiple of 8: the C++ factor takes eight fingers per thread)
+        self.cpu_chunk = max(8, _CPU_CHUNK_BYTES // band_bytes // 8 * 8)
         # Envelope: the first column row p couples to (dofs of a shared tet or of
         # neighbouring cable points); the factor keeps it, so the inner products start there.
         nfree = self.num_free
@@ -338,6 +339,11 @@ class FingerSimulator:
         if self.element_kernel == "native":
             slots = kernels.element_band_slots(tets, free_index, self.bandwidth)
             self._w["band_slots"] = wp.array(slots.ravel(), dtype=wp.int32, device=dev)
+
+    @property
+    def _cpu_native(self) -> bool:
+        """The factor and solve run as the eight-fingers-per-thread C++ kernels."""
+        return self.band_solver == "native" and not self.device.is_cuda
 
     @property
     def _cuda_native(self) -> bool:
@@ -367,6 +373,14 @@ class FingerSimulator:
             ),
             "inv_diag": wp.zeros(
                 batch * 3 * self.num_free if self._cuda_native else 0, dtype=real, device=dev
+            ),
+            # CPU native factor: L of eight fingers interleaved (banded.band_cholesky_cpu)
+            "l8": wp.zeros(
+                -(-batch // 8) * 8 * 3 * self.num_free * (self.bandwidth + 1)
+                if self._cpu_native
+                else 0,
+                dtype=real,
+                device=dev,
             ),
             "z": wp.zeros((batch, 2, 3 * self.num_free), dtype=real, device=dev),
             "inverted": wp.zeros(batch, dtype=wp.int32, device=dev),
@@ -473,12 +487,12 @@ class FingerSimulator:
                 outputs=[st["z"]],
                 device=dev,
             )
-        elif self.band_solver == "native":
+        elif self._cpu_native:
             self._launch(
                 ops,
                 banded.band_solve_cpu,
-                dim=batch,
-                inputs=[band, n, bw, w["row_start"]],
+                dim=-(-batch // 8),
+                inputs=[st["l8"], n, bw, w["row_start"], batch],
                 outputs=[st["z"]],
                 device=dev,
             )
@@ -549,11 +563,19 @@ class FingerSimulator:
                 device=dev,
             )
             return
-        native = self.band_solver == "native"
-        cholesky = banded.band_cholesky_cpu if native else banded.band_cholesky
+        if self._cpu_native:
+            self._launch(
+                ops,
+                banded.band_cholesky_cpu,
+                dim=-(-batch // 8),
+                inputs=[n, bw, w["row_start"], batch, band],
+                outputs=[st["l8"], st["not_spd"]],
+                device=dev,
+            )
+            return
         self._launch(
             ops,
-            cholesky,
+            banded.band_cholesky,
             dim=batch,
             inputs=[n, bw, w["row_start"]],
             outputs=[band, st["not_spd"]],
@@ -716,7 +738,12 @@ class FingerSimulator:
             self.settled(a, b)  # fill the cache before the threads read it
         # the same number of chunks per thread, so that none waits for another
         rounds = -(-batch // (threads * self.cpu_chunk))
-        chunks = np.array_split(np.arange(batch), threads * rounds)
+        parts_wanted = threads * rounds
+        if batch >= 8 * parts_wanted:  # whole groups of eight for the C++ factor
+            groups = np.array_split(np.arange(-(-batch // 8)), parts_wanted)
+            chunks = [np.arange(8 * g[0], min(batch, 8 * g[-1] + 8)) for g in groups]
+        else:
+            chunks = np.array_split(np.arange(batch), parts_wanted)
         with concurrent.futures.ThreadPoolExecutor(threads) as pool:
             parts = list(
                 pool.map(

@@ -143,21 +143,39 @@ def _factor(kernel, band, sim):
     return arr, failed.numpy()
 
 
-def test_native_factor_and_solve_match_warp(sim, bent):
-    band = _system(sim, bent)
+def _factor_cpu(band, sim):
+    """The eight-finger C++ factor of ``band`` [B, n, w] -> (L [B, n, w], failed [B])."""
+    b, n, w = band.shape
+    arr = wp.array(band.ravel(), dtype=wp.float64)
+    l8 = wp.zeros(-(-b // 8) * 8 * n * w, dtype=wp.float64)
+    failed = wp.zeros(b, dtype=wp.int32)
+    wp.launch(banded.band_cholesky_cpu, dim=-(-b // 8),
+              inputs=[n, w - 1, sim._w["row_start"], b, arr], outputs=[l8, failed])  # fmt: skip
+    np.testing.assert_array_equal(arr.numpy(), band.ravel())  # the band is only read
+    return l8, failed.numpy()
+
+
+@pytest.mark.parametrize("fingers", [3, 8, 11])  # a part group, one group, one and a part
+def test_native_factor_and_solve_match_warp(sim, bent, fingers):
+    """The C++ factor and solve, eight fingers per thread, against the one-finger-per-thread
+    Warp kernels; the fingers differ (the three bent systems, scaled), so a mix-up of lanes
+    shows."""
+    base = _system(sim, bent)
+    band = np.concatenate([base * (1.0 + 0.1 * k) for k in range(-(-fingers // 3))])[:fingers]
     b, n, w = band.shape
     ref, ref_failed = _factor(banded.band_cholesky, band, sim)
-    nat, nat_failed = _factor(banded.band_cholesky_cpu, band, sim)
+    l8, nat_failed = _factor_cpu(band, sim)
     assert not ref_failed.any() and not nat_failed.any()
-    lr, ln = ref.numpy(), nat.numpy()
+    lr = ref.numpy().reshape(b, n, w)
+    ln = banded.unpack_interleaved(l8, b, n, w - 1)
     np.testing.assert_allclose(ln, lr, rtol=0, atol=1e-10 * np.abs(lr).max())
     # L L^T reproduces the matrix (the reference is right, not merely equal)
     lower = np.zeros((n, n))
     full = np.zeros((n, n))
     for d in range(w):
         idx = np.arange(d, n)
-        lower[idx, idx - d] = ln.reshape(b, n, w)[0, idx, d]
-        full[idx, idx - d] = band[0, idx, d]
+        lower[idx, idx - d] = ln[-1, idx, d]
+        full[idx, idx - d] = band[-1, idx, d]
     full = full + np.tril(full, -1).T
     np.testing.assert_allclose(lower @ lower.T, full, rtol=0, atol=1e-10 * np.abs(full).max())
     rng = np.random.default_rng(3)
@@ -166,18 +184,25 @@ def test_native_factor_and_solve_match_warp(sim, bent):
     z_nat = wp.array(rhs, dtype=wp.float64)
     start = sim._w["row_start"]
     wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2], outputs=[z_ref])
-    wp.launch(banded.band_solve_cpu, dim=b, inputs=[nat, n, w - 1, start], outputs=[z_nat])
+    wp.launch(banded.band_solve_cpu, dim=-(-b // 8), inputs=[l8, n, w - 1, start, b],
+              outputs=[z_nat])  # fmt: skip
     zr, zn = z_ref.numpy(), z_nat.numpy()
     np.testing.assert_allclose(zn, zr, rtol=0, atol=1e-10 * np.abs(zr).max())
-    np.testing.assert_allclose(full @ zn[0, 1], rhs[0, 1], rtol=0, atol=1e-8 * np.abs(rhs).max())
+    np.testing.assert_allclose(full @ zn[-1, 1], rhs[-1, 1], rtol=0, atol=1e-8 * np.abs(rhs).max())
 
 
 def test_native_factor_flags_an_indefinite_matrix(sim, bent):
     band = _system(sim, bent)
     band[1, 100, 0] = -1.0  # a negative pivot in finger 1 only
-    for kernel in (banded.band_cholesky, banded.band_cholesky_cpu):
-        _, failed = _factor(kernel, band, sim)
-        np.testing.assert_array_equal(failed, [0, 1, 0])
+    _, failed = _factor(banded.band_cholesky, band, sim)
+    np.testing.assert_array_equal(failed, [0, 1, 0])
+    _, failed = _factor_cpu(band, sim)
+    np.testing.assert_array_equal(failed, [0, 1, 0])
+    # the spare lanes of a part group repeat finger 0, never flagged: flag finger 0 alone
+    band = _system(sim, bent)
+    band[0, 100, 0] = -1.0
+    _, failed = _factor_cpu(band, sim)
+    np.testing.assert_array_equal(failed, [1, 0, 0])
 
 
 def test_band_solvers_give_the_same_trajectories():
