@@ -100,6 +100,31 @@ def random_model(cfg: ModelConfig, seed: int) -> torch.nn.Module:
     return model
 
 
+def random_input(
+    model: torch.nn.Module,
+    batch: int = 2,
+    nodes: int = 5,
+    steps: int = 4,
+    seed: int = 1,
+    dtype: torch.dtype = torch.float32,
+) -> ModelInput:
+    """A random ``ModelInput`` for ``model`` (its config's sizes): positions [B, N,
+    burn_in + steps, D], actions [B, burn_in + steps, F], a context window [B, N, Lc, D],
+    [B, Lc, F] and edge types [B, N, N] without self-edges, all from ``seed``."""
+    g = torch.Generator().manual_seed(seed)
+    cfg = model.cfg
+    length = model.burn_in + steps
+    lc = cfg.encoder_frames
+    edges = torch.randint(0, cfg.edge_types, (batch, nodes, nodes), generator=g)
+    return ModelInput(
+        positions=torch.randn(batch, nodes, length, cfg.n_dims, generator=g, dtype=dtype),
+        actions=torch.randn(batch, length, cfg.n_actions, generator=g, dtype=dtype),
+        context_positions=torch.randn(batch, nodes, lc, cfg.n_dims, generator=g, dtype=dtype),
+        context_actions=torch.randn(batch, lc, cfg.n_actions, generator=g, dtype=dtype),
+        edges=edges * (1 - torch.eye(nodes, dtype=torch.long)),
+    )
+
+
 def hand_edges(n_nodes: int, n_fingers: int) -> torch.Tensor:
     """Edge labels [1, N, N] of fingers as chains: node i -> i+1 (and back) within a finger.
 

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from smgraph.bench import random_model
+from smgraph.bench import random_input, random_model
 from smgraph.graph import edges_to_labels, fully_connected
 from smgraph.losses import edge_cross_entropy
 from smgraph.metrics import edge_accuracy, edge_f1
@@ -44,19 +44,7 @@ def test_an_untrained_residual_baseline_predicts_the_last_position(name):
 
 
 def make_input(model, b: int = 2, n: int = 5, steps: int = 4, seed: int = 1) -> ModelInput:
-    g = torch.Generator().manual_seed(seed)
-    cfg = model.cfg
-    length = model.burn_in + steps
-    lc = cfg.encoder_frames
-    edges = torch.randint(0, cfg.edge_types, (b, n, n), generator=g)
-    edges[:, torch.arange(n), torch.arange(n)] = 0
-    return ModelInput(
-        positions=torch.randn(b, n, length, cfg.n_dims, generator=g),
-        actions=torch.randn(b, length, cfg.n_actions, generator=g),
-        context_positions=torch.randn(b, n, lc, cfg.n_dims, generator=g),
-        context_actions=torch.randn(b, lc, cfg.n_actions, generator=g),
-        edges=edges,
-    )
+    return random_input(model, b, n, steps, seed)
 
 
 def replace(inp: ModelInput, **kw) -> ModelInput:

@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from smgraph.bench import random_model
+from smgraph.bench import random_input, random_model
 from smgraph.graph import edges_to_labels, fully_connected
 from smgraph.models import ModelConfig, ModelInput
 from smgraph.models.base import step_actions
@@ -32,18 +32,7 @@ def _model(name: str, **kw) -> NRIModel:
 
 
 def _input(model: NRIModel, seed: int = 1) -> ModelInput:
-    g = torch.Generator().manual_seed(seed)
-    cfg = model.cfg
-    length = model.burn_in + STEPS
-    lc = cfg.encoder_frames
-    edges = torch.randint(0, cfg.edge_types, (B, N, N), generator=g)
-    return ModelInput(
-        positions=torch.randn(B, N, length, cfg.n_dims, generator=g, dtype=torch.float64),
-        actions=torch.randn(B, length, cfg.n_actions, generator=g, dtype=torch.float64),
-        context_positions=torch.randn(B, N, lc, cfg.n_dims, generator=g, dtype=torch.float64),
-        context_actions=torch.randn(B, lc, cfg.n_actions, generator=g, dtype=torch.float64),
-        edges=edges * (1 - torch.eye(N, dtype=torch.long)),
-    )
+    return random_input(model, B, N, STEPS, seed, torch.float64)
 
 
 def _ref_messages(msg: EdgeMessages, h: torch.Tensor, rel: torch.Tensor) -> torch.Tensor:

@@ -5,7 +5,7 @@ import warnings
 import pytest
 import torch
 
-from smgraph.bench import random_model
+from smgraph.bench import random_input, random_model
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.models.nri import NRIModel
 from smgraph.models.nri_inference import PRECISIONS, bf16_supported, packed_linear
@@ -46,18 +46,7 @@ def _model(**kw) -> NRIModel:
 
 
 def _input(model: NRIModel, seed: int = 1) -> ModelInput:
-    g = torch.Generator().manual_seed(seed)
-    cfg = model.cfg
-    length = model.burn_in + STEPS
-    lc = cfg.encoder_frames
-    edges = torch.randint(0, cfg.edge_types, (B, N, N), generator=g)
-    return ModelInput(
-        positions=torch.randn(B, N, length, cfg.n_dims, generator=g),
-        actions=torch.randn(B, length, cfg.n_actions, generator=g),
-        context_positions=torch.randn(B, N, lc, cfg.n_dims, generator=g),
-        context_actions=torch.randn(B, lc, cfg.n_actions, generator=g),
-        edges=edges * (1 - torch.eye(N, dtype=torch.long)),
-    )
+    return random_input(model, B, N, STEPS, seed)
 
 
 def _fast(model: NRIModel, precision: str, script: bool = True):
