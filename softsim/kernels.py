@@ -878,6 +878,9 @@ LANE_LOOP {
 // (element_band_slots: in corotated_element_system's order, each entry once per tet)
 wp::vec_t<3, double>* out = corner_force.data;
 double* bnd = band.data + (size_t)b * (size_t)n * (size_t)(bw + 1);
+// the finger's first thread clears its band (a CPU launch runs its threads in order):
+// the band is then in cache for the additions that follow, and needs no separate pass
+if (e0 == 0) memset(bnd, 0, sizeof(double) * (size_t)n * (size_t)(bw + 1));
 for (int l = 0; l < count; ++l) {
     const int e = e0 + l;
     const size_t tid_e = (size_t)b * (size_t)num_tets + (size_t)e;
@@ -969,7 +972,8 @@ def corotated_element_system_cpu(
     """:func:`corotated_element_system` as C++ vectorised across tets (CPU only; contiguous
     arrays). Launch with ``dim = B * ceil(num_tets / ELEMENT_LANES)``: thread
     ``b * chunks + k`` takes tets ``k L .. k L + L - 1`` of finger b (L = ELEMENT_LANES).
-    ``slots`` [E * 90] are :func:`element_band_slots` (in place of ``free_index``)."""
+    ``slots`` [E * 90] are :func:`element_band_slots` (in place of ``free_index``).
+    Unlike the Warp kernel it overwrites the band (thread k = 0 clears finger b's first)."""
     _element_system_cpu(
         u, u_prev, tets, dm_inv, rest_volume, mu, lam, stiffness_damping, slots,
         num_tets, num_vertices, n, bw, corner_force, inverted, band, wp.tid(),

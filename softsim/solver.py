@@ -434,8 +434,9 @@ class FingerSimulator:
         nv, ne, c = m.num_vertices, m.num_tets, len(m.cable_tets)
         n, bw = 3 * self.num_free, self.bandwidth
         band = st["band"]
-        self._do(ops, band.zero_)
         native_elements = self.element_kernel == "native"
+        if not native_elements:  # the C++ element kernel clears each finger's band itself
+            self._do(ops, band.zero_)
         lanes = kernels.ELEMENT_LANES
         self._launch(
             ops,
