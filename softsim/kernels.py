@@ -50,6 +50,8 @@ __all__ = [
     "embedded_points",
     "gather_residual",
     "jacobi_svd3",
+    "predict_step",
+    "predict_tension",
 ]
 
 
@@ -390,6 +392,59 @@ def bdf2_end(
     """End a BDF2 step: v = (u - u_ref) / k with k = 2h/3."""
     i = wp.tid()
     v[i] = inv_k * (u[i] - u_ref[i])
+
+
+@wp.kernel
+def predict_tension(
+    tension_hist: wp.array(dtype=real),
+    # in/out
+    tension: wp.array(dtype=real),
+):
+    """Linear extrapolation of finger b's tension, ``max(2 T_n - T_{n-1}, 0)``, for the
+    geometric stiffness of a step's first iteration; ``tension_hist`` <- ``T_n``."""
+    b = wp.tid()
+    tn = tension[b]
+    tension[b] = wp.max(real(2.0) * tn - tension_hist[b], real(0.0))
+    tension_hist[b] = tn
+
+
+@wp.kernel
+def predict_step(
+    mode: int,
+    h: real,
+    k: real,
+    u_n: wp.array(dtype=vec3),
+    v_n: wp.array(dtype=vec3),
+    u_ref: wp.array(dtype=vec3),
+    v_ref: wp.array(dtype=vec3),
+    # in/out
+    u_hist: wp.array(dtype=vec3),
+    # outputs
+    u: wp.array(dtype=vec3),
+):
+    """Overwrite the first iterate u of a BDF2 step (after :func:`bdf2_begin`).
+
+    ``u_n``, ``v_n`` are the last state, ``u_ref = (4 u_n - u_{n-1}) / 3`` and
+    ``v_ref = (4 v_n - v_{n-1}) / 3`` give the one before; ``u_hist`` holds
+    ``u_{n-2}`` on entry and ``u_{n-1}`` on exit. Modes (index into ``softsim.solver.PREDICTORS``):
+    1 linear ``2 u_n - u_{n-1}``, 2 quadratic ``3 u_n - 3 u_{n-1} + u_{n-2}``,
+    3 taylor ``u_n + h (3 v_n - v_{n-1}) / 2``, 4 bdf2 ``x_r + k (2 v_n - v_{n-1})``.
+    """
+    i = wp.tid()
+    un = u_n[i]
+    vn = v_n[i]
+    u1 = real(4.0) * un - real(3.0) * u_ref[i]
+    v1 = real(4.0) * vn - real(3.0) * v_ref[i]
+    u2 = u_hist[i]
+    u_hist[i] = u1
+    if mode == 1:
+        u[i] = real(2.0) * un - u1
+    elif mode == 2:
+        u[i] = real(3.0) * (un - u1) + u2
+    elif mode == 3:
+        u[i] = un + h * (real(1.5) * vn - real(0.5) * v1)
+    elif mode == 4:
+        u[i] = u_ref[i] + k * (real(2.0) * vn - v1)
 
 
 @wp.kernel

@@ -42,63 +42,8 @@ __all__ = ["FingerSimulator", "SimResult", "SimSettings"]
 #: noise (0.94-1.18x), the chunks being balanced over the threads.
 _CPU_CHUNK_BYTES = 8 << 20
 
-wp.set_module_options({"enable_backward": False})
-
 #: First Newton iterate of a BDF2 step (``SimSettings.predictor``).
 PREDICTORS = ("velocity", "linear", "quadratic", "taylor", "bdf2")
-
-
-@wp.kernel
-def predict_tension(
-    tension_hist: wp.array(dtype=real),
-    # in/out
-    tension: wp.array(dtype=real),
-):
-    """Linear extrapolation of finger b's tension, ``max(2 T_n - T_{n-1}, 0)``, for the
-    geometric stiffness of a step's first iteration; ``tension_hist`` <- ``T_n``."""
-    b = wp.tid()
-    tn = tension[b]
-    tension[b] = wp.max(real(2.0) * tn - tension_hist[b], real(0.0))
-    tension_hist[b] = tn
-
-
-@wp.kernel
-def predict_step(
-    mode: int,
-    h: real,
-    k: real,
-    u_n: wp.array(dtype=vec3),
-    v_n: wp.array(dtype=vec3),
-    u_ref: wp.array(dtype=vec3),
-    v_ref: wp.array(dtype=vec3),
-    # in/out
-    u_hist: wp.array(dtype=vec3),
-    # outputs
-    u: wp.array(dtype=vec3),
-):
-    """Overwrite the first iterate u of a BDF2 step (after ``kernels.bdf2_begin``).
-
-    ``u_n``, ``v_n`` are the last state, ``u_ref = (4 u_n - u_{n-1}) / 3`` and
-    ``v_ref = (4 v_n - v_{n-1}) / 3`` give the one before; ``u_hist`` holds
-    ``u_{n-2}`` on entry and ``u_{n-1}`` on exit. Modes (index into ``PREDICTORS``):
-    1 linear ``2 u_n - u_{n-1}``, 2 quadratic ``3 u_n - 3 u_{n-1} + u_{n-2}``,
-    3 taylor ``u_n + h (3 v_n - v_{n-1}) / 2``, 4 bdf2 ``x_r + k (2 v_n - v_{n-1})``.
-    """
-    i = wp.tid()
-    un = u_n[i]
-    vn = v_n[i]
-    u1 = real(4.0) * un - real(3.0) * u_ref[i]
-    v1 = real(4.0) * vn - real(3.0) * v_ref[i]
-    u2 = u_hist[i]
-    u_hist[i] = u1
-    if mode == 1:
-        u[i] = real(2.0) * un - u1
-    elif mode == 2:
-        u[i] = real(3.0) * (un - u1) + u2
-    elif mode == 3:
-        u[i] = un + h * (real(1.5) * vn - real(0.5) * v1)
-    elif mode == 4:
-        u[i] = u_ref[i] + k * (real(2.0) * vn - v1)
 
 
 @dataclass(frozen=True)
@@ -207,9 +152,8 @@ class FingerSimulator:
         self.device = wp.get_device(device)
         # load every module whose kernels run launches, now: a first launch from run's
         # threads would load one concurrently (measured: a segmentation fault)
-        for module in ("softsim.kernels", "softsim.banded", "softsim.cable", __name__):
+        for module in ("softsim.kernels", "softsim.banded", "softsim.cable"):
             wp.load_module(module, device=self.device)
-        self._band_solver_request = band_solver
         if element_kernel not in ("auto", "native", "warp"):
             raise ValueError(
                 f"element_kernel must be 'auto', 'native' or 'warp', got {element_kernel!r}"
@@ -223,6 +167,15 @@ class FingerSimulator:
         )
         self.torch_device = wp.device_to_torch(self.device)
         self._setup_mesh()
+        # the CUDA band kernels hold a row in two registers per lane of a warp
+        if band_solver == "native" and self.device.is_cuda and self.bandwidth + 1 > 64:
+            raise ValueError(
+                f"band_solver='native' on CUDA takes bands at most 63 wide; this mesh's is "
+                f"{self.bandwidth}: use 'warp' or 'auto'"
+            )
+        self.band_solver = (
+            ("warp" if self.device.is_cuda else "native") if band_solver == "auto" else band_solver
+        )
         self._settled: dict[tuple[float, float], np.ndarray] = {}
 
     # ------------------------------------------------------------------ set-up
@@ -301,18 +254,6 @@ class FingerSimulator:
                     pairs = [abs(p - q) for p in cverts[i] for q in cverts[j] if p >= 0 and q >= 0]
                     bw = max(bw, *pairs, 0)
         self.bandwidth = int(3 * bw + 2)
-        # the CUDA band kernels hold a row in two registers per lane of a warp
-        cuda_native_ok = self.bandwidth + 1 <= 64
-        if self._band_solver_request == "native" and self.device.is_cuda and not cuda_native_ok:
-            raise ValueError(
-                f"band_solver='native' on CUDA takes bands at most 63 wide; this mesh's is "
-                f"{self.bandwidth}: use 'warp' or 'auto'"
-            )
-        self.band_solver = (
-            ("warp" if self.device.is_cuda else "native")
-            if self._band_solver_request == "auto"
-            else self._band_solver_request
-        )
         # On the CPU, run splits batches into chunks of at most this many fingers
         # (the band is the largest per-iteration array), simulated one after another
         # in each thread.
@@ -610,7 +551,7 @@ class FingerSimulator:
             if mode > 0:
                 self._launch(
                     ops,
-                    predict_step,
+                    kernels.predict_step,
                     dim=batch * nv,
                     inputs=[
                         mode, h, k, st["u_old"], st["v_old"], st["u_prev"], st["v_prev"],
@@ -622,7 +563,7 @@ class FingerSimulator:
             if s.predict_tension:
                 self._launch(
                     ops,
-                    predict_tension,
+                    kernels.predict_tension,
                     dim=batch,
                     inputs=[st["tension_hist"]],
                     outputs=[st["tension"]],
