@@ -1,8 +1,8 @@
-//! The errors of the permute and gather kernels: every input they reject, with
-//! the numbers needed to explain why.
+//! The errors of the native kernels (permute, gather, the int8 rollout): every
+//! input they reject, with the numbers needed to explain why.
 
-/// An input the permute or gather kernels reject. Checked before any work, so
-/// the kernels never panic on bad input.
+/// An input the native kernels reject. Checked before any work, so the kernels
+/// never panic on bad input.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum PipelineError {
     /// A buffer's length does not match the shape it is used with.
@@ -32,6 +32,15 @@ pub enum PipelineError {
     },
     /// A shape's element count overflows `usize`.
     TooLarge { name: &'static str },
+    /// `name[item] = index`, but it must be below `bound`.
+    IndexOutOfRange {
+        name: &'static str,
+        item: usize,
+        index: usize,
+        bound: usize,
+    },
+    /// A size or a list of offsets that cannot describe the data (`detail` says why).
+    Shape { name: &'static str, detail: String },
 }
 
 impl std::fmt::Display for PipelineError {
@@ -54,6 +63,11 @@ impl std::fmt::Display for PipelineError {
                  (need start + length <= {frames})"
             ),
             PipelineError::TooLarge { name } => write!(f, "{name} is too large to index"),
+            PipelineError::IndexOutOfRange { name, item, index, bound } => write!(
+                f,
+                "{name}[{item}] = {index} is out of range (must be below {bound})"
+            ),
+            PipelineError::Shape { name, detail } => write!(f, "{name}: {detail}"),
         }
     }
 }

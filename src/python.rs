@@ -19,6 +19,7 @@ use pyo3::prelude::*;
 
 use crate::error::PipelineError;
 use crate::gather::{self as core_gather, Layout};
+use crate::gru_rollout::{GruRollout, GruWeights, RolloutEdges};
 use crate::{permute, shuffle, windows as core_windows};
 
 type F32Array<'py> = Bound<'py, PyArrayDyn<f32>>;
@@ -555,6 +556,141 @@ fn num_threads() -> usize {
     rayon::current_num_threads()
 }
 
+/// Whether the int8 products run on the CPU's AMX tile unit (else a portable loop
+/// computes the same integers). `SMGRAPH_NO_AMX=1` in the environment turns it off.
+#[pyfunction]
+fn amx_available() -> bool {
+    crate::qgemm::amx_available()
+}
+
+/// The eval-mode rollout of an NRI GRU decoder with int8 products, in one call
+/// (``smgraph.models.nri_inference.NativeRollout`` builds and drives it).
+///
+/// ``Int8GruRollout(fused_w [H, (2t+1)H], fused_b [(2t+1)H], second_w [t, H, H],
+/// second_b [t, H], gates_w [H, 3H], fc2_w [H, H], fc2_b [H], fc3_w [H, D],
+/// fc3_b [D], w_state [S, 3H], velocity)``, all float32; the weights are
+/// quantised per output channel and packed once.
+#[pyclass(frozen, module = "smgraph._native")]
+struct Int8GruRollout {
+    inner: GruRollout,
+}
+
+#[pymethods]
+impl Int8GruRollout {
+    #[new]
+    #[pyo3(signature = (fused_w, fused_b, second_w, second_b, gates_w, fc2_w, fc2_b, fc3_w,
+                        fc3_b, w_state, velocity))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        fused_w: &Bound<'_, PyAny>,
+        fused_b: &Bound<'_, PyAny>,
+        second_w: &Bound<'_, PyAny>,
+        second_b: &Bound<'_, PyAny>,
+        gates_w: &Bound<'_, PyAny>,
+        fc2_w: &Bound<'_, PyAny>,
+        fc2_b: &Bound<'_, PyAny>,
+        fc3_w: &Bound<'_, PyAny>,
+        fc3_b: &Bound<'_, PyAny>,
+        w_state: &Bound<'_, PyAny>,
+        velocity: bool,
+    ) -> PyResult<Self> {
+        let f32s = |obj, name, axes| typed::<f32>(obj, name, axes, "float32");
+        let fw = f32s(fused_w, "fused_w", "H,W")?;
+        let (h, width) = (fw.shape()[0], fw.shape()[1]);
+        if h == 0 || width % h != 0 || (width / h) % 2 != 1 {
+            return Err(PyValueError::new_err(format!(
+                "fused_w must be [H, (2t + 1) H] (t message-carrying edge types), got {:?}",
+                fw.shape()
+            )));
+        }
+        let types = (width / h - 1) / 2;
+        let f3 = f32s(fc3_w, "fc3_w", "H,D")?;
+        let dims = f3.shape()[1];
+        let (fb, sw, sb) = (
+            f32s(fused_b, "fused_b", "W")?,
+            f32s(second_w, "second_w", "T,H,H")?,
+            f32s(second_b, "second_b", "T,H")?,
+        );
+        let (gw, w2, b2, b3, ws) = (
+            f32s(gates_w, "gates_w", "H,G")?,
+            f32s(fc2_w, "fc2_w", "H,H")?,
+            f32s(fc2_b, "fc2_b", "H")?,
+            f32s(fc3_b, "fc3_b", "D")?,
+            f32s(w_state, "w_state", "S,G")?,
+        );
+        let weights = GruWeights {
+            fused_w: fw.as_slice()?,
+            fused_b: fb.as_slice()?,
+            second_w: sw.as_slice()?,
+            second_b: sb.as_slice()?,
+            gates_w: gw.as_slice()?,
+            fc2_w: w2.as_slice()?,
+            fc2_b: b2.as_slice()?,
+            fc3_w: f3.as_slice()?,
+            fc3_b: b3.as_slice()?,
+            w_state: ws.as_slice()?,
+        };
+        Ok(Int8GruRollout {
+            inner: GruRollout::new(&weights, h, types, dims, velocity)?,
+        })
+    }
+
+    /// Hidden size H.
+    #[getter]
+    fn hid(&self) -> usize {
+        self.inner.hid
+    }
+
+    /// Message-carrying edge types t.
+    #[getter]
+    fn types(&self) -> usize {
+        self.inner.types
+    }
+
+    /// Position dimensions D.
+    #[getter]
+    fn dims(&self) -> usize {
+        self.inner.dims
+    }
+
+    /// ``run(frames [burn_in, BN, D], gi_act [total, B, 3H], agg0 [BN, H], send [M],
+    /// recv [M], starts [t + 1], nodes, steps) -> predictions [BN, steps, D]`` float32:
+    /// the given frames, the action part of the input gates (with their bias) per step
+    /// and graph, the zero state's messages, the message edges sorted by type (type k
+    /// is ``starts[k]:starts[k + 1]``), n nodes per graph (total = burn_in - 1 + steps).
+    #[pyo3(signature = (frames, gi_act, agg0, send, recv, starts, nodes, steps))]
+    #[allow(clippy::too_many_arguments)]
+    fn run<'py>(
+        &self,
+        py: Python<'py>,
+        frames: &Bound<'py, PyAny>,
+        gi_act: &Bound<'py, PyAny>,
+        agg0: &Bound<'py, PyAny>,
+        send: &Bound<'py, PyAny>,
+        recv: &Bound<'py, PyAny>,
+        starts: Vec<usize>,
+        nodes: i128,
+        steps: i128,
+    ) -> PyResult<F32Array<'py>> {
+        let (nodes, steps) = (size("nodes", nodes)?, size("steps", steps)?);
+        let fr = typed::<f32>(frames, "frames", "L,BN,D", "float32")?;
+        let gi = typed::<f32>(gi_act, "gi_act", "S,B,G", "float32")?;
+        let a0 = typed::<f32>(agg0, "agg0", "BN,H", "float32")?;
+        let (burn_in, bn) = (fr.shape()[0], fr.shape()[1]);
+        let (send, _) = indices(send, "send", "M")?;
+        let (recv, _) = indices(recv, "recv", "M")?;
+        let (f, g, a) = (fr.as_slice()?, gi.as_slice()?, a0.as_slice()?);
+        let edges = RolloutEdges {
+            send: &send,
+            recv: &recv,
+            starts: &starts,
+        };
+        let inner = &self.inner;
+        let preds = py.detach(|| inner.run(f, burn_in, bn, nodes, g, a, &edges, steps))?;
+        preds.into_pyarray(py).reshape(vec![bn, steps, inner.dims])
+    }
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -569,5 +705,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gather, m)?)?;
     m.add_function(wrap_pyfunction!(gather_edges, m)?)?;
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(amx_available, m)?)?;
+    m.add_class::<Int8GruRollout>()?;
     Ok(())
 }

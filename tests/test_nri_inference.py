@@ -272,3 +272,107 @@ def test_bench_inference_section(tmp_path):
     pos, actions, edges = synthetic_hand_windows(3, 8, 4, 20, seed=0)
     assert pos.shape == (3, 8, 20, 3) and actions.shape == (3, 20, 4)
     assert int(edges[0].sum()) == 8 and (pos[:, :, 1:] - pos[:, :, :-1]).abs().max() < 1
+
+
+# ----------------------------------------------------------------- native backend
+NATIVE_TOLERANCE = 3e-2  # int8 products, as the int8 precision
+
+
+def _native(model: NRIModel, script: bool = True, encoder_precision: str = "fp32"):
+    return model.for_inference(
+        "int8", script=script, encoder_precision=encoder_precision, backend="native"
+    )
+
+
+@pytest.mark.parametrize("kw", CONFIGS)
+@pytest.mark.parametrize("edge_source", ["inferred", "true"])
+def test_native_rollout_is_close_to_the_model(kw, edge_source):
+    model = _model(**kw)
+    inp = _input(model)
+    with torch.inference_mode():
+        ref = model(inp, STEPS, edge_source=edge_source)
+    out = _native(model)(inp, STEPS, edge_source)
+    assert out.predictions.shape == (B, N, STEPS, 2) and out.predictions.dtype == torch.float32
+    assert 0 < _rel_diff(out.predictions, ref.predictions) < NATIVE_TOLERANCE
+    # the encoder is the fp32 one: the same graph as the model's
+    assert torch.equal(out.edge_logits.argmax(-1), ref.edge_logits.argmax(-1))
+    torch_int8 = _fast(model, "int8")(inp, STEPS, edge_source).predictions
+    assert _rel_diff(out.predictions, torch_int8) < NATIVE_TOLERANCE
+
+
+def test_native_rollout_at_the_default_size():
+    """H = 400, 12 nodes, 10 steps: the shapes the benchmark times (AMX tiles filled)."""
+    model = _random_batchnorm(random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval())
+    from smgraph.bench import BenchConfig, _bench_input
+
+    for source in ("inferred", "true"):
+        inp = _bench_input(model, model.cfg, source, BenchConfig())
+        with torch.inference_mode():
+            ref = model(inp, 10, edge_source=source).predictions
+        out = _native(model)(inp, 10, source).predictions
+        assert 0 < _rel_diff(out, ref) < 1e-2
+
+
+def test_native_rollout_is_permutation_equivariant_and_eager_equals_scripted():
+    model = _model(use_velocity=True)
+    fast, eager = _native(model), _native(model, script=False)
+    inp = _input(model)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    permuted = ModelInput(
+        positions=inp.positions[:, perm],
+        actions=inp.actions,
+        context_positions=inp.context_positions[:, perm],
+        context_actions=inp.context_actions,
+        edges=inp.edges[:, perm][:, :, perm],
+    )
+    for source in ("inferred", "true"):
+        a = fast(inp, STEPS, source).predictions
+        assert torch.equal(a, eager(inp, STEPS, source).predictions)
+        b = fast(permuted, STEPS, source).predictions
+        assert _rel_diff(b, a[:, perm]) < 1e-5  # the sums at the receivers in another order
+
+
+def test_native_rollout_errors():
+    from smgraph import _native as native
+
+    model = _model()
+    with pytest.raises(ValueError, match="backend must be one of"):
+        model.for_inference("int8", backend="cuda")
+    with pytest.raises(ValueError, match="pass precision='int8'"):
+        model.for_inference("fp32", backend="native")
+    h, d = 8, 2
+    w = {
+        "fused_w": torch.zeros(h, 5 * h),
+        "fused_b": torch.zeros(5 * h),
+        "second_w": torch.zeros(2, h, h),
+        "second_b": torch.zeros(2, h),
+        "gates_w": torch.zeros(h, 3 * h),
+        "fc2_w": torch.zeros(h, h),
+        "fc2_b": torch.zeros(h),
+        "fc3_w": torch.zeros(h, d),
+        "fc3_b": torch.zeros(d),
+        "w_state": torch.zeros(d, 3 * h),
+    }
+    arrays = {k: v.numpy() for k, v in w.items()}
+    with pytest.raises(ValueError, match=r"fused_w must be \[H, \(2t \+ 1\) H\]"):
+        bad = {**arrays, "fused_w": torch.zeros(h, 4 * h).numpy()}
+        native.Int8GruRollout(**bad, velocity=False)
+    with pytest.raises(ValueError, match="w_state has 48 elements, expected 96"):
+        native.Int8GruRollout(**arrays, velocity=True)  # velocities: S = 2 D
+    with pytest.raises(TypeError, match="gates_w must be a float32 array"):
+        bad = {**arrays, "gates_w": w["gates_w"].double().numpy()}
+        native.Int8GruRollout(**bad, velocity=False)
+    roll = native.Int8GruRollout(**arrays, velocity=False)
+    assert (roll.hid, roll.types, roll.dims) == (h, 2, d)
+    frames, gi, agg0 = (torch.zeros(*s).numpy() for s in ((2, 3, d), (3, 1, 3 * h), (3, h)))
+    send, recv = torch.tensor([0, 1, 2]).numpy(), torch.tensor([1, 2, 0]).numpy()
+    out = roll.run(frames, gi, agg0, send, recv, [0, 1, 3], 3, 2)
+    assert out.shape == (3, 2, d)
+    with pytest.raises(ValueError, match=r"recv\[1\] = 3 is out of range \(must be below 3\)"):
+        roll.run(frames, gi, agg0, send, torch.tensor([1, 3, 0]).numpy(), [0, 1, 3], 3, 2)
+    with pytest.raises(ValueError, match="starts: must be 3 non-decreasing offsets"):
+        roll.run(frames, gi, agg0, send, recv, [0, 2, 1], 3, 2)
+    with pytest.raises(ValueError, match="gi_act has 48 elements, expected 72"):
+        roll.run(frames, gi[:2], agg0, send, recv, [0, 1, 3], 3, 2)
+    with pytest.raises(ValueError, match="nodes dividing 3 node rows"):
+        roll.run(frames, gi, agg0, send, recv, [0, 1, 3], 2, 2)

@@ -514,17 +514,23 @@ class NRIModel(DynamicsModel):
         return torch.cat([states, acts], dim=-1).reshape(b, n, -1)
 
     def for_inference(
-        self, precision: str = "fp32", script: bool = True, encoder_precision: str = "fp32"
+        self,
+        precision: str = "fp32",
+        script: bool = True,
+        encoder_precision: str = "fp32",
+        backend: str = "torch",
     ) -> RNNInference:
         """Eval-mode rollout from a snapshot of these weights (nri-rnn with hard_eval only).
 
         ``precision`` (the decoder's products) and ``encoder_precision``: "fp32" (the
         same function, fused products), "bf16" (bfloat16 weights of the large products,
         oneDNN / AMX) or "int8" (dynamic int8); see :mod:`smgraph.models.nri_inference`.
+        ``backend="native"`` (with ``precision="int8"``) runs the decoder's whole rollout
+        in one call of the Rust core, on the CPU's AMX tile unit where it has one.
         Call it like the model: ``fast(inp, steps, edge_source) -> ModelOutput``.
         Rebuild after training further.
         """
-        return RNNInference(self, precision, script, encoder_precision)
+        return RNNInference(self, precision, script, encoder_precision, backend)
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)

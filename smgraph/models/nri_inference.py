@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Literal
 import torch
 from torch import Tensor, nn
 
+from smgraph import _native
 from smgraph.graph import edges_to_labels, fully_connected
 from smgraph.models.base import ModelInput, ModelOutput
 
@@ -48,17 +49,22 @@ if TYPE_CHECKING:
     from smgraph.models.nri import NRIModel
 
 __all__ = [
+    "BACKENDS",
     "PRECISIONS",
     "FastEncoder",
+    "NativeRollout",
     "Precision",
     "RNNInference",
     "RolloutDecoder",
+    "RolloutInputs",
     "bf16_supported",
     "packed_linear",
 ]
 
 Precision = Literal["fp32", "bf16", "int8"]
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "int8")
+#: Where the decoder's rollout runs: TorchScript ops, or one call of the Rust core.
+BACKENDS: tuple[str, ...] = ("torch", "native")
 ACTIVATIONS: tuple[str, ...] = ("none", "relu", "tanh")
 
 
@@ -255,74 +261,52 @@ class FastEncoder(nn.Module):
         return torch.addmm(self.b_out, e, self.w_out)
 
 
-class RolloutDecoder(nn.Module):
-    """Burn-in + rollout of the GRU decoder on node-major flat tensors, scriptable.
+class RolloutInputs(nn.Module):
+    """What every rollout step reads, prepared once per call, scriptable.
 
     ``forward(pos [B, N, L, D], actions [B, L, F], labels [B, E] edge types, fs, fr [B E]
-    flat sender / receiver nodes, steps) -> predictions [B, N, steps, D]``: sorts the
-    message-carrying edges by type, prepares the input gates and the zero-state messages
-    and runs :meth:`loop`.
+    flat sender / receiver nodes, steps) -> (frames [bi, BN, D], gi_act [S, B, 3H],
+    agg0 [BN, H], send [M], recv [M], kind [M], starts [t + 1])``: the burn-in frames,
+    the action part of the input gates with their bias for each of the S = bi - 1 +
+    steps steps (the actions are the same for every node of a window: one row per step
+    and graph), the messages of the zero state at the receivers, and the M
+    message-carrying edges sorted by type (type k is ``starts[k]:starts[k + 1]``,
+    stable: (b, e) order within a type).
     """
 
     hid: int
-    stride: int
-    bf16: bool
     types: int
     first_type: int
     edge_types: int
     action_frames: int
     burn_in: int
-    vel: bool
 
     def __init__(
         self,
-        fused: nn.Module,
-        head: nn.Module,
-        second: list[nn.Module],
-        gates: nn.Module,
-        fc2: nn.Module,
-        fc3_w: Tensor,
-        fc3_b: Tensor,
-        w_state: Tensor,
         w_act: Tensor,
         b_gates: Tensor,
         zero_msgs: Tensor,
-        hid: int,
-        bf16: bool,
         first_type: int,
         action_frames: int,
         burn_in: int,
-        vel: bool,
     ) -> None:
         super().__init__()
-        self.fused, self.head, self.gates, self.fc2 = fused, head, gates, fc2
-        self.second = nn.ModuleList(second)
-        self.register_buffer("fc3_w", fc3_w, persistent=False)
-        self.register_buffer("fc3_b", fc3_b, persistent=False)
-        self.register_buffer("w_state", w_state, persistent=False)  # [S, 3H]
         self.register_buffer("w_act", w_act, persistent=False)  # [A F, 3H]
         self.register_buffer("b_gates", b_gates, persistent=False)  # [3H]
         self.register_buffer("zero_msgs", zero_msgs, persistent=False)  # [t, H]
-        self.hid = hid
-        self.types = len(second)
-        self.stride = 2 * len(second) + 1  # rows of one node in the fused product
-        self.bf16 = bf16
+        self.hid = zero_msgs.shape[1]
+        self.types = zero_msgs.shape[0]
         self.first_type = first_type
-        self.edge_types = first_type + len(second)
+        self.edge_types = first_type + zero_msgs.shape[0]
         self.action_frames = action_frames
         self.burn_in = burn_in
-        self.vel = vel
-
-    def _f32(self, y: Tensor) -> Tensor:
-        return y.float() if self.bf16 else y
 
     def forward(
         self, pos: Tensor, actions: Tensor, labels: Tensor, fs: Tensor, fr: Tensor, steps: int
-    ) -> Tensor:
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, list[int]]:
         b, n, d = pos.shape[0], pos.shape[1], pos.shape[3]
-        t, stride, first, bi = self.types, self.stride, self.first_type, self.burn_in
+        first, bi = self.first_type, self.burn_in
         bn = b * n
-        # the message-carrying edges sorted by type (stable: (b, e) order within a type)
         keys = labels.reshape(-1)
         order = torch.argsort(keys, stable=True)
         counts = torch.jit.annotate(
@@ -334,29 +318,82 @@ class RolloutDecoder(nn.Module):
         ids = order[skipped:]
         kind = keys.index_select(0, ids) - first
         send, recv = fs.index_select(0, ids), fr.index_select(0, ids)
-        # fused product rows [B*N*(2t+1), H]: (node, half, k) -> node * (2t+1) + half * t + k
-        pairs = torch.stack([send * stride + kind, recv * stride + t + kind], dim=1)
         starts = [0]
         for c in counts[first:]:
             starts.append(starts[-1] + c)
-        recv_k = [recv[starts[k] : starts[k + 1]] for k in range(t)]
         frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, bn, d)
         total = bi - 1 + steps
-        # the actions are the same for every node of a window: their part of the input
-        # gates is one [B, 3H] row per step, broadcast over the nodes
         if self.action_frames == 1:  # step s reads actions[:, s + 1]
             acts = actions[:, 1 : total + 1]
         else:  # and actions[:, s]
             acts = torch.cat([actions[:, :total], actions[:, 1 : total + 1]], dim=-1)
         acts = acts.transpose(0, 1).reshape(total * b, -1)
-        gi_act = torch.addmm(self.b_gates, acts, self.w_act).view(total, b, 1, -1)
-        if b > 1:
-            gi_act = gi_act.expand(-1, b, n, -1).reshape(total, bn, -1)
-        else:
-            gi_act = gi_act[:, 0]
+        gi_act = torch.addmm(self.b_gates, acts, self.w_act).view(total, b, -1)
         # every edge of type k from a zero state carries m_k (EdgeMessages.flat_zero)
         agg0 = torch.zeros(bn, self.hid, dtype=pos.dtype)
         agg0 = agg0.index_add_(0, recv, self.zero_msgs.index_select(0, kind))
+        return frames, gi_act, agg0, send, recv, kind, starts
+
+
+class RolloutDecoder(nn.Module):
+    """Burn-in + rollout of the GRU decoder on node-major flat tensors, scriptable.
+
+    ``forward(pos [B, N, L, D], actions [B, L, F], labels [B, E] edge types, fs, fr [B E]
+    flat sender / receiver nodes, steps) -> predictions [B, N, steps, D]``: the inputs
+    of :class:`RolloutInputs`, the fused product's rows of every message edge, then
+    :meth:`loop`.
+    """
+
+    hid: int
+    stride: int
+    bf16: bool
+    types: int
+    vel: bool
+
+    def __init__(
+        self,
+        inputs: RolloutInputs,
+        fused: nn.Module,
+        head: nn.Module,
+        second: list[nn.Module],
+        gates: nn.Module,
+        fc2: nn.Module,
+        fc3_w: Tensor,
+        fc3_b: Tensor,
+        w_state: Tensor,
+        bf16: bool,
+        vel: bool,
+    ) -> None:
+        super().__init__()
+        self.inputs = inputs
+        self.fused, self.head, self.gates, self.fc2 = fused, head, gates, fc2
+        self.second = nn.ModuleList(second)
+        self.register_buffer("fc3_w", fc3_w, persistent=False)
+        self.register_buffer("fc3_b", fc3_b, persistent=False)
+        self.register_buffer("w_state", w_state, persistent=False)  # [S, 3H]
+        self.hid = inputs.hid
+        self.types = len(second)
+        self.stride = 2 * len(second) + 1  # rows of one node in the fused product
+        self.bf16 = bf16
+        self.vel = vel
+
+    def _f32(self, y: Tensor) -> Tensor:
+        return y.float() if self.bf16 else y
+
+    def forward(
+        self, pos: Tensor, actions: Tensor, labels: Tensor, fs: Tensor, fr: Tensor, steps: int
+    ) -> Tensor:
+        b, n, d = pos.shape[0], pos.shape[1], pos.shape[3]
+        t, stride = self.types, self.stride
+        frames, gi_act, agg0, send, recv, kind, starts = self.inputs(
+            pos, actions, labels, fs, fr, steps
+        )
+        # fused product rows [B*N*(2t+1), H]: (node, half, k) -> node * (2t+1) + half * t + k
+        pairs = torch.stack([send * stride + kind, recv * stride + t + kind], dim=1)
+        recv_k = [recv[starts[k] : starts[k + 1]] for k in range(t)]
+        total = gi_act.shape[0]
+        if b > 1:
+            gi_act = gi_act.unsqueeze(2).expand(-1, b, n, -1).reshape(total, b * n, -1)
         preds = self.loop(frames, gi_act, agg0, pairs, recv_k, starts, total)
         return preds.view(b, n, steps, d)
 
@@ -423,6 +460,48 @@ class RolloutDecoder(nn.Module):
         return torch.stack(preds, dim=1)
 
 
+class NativeRollout(nn.Module):
+    """The GRU rollout in one call of the Rust core (``smgraph._native.Int8GruRollout``).
+
+    Same signature as :class:`RolloutDecoder`; the inputs are prepared by a scripted
+    :class:`RolloutInputs`, then the whole loop runs natively: every product but the
+    two small ones (state part of the input gates, the output layer) in int8, weights
+    per output channel, activations per row, on the CPU's AMX tile unit where it has
+    one (``smgraph._native.amx_available()``; elsewhere a portable loop computes the same
+    integers); the element-wise functions as float32 polynomials. One thread.
+    """
+
+    def __init__(
+        self, inputs: RolloutInputs, rollout: "_native.Int8GruRollout", script: bool = True
+    ) -> None:
+        super().__init__()
+        self.inputs: nn.Module = inputs
+        if script:
+            with warnings.catch_warnings():  # torch 2.15 marks torch.jit.script deprecated
+                warnings.simplefilter("ignore", FutureWarning)
+                self.inputs = torch.jit.script(inputs)
+        self.rollout = rollout
+
+    def forward(
+        self, pos: Tensor, actions: Tensor, labels: Tensor, fs: Tensor, fr: Tensor, steps: int
+    ) -> Tensor:
+        b, n, d = pos.shape[0], pos.shape[1], pos.shape[3]
+        frames, gi_act, agg0, send, recv, _kind, starts = self.inputs(
+            pos, actions, labels, fs, fr, steps
+        )
+        preds = self.rollout.run(
+            frames.contiguous().numpy(),
+            gi_act.numpy(),
+            agg0.numpy(),
+            send.numpy(),
+            recv.numpy(),
+            starts,
+            n,
+            steps,
+        )
+        return torch.from_numpy(preds).view(b, n, steps, d)
+
+
 class RNNInference:
     """Eval-mode nri-rnn rollout from a snapshot of the model's weights, in one precision.
 
@@ -439,6 +518,7 @@ class RNNInference:
         precision: str = "fp32",
         script: bool = True,
         encoder_precision: str = "fp32",
+        backend: str = "torch",
     ) -> None:
         from smgraph.models.nri import RNNDecoder
 
@@ -447,6 +527,13 @@ class RNNInference:
         if encoder_precision not in PRECISIONS:
             raise ValueError(
                 f"encoder_precision must be one of {PRECISIONS}, got {encoder_precision!r}"
+            )
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if backend == "native" and precision != "int8":
+            raise ValueError(
+                "backend='native' computes the decoder's products in int8: pass precision='int8'"
+                f" (got {precision!r})"
             )
         if not isinstance(model.decoder, RNNDecoder):
             raise ValueError(f"for_inference needs an 'nri-rnn' model, got {model.name!r}")
@@ -457,6 +544,7 @@ class RNNInference:
         self.model = model
         self.precision = precision
         self.encoder_precision = encoder_precision
+        self.backend = backend
         dec = model.decoder
         msg = dec.messages
         t, h = msg.types, msg.n_hid
@@ -469,28 +557,52 @@ class RNNInference:
             ig = dec.input_gates
             s_dim = model.state_dim
             cfg = model.cfg
-            decoder = RolloutDecoder(
-                fused=packed_linear(w_cat, b_cat, precision),
-                head=packed_linear(out.fc1.weight, out.fc1.bias, precision),
-                second=[packed_linear(msg.w2[k], msg.b2[k], precision, "tanh") for k in range(t)],
-                gates=packed_linear(dec.hidden_gates.weight, None, precision),
-                fc2=packed_linear(out.fc2.weight, out.fc2.bias, precision, "relu"),
-                fc3_w=out.fc3.weight.detach().clone(),
-                fc3_b=out.fc3.bias.detach().clone(),
-                w_state=ig.weight[:s_dim].detach().clone(),
+            inputs = RolloutInputs(
                 w_act=ig.weight[s_dim:].detach().clone(),
                 b_gates=ig.bias.detach().clone(),
                 # every edge of type k from a zero state carries m_k (EdgeMessages.flat_zero)
                 zero_msgs=msg.act(
                     torch.baddbmm(msg.b2.unsqueeze(1), msg.act(msg.b1).unsqueeze(1), msg.w2)
                 ).squeeze(1),  # [t, H]
-                hid=h,
-                bf16=precision == "bf16",
                 first_type=msg.first_type,
                 action_frames=cfg.action_frames,
                 burn_in=model.burn_in,
-                vel=cfg.use_velocity,
             )
+            fc3_w, fc3_b = out.fc3.weight.detach().clone(), out.fc3.bias.detach().clone()
+            w_state = ig.weight[:s_dim].detach().clone()
+            decoder: nn.Module
+            if backend == "native":
+                decoder = NativeRollout(
+                    inputs,
+                    _native.Int8GruRollout(
+                        *(
+                            w.detach().float().contiguous().numpy()
+                            for w in (w_cat, b_cat, msg.w2, msg.b2, dec.hidden_gates.weight)
+                        ),
+                        *(
+                            w.detach().float().contiguous().numpy()
+                            for w in (out.fc2.weight, out.fc2.bias, fc3_w, fc3_b, w_state)
+                        ),
+                        velocity=cfg.use_velocity,
+                    ),
+                    script=script,
+                )
+            else:
+                decoder = RolloutDecoder(
+                    inputs,
+                    fused=packed_linear(w_cat, b_cat, precision),
+                    head=packed_linear(out.fc1.weight, out.fc1.bias, precision),
+                    second=[
+                        packed_linear(msg.w2[k], msg.b2[k], precision, "tanh") for k in range(t)
+                    ],
+                    gates=packed_linear(dec.hidden_gates.weight, None, precision),
+                    fc2=packed_linear(out.fc2.weight, out.fc2.bias, precision, "relu"),
+                    fc3_w=fc3_w,
+                    fc3_b=fc3_b,
+                    w_state=w_state,
+                    bf16=precision == "bf16",
+                    vel=cfg.use_velocity,
+                )
             encoder = FastEncoder(model.encoder, encoder_precision)
         self.scripted = script
         self.decoder: nn.Module = decoder
@@ -498,7 +610,8 @@ class RNNInference:
         if script:
             with warnings.catch_warnings():  # torch 2.15 marks torch.jit.script deprecated
                 warnings.simplefilter("ignore", FutureWarning)
-                self.decoder = torch.jit.script(decoder)
+                if backend == "torch":
+                    self.decoder = torch.jit.script(decoder)
                 self.encoder = torch.jit.script(encoder)
         self._flat_edges: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
         self._encoder_pairs: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
