@@ -12,11 +12,11 @@ timed end to end (encoder + decoder, edges inferred) and decoder-only (edges
 given, as when a graph inferred once is reused for many rollouts).
 
 ``--inference`` adds the inference options of nri-rnn (``NRIModel.for_inference``:
-fused fp32, bf16, int8) beside the plain float32 model, interleaved pass by pass,
-with the relative difference of their predictions, on random weights and on a model
-trained for ``--trained-steps`` Adam steps on synthetic finger-chain windows
-(:func:`synthetic_hand_windows`); ``--compile`` also times ``torch.compile`` of the
-float32 model (inductor).
+fused fp32, bf16, int8, the native int8 rollout) beside the plain float32 model,
+interleaved pass by pass, with the relative difference of their predictions, on
+random weights and on a model trained for ``--trained-steps`` Adam steps on synthetic
+finger-chain windows (:func:`synthetic_hand_windows`); ``--compile`` also times
+``torch.compile`` of the float32 model (inductor).
 
 ``--inference-against PATH`` (with ``--inference``) also times the ``RNNInference`` of
 another revision of ``smgraph/models/nri_inference.py`` in every precision, interleaved
@@ -45,6 +45,7 @@ from typing import Any
 
 import torch
 
+from smgraph import _native
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.models.nri_inference import PRECISIONS, bf16_supported
 
@@ -138,9 +139,9 @@ def hand_edges(n_nodes: int, n_fingers: int) -> torch.Tensor:
     return edges
 
 
-def _variants(bc: BenchConfig) -> list[tuple[str, ModelConfig, str, tuple[str, str] | None]]:
+def _variants(bc: BenchConfig) -> list[tuple[str, ModelConfig, str, tuple[str, str, str] | None]]:
     base = {"n_nodes": bc.n_nodes, "n_actions": bc.n_actions}
-    out: list[tuple[str, ModelConfig, str, tuple[str, str] | None]] = []
+    out: list[tuple[str, ModelConfig, str, tuple[str, str, str] | None]] = []
     for name in ("last", "linear", "mlp", "lstm"):
         out.append((name, ModelConfig(name=name, **base), "inferred", None))
     for name in ("nri-mlp", "nri-rnn"):
@@ -155,14 +156,17 @@ def _variants(bc: BenchConfig) -> list[tuple[str, ModelConfig, str, tuple[str, s
 
 def _inference_variants(
     bc: BenchConfig,
-) -> list[tuple[str, ModelConfig, str, tuple[str, str] | None]]:
+) -> list[tuple[str, ModelConfig, str, tuple[str, str, str] | None]]:
     """The default nri-rnn through ``for_inference``: (label, cfg, edge source,
-    (precision, encoder_precision))."""
+    (precision, encoder_precision, backend))."""
     cfg = ModelConfig(name="nri-rnn", n_nodes=bc.n_nodes, n_actions=bc.n_actions)
     return [
-        ("nri-rnn for_inference int8", cfg, "inferred", ("int8", "fp32")),
-        ("nri-rnn for_inference int8 encoder int8", cfg, "inferred", ("int8", "int8")),
-        ("nri-rnn decoder-only for_inference int8", cfg, "true", ("int8", "fp32")),
+        ("nri-rnn for_inference int8", cfg, "inferred", ("int8", "fp32", "torch")),
+        ("nri-rnn for_inference int8 encoder int8", cfg, "inferred", ("int8", "int8", "torch")),
+        ("nri-rnn decoder-only for_inference int8", cfg, "true", ("int8", "fp32", "torch")),
+        ("nri-rnn for_inference native", cfg, "inferred", ("int8", "fp32", "native")),
+        ("nri-rnn for_inference native encoder int8", cfg, "inferred", ("int8", "int8", "native")),
+        ("nri-rnn decoder-only for_inference native", cfg, "true", ("int8", "fp32", "native")),
     ]
 
 
@@ -210,7 +214,9 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
                 edges=edges if edge_source == "true" else None,
             )
             call = (
-                model if fast is None else model.for_inference(fast[0], encoder_precision=fast[1])
+                model
+                if fast is None
+                else model.for_inference(fast[0], encoder_precision=fast[1], backend=fast[2])
             )
             times, cpu = _time_model(call, inp, bc.steps, edge_source, bc)
             median = statistics.median(times)
@@ -242,6 +248,7 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
             "python": platform.python_version(),
             "torch": torch.__version__,
             "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "native_int8_path": _native.int8_path(),
             "logical_cpus": os.cpu_count(),
             "load_average_1_5_15": _loadavg(),
         },
@@ -562,12 +569,13 @@ def run_inference(
             report["products_floor"] = [products_floor(model, p, bc) for p in precisions]
             inp = _bench_input(model, cfg, "inferred", bc)
             report["profile_end_to_end"] = {
-                f"for_inference {FASTEST}": profile_rollout(
-                    lambda f=fast[FASTEST]: f(inp, bc.steps, "inferred"), reps, top=25
+                f"for_inference {key}": profile_rollout(
+                    lambda f=fast[key]: f(inp, bc.steps, "inferred"), reps, top=25
                 )
+                for key in (FASTEST, NATIVE)
             }
         if batch_sizes:
-            scripted = {p: f for p, f in fast.items() if p in precisions}
+            scripted = {p: f for p, f in fast.items() if p in (*precisions, NATIVE)}
             report["batched_decoder_only"] = _batched_rows(model, scripted, bc, batch_sizes)
         if compile:
             report["compile"] = _compile_rows(model, cfg, bc)
@@ -644,14 +652,20 @@ def products_floor(model, precision: str, bc: BenchConfig) -> dict[str, Any]:
     }
 
 
-# the end-to-end variant of NRIModel.for_inference profiled with --profile
+# the end-to-end variants of NRIModel.for_inference profiled with --profile
 FASTEST = "int8 encoder int8"
+NATIVE = "native"
 
 
 def _fast_variants(model, precisions: list[str]) -> dict[str, Any]:
-    """``for_inference`` of ``model`` per precision (float32 encoder) and the all-int8 one."""
+    """``for_inference`` of ``model`` per precision (float32 encoder), the all-int8 one, and
+    the native rollout (int8, float32 encoder; with the int8 encoder too)."""
     fast: dict[str, Any] = {p: model.for_inference(p) for p in precisions}
     fast[FASTEST] = model.for_inference("int8", encoder_precision="int8")
+    fast[NATIVE] = model.for_inference("int8", backend="native")
+    fast[f"{NATIVE} encoder int8"] = model.for_inference(
+        "int8", encoder_precision="int8", backend="native"
+    )
     return fast
 
 

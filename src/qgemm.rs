@@ -68,6 +68,9 @@ pub struct Int8Linear {
     /// Per output: the dequantisation scale and the bias (zero when there is none), `[np]`.
     pub scale: Vec<f32>,
     pub bias: Vec<f32>,
+    /// Per output: 128 times the sum of its quantised weights, `[np]` (the VNNI path
+    /// multiplies unsigned activations, shifted by 128, and takes this back off).
+    colsum128: Vec<i32>,
 }
 
 impl Int8Linear {
@@ -99,7 +102,7 @@ impl Int8Linear {
         if let Some(src) = bias {
             b[..n].copy_from_slice(src);
         }
-        Int8Linear {
+        let mut lin = Int8Linear {
             k,
             n,
             kp,
@@ -107,7 +110,12 @@ impl Int8Linear {
             packed,
             scale,
             bias: b,
+            colsum128: vec![0; np],
+        };
+        for j in 0..n {
+            lin.colsum128[j] = 128 * (0..k).map(|i| lin.weight_q(i, j) as i32).sum::<i32>();
         }
+        lin
     }
 
     /// The quantised weight `W[i, j]` as stored (for tests and references).
@@ -186,8 +194,36 @@ pub fn gemm(a: &QuantRows, w: &Int8Linear, nb0: usize, nb1: usize, c: &mut [i32]
     if amx_available() {
         // SAFETY: the CPU has AMX-INT8 and the permission was granted; the shapes were checked.
         unsafe { amx::gemm(a, w, nb0, nb1, c) }
+    } else if vnni_available() {
+        // SAFETY: the CPU has AVX-512 VNNI; the shapes were checked.
+        unsafe { vnni::gemm(a, w, nb0, nb1, c) }
     } else {
         gemm_portable(a, w, nb0, nb1, c)
+    }
+}
+
+/// Whether the CPU has AVX-512 VNNI (the path [`gemm`] takes where AMX is missing).
+pub fn vnni_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vnni")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Which path [`gemm`] takes here: "amx", "avx512-vnni" or "portable".
+pub fn gemm_path() -> &'static str {
+    if amx_available() {
+        "amx"
+    } else if vnni_available() {
+        "avx512-vnni"
+    } else {
+        "portable"
     }
 }
 
@@ -334,6 +370,68 @@ mod amx {
     }
 }
 
+/// AVX-512 VNNI: twelve rows x two output blocks of `i32` accumulators in registers; per
+/// four inputs one broadcast of each row's (shifted, unsigned) activations and one
+/// `VPDPBUSD` per row and block against a 64-byte row of the packed tile.
+#[cfg(target_arch = "x86_64")]
+pub mod vnni {
+    use super::{Int8Linear, QuantRows, K_BLOCK, N_BLOCK, TILE_BYTES};
+    use std::arch::x86_64::*;
+
+    const ROWS: usize = 12;
+
+    /// # Safety
+    /// The CPU must have AVX-512 F, BW and VNNI ([`super::vnni_available`]); shapes checked.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn gemm(a: &QuantRows, w: &Int8Linear, nb0: usize, nb1: usize, c: &mut [i32]) {
+        if a.rows == 0 || nb0 == nb1 {
+            return;
+        }
+        let kblocks = w.kp / K_BLOCK;
+        let kp = a.kp;
+        // unsigned activations a + 128 (the sign bit flipped), taken back off through colsum128
+        let au: Vec<u8> = a.data[..a.rows * kp]
+            .iter()
+            .map(|&v| (v as u8) ^ 0x80)
+            .collect();
+        let wp = w.packed.as_ptr();
+        for i0 in (0..a.rows).step_by(ROWS) {
+            // rows past the last repeat it (their results are not stored)
+            let rows: [*const u8; ROWS] =
+                std::array::from_fn(|i| au.as_ptr().add((i0 + i).min(a.rows - 1) * kp));
+            let mut nb = nb0;
+            while nb < nb1 {
+                let pair = nb + 1 < nb1;
+                let nb2 = if pair { nb + 1 } else { nb };
+                let mut acc = [[_mm512_setzero_si512(); 2]; ROWS];
+                for kb in 0..kblocks {
+                    let t0 = wp.add((nb * kblocks + kb) * TILE_BYTES);
+                    let t1 = wp.add((nb2 * kblocks + kb) * TILE_BYTES);
+                    for r in 0..K_BLOCK / 4 {
+                        let w0 = _mm512_loadu_si512(t0.add(r * K_BLOCK) as *const _);
+                        let w1 = _mm512_loadu_si512(t1.add(r * K_BLOCK) as *const _);
+                        for (i, row) in rows.iter().enumerate() {
+                            let x = (row.add(kb * K_BLOCK + 4 * r) as *const i32).read_unaligned();
+                            let b = _mm512_set1_epi32(x);
+                            acc[i][0] = _mm512_dpbusd_epi32(acc[i][0], b, w0);
+                            acc[i][1] = _mm512_dpbusd_epi32(acc[i][1], b, w1);
+                        }
+                    }
+                }
+                for (i, blocks) in acc.iter().enumerate().take((a.rows - i0).min(ROWS)) {
+                    for (j, &v) in blocks.iter().enumerate().take(if pair { 2 } else { 1 }) {
+                        let col = (nb + j) * N_BLOCK;
+                        let corr = _mm512_loadu_si512(w.colsum128.as_ptr().add(col) as *const _);
+                        let dst = c.as_mut_ptr().add((i0 + i) * w.np + col);
+                        _mm512_storeu_si512(dst as *mut _, _mm512_sub_epi32(v, corr));
+                    }
+                }
+                nb += 2;
+            }
+        }
+    }
+}
+
 #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
 mod amx {
     use super::{Int8Linear, QuantRows};
@@ -421,6 +519,15 @@ mod tests {
             gemm(&a, &w, 0, nbs, &mut c2);
             for i in 0..m {
                 prop_assert_eq!(&c2[i * w.np..(i + 1) * w.np], &c[i * w.np..(i + 1) * w.np]);
+            }
+            #[cfg(target_arch = "x86_64")]
+            if vnni_available() {
+                let mut c3 = vec![7i32; a.mp * w.np];
+                // SAFETY: checked just above.
+                unsafe { vnni::gemm(&a, &w, 0, nbs, &mut c3) };
+                for i in 0..m {
+                    prop_assert_eq!(&c3[i * w.np..(i + 1) * w.np], &c[i * w.np..(i + 1) * w.np]);
+                }
             }
         }
     }

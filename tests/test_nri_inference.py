@@ -244,18 +244,23 @@ def test_bench_inference_section(tmp_path):
     assert ("nri-rnn decoder-only", "for_inference int8") in variants
     assert ("nri-rnn", "for_inference fp32 eager") in variants
     assert ("nri-rnn", "for_inference int8 encoder int8") in variants
+    assert ("nri-rnn decoder-only", "for_inference native") in variants
+    assert plain["nri-rnn for_inference native"]["cpu_median_ms"] > 0
+    assert report["machine"]["native_int8_path"] in ("amx", "avx512-vnni", "portable")
     assert ("nri-rnn", "previous int8") in variants
     for r in inference["results"]:
         assert r["cpu_median_ms"] > 0 and r["cpu_ratio_vs_fp32"] > 0
         assert ("edge_agreement" in r) == (r["edge_source"] == "inferred")
         precision = r["variant"].split()[1] if r["variant"] != "model fp32" else "fp32"
+        precision = "int8" if precision == "native" else precision  # int8 products
         if precision == "fp32":
             assert r["max_rel_diff"] < 1e-5 and r.get("edge_agreement", 1.0) == 1.0
         else:
             assert 0 < r["max_rel_diff"] < TOLERANCE[precision]
             assert r.get("edge_agreement", 1.0) > 0.9
     batched = {(r["batch"], r["variant"]): r for r in inference["batched_decoder_only"]}
-    assert set(batched) == {(b, v) for b in (1, 2) for v in ("model fp32", *precisions)}
+    variants = ("model fp32", *precisions, "for_inference native")
+    assert set(batched) == {(b, v) for b in (1, 2) for v in variants}
     r = batched[2, "for_inference int8"]
     assert r["cpu_ms_per_rollout"] == pytest.approx(r["cpu_median_ms"] / 2, rel=1e-3)
     prof = inference["profile_decoder_only"]["for_inference fp32"]
@@ -266,6 +271,7 @@ def test_bench_inference_section(tmp_path):
         assert 0 < r["products_only_cpu_median_ms"] and 0 < r["decoder_only_cpu_median_ms"]
     prof = inference["profile_end_to_end"]["for_inference int8 encoder int8"]
     assert prof["self_cpu_ms_per_call"] > 0 and len(prof["ops"]) > 15
+    assert inference["profile_end_to_end"]["for_inference native"]["self_cpu_ms_per_call"] > 0
     trained = inference["trained"]
     assert trained["train_steps"] == 2 and len(trained["train_mse_first_last"]) == 2
     assert trained["true"]["for_inference int8"]["rmse_to_target"] > 0
