@@ -5,7 +5,7 @@ import pytest
 
 from softsim.cable import MAX_PULL
 from softsim.mesh import finger_mesh
-from softsim.solver import FingerSimulator, SimResult, SimSettings
+from softsim.solver import PREDICTORS, FingerSimulator, SimResult, SimSettings
 
 
 @pytest.fixture(scope="module")
@@ -142,3 +142,31 @@ def test_unstable_setting_names_the_parameter():
     coarse = FingerSimulator(finger_mesh(), SimSettings(substeps=1, iterations=1))
     with pytest.raises(FloatingPointError, match=r"SimSettings\.substeps"):
         coarse.run([6e5], [0.45], np.full((1, 3), 3 * MAX_PULL))
+
+
+@pytest.fixture(scope="module")
+def smooth_trial(sim):
+    """A full pull and release over 1.5 s (12 frames) at the soft and the stiff corner,
+    and its 16 x 8 reference (4x the production steps and iterations)."""
+    t = np.arange(12) / 8.0
+    cable = np.repeat((MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t / 1.5)))[None], 2, axis=0)
+    e, nu = np.array([3e5, 1.2e6]), np.array([0.3, 0.49])
+    fine = FingerSimulator(sim.mesh, SimSettings(substeps=16, iterations=8), device="cpu")
+    return e, nu, cable, fine.run(e, nu, cable)
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [SimSettings(predictor=p) for p in PREDICTORS] + [SimSettings(predict_tension=True)],
+    ids=lambda s: f"{s.predictor}{'+T' if s.predict_tension else ''}",
+)
+def test_every_predictor_converges_on_a_smooth_pull(sim, smooth_trial, settings):
+    """The predictor is only a step's first Newton iterate: on a smooth command every one
+    stays within the convergence bound (2 % of the tip's travel) of the 16 x 8 run
+    (measured: 0.67-0.70 %, linear 1.43 %)."""
+    e, nu, cable, fine = smooth_trial
+    out = FingerSimulator(sim.mesh, settings, device="cpu").run(e, nu, cable)
+    assert np.isfinite(out.keypoints).all() and (out.tension >= 0).all()
+    travel = np.abs(fine.keypoints[:, :, -1] - fine.keypoints[:, :1, -1]).max()
+    assert travel > 0.03  # the tip moves several centimetres
+    assert np.abs(out.keypoints - fine.keypoints).max() < 0.02 * travel
