@@ -556,19 +556,12 @@ fn num_threads() -> usize {
     rayon::current_num_threads()
 }
 
-/// Whether the int8 products run on the CPU's AMX tile unit (else AVX-512 VNNI or a
-/// portable loop computes the same integers). `SMGRAPH_NO_AMX=1` in the environment
-/// (read once per process) turns it off.
-#[pyfunction]
-fn amx_available() -> bool {
-    crate::qgemm::amx_available()
-}
-
-/// Which path the int8 products take on this CPU: ``"amx"``, ``"avx512-vnni"`` or
-/// ``"portable"`` (the same integers on each).
+/// Which path the int8 products take in this process: ``"amx"``, ``"avx512-vnni"`` or
+/// ``"portable"`` (the same integers on each). Chosen once: the fastest the CPU has, or
+/// a slower one named by the environment variable ``SMGRAPH_INT8_PATH``.
 #[pyfunction]
 fn int8_path() -> &'static str {
-    crate::qgemm::gemm_path()
+    crate::qgemm::gemm_path().name()
 }
 
 /// The eval-mode rollout of an NRI GRU decoder with int8 products, in one call
@@ -713,7 +706,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gather, m)?)?;
     m.add_function(wrap_pyfunction!(gather_edges, m)?)?;
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
-    m.add_function(wrap_pyfunction!(amx_available, m)?)?;
     m.add_function(wrap_pyfunction!(int8_path, m)?)?;
     m.add_class::<Int8GruRollout>()?;
     Ok(())

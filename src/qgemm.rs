@@ -6,8 +6,8 @@
 //! column of `W`). The weights are packed once ([`Int8Linear::new`]) into the
 //! tile layout of Intel AMX (`TDPBSSD`: blocks of 64 inputs x 16 outputs,
 //! four consecutive inputs of one output next to each other). On a CPU with
-//! AMX the product runs on the tile unit; elsewhere a portable loop computes
-//! the same integers, so both paths give bit-identical results.
+//! AMX the product runs on the tile unit; elsewhere AVX-512 VNNI or a portable
+//! loop computes the same integers, so every path gives bit-identical results.
 
 use std::sync::OnceLock;
 
@@ -169,21 +169,50 @@ impl QuantRows {
     }
 }
 
-/// Whether this process can use AMX int8 (CPU support, and the kernel's permission
-/// to use the tile registers, requested once).
-pub fn amx_available() -> bool {
-    static AMX: OnceLock<bool> = OnceLock::new();
-    *AMX.get_or_init(|| {
-        if std::env::var_os("SMGRAPH_NO_AMX").is_some() {
-            return false;
+/// Where the int8 products run, fastest first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum GemmPath {
+    Amx,
+    Vnni,
+    Portable,
+}
+
+impl GemmPath {
+    /// "amx", "avx512-vnni" or "portable".
+    pub fn name(self) -> &'static str {
+        match self {
+            GemmPath::Amx => "amx",
+            GemmPath::Vnni => "avx512-vnni",
+            GemmPath::Portable => "portable",
         }
-        amx::request()
+    }
+}
+
+/// The path [`gemm`] takes in this process, chosen once: the fastest the CPU has (AMX
+/// needs the kernel's permission for the tile registers, requested here), or a slower
+/// one named by the environment variable `SMGRAPH_INT8_PATH` (`avx512-vnni`,
+/// `portable`; it cannot select a path the CPU lacks, and other values are ignored).
+pub fn gemm_path() -> GemmPath {
+    static PATH: OnceLock<GemmPath> = OnceLock::new();
+    *PATH.get_or_init(|| {
+        let best = if amx::request() {
+            GemmPath::Amx
+        } else if vnni_available() {
+            GemmPath::Vnni
+        } else {
+            GemmPath::Portable
+        };
+        let asked = std::env::var("SMGRAPH_INT8_PATH").ok();
+        let asked = [GemmPath::Amx, GemmPath::Vnni, GemmPath::Portable]
+            .into_iter()
+            .find(|p| asked.as_deref() == Some(p.name()));
+        asked.map_or(best, |p| p.max(best))
     })
 }
 
 /// `c[i, j] = sum_k a[i, k] W[k, j]` for output blocks `nb0..nb1` (columns
 /// `16 nb0 .. 16 nb1`) of `w`; `c` is `[a.mp, w.np]` row-major (other columns untouched).
-/// AMX when [`amx_available`], else the portable loop; the same integers either way.
+/// On the [`gemm_path`]; the same integers on each.
 pub fn gemm(a: &QuantRows, w: &Int8Linear, nb0: usize, nb1: usize, c: &mut [i32]) {
     assert_eq!(a.kp, w.kp, "activations and weights disagree on the inputs");
     assert!(
@@ -191,14 +220,13 @@ pub fn gemm(a: &QuantRows, w: &Int8Linear, nb0: usize, nb1: usize, c: &mut [i32]
         "output blocks out of range"
     );
     assert!(c.len() >= a.mp * w.np, "c must be [mp, np]");
-    if amx_available() {
+    match gemm_path() {
         // SAFETY: the CPU has AMX-INT8 and the permission was granted; the shapes were checked.
-        unsafe { amx::gemm(a, w, nb0, nb1, c) }
-    } else if vnni_available() {
+        GemmPath::Amx => unsafe { amx::gemm(a, w, nb0, nb1, c) },
+        #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU has AVX-512 VNNI; the shapes were checked.
-        unsafe { vnni::gemm(a, w, nb0, nb1, c) }
-    } else {
-        gemm_portable(a, w, nb0, nb1, c)
+        GemmPath::Vnni => unsafe { vnni::gemm(a, w, nb0, nb1, c) },
+        _ => gemm_portable(a, w, nb0, nb1, c),
     }
 }
 
@@ -213,17 +241,6 @@ pub fn vnni_available() -> bool {
     #[cfg(not(target_arch = "x86_64"))]
     {
         false
-    }
-}
-
-/// Which path [`gemm`] takes here: "amx", "avx512-vnni" or "portable".
-pub fn gemm_path() -> &'static str {
-    if amx_available() {
-        "amx"
-    } else if vnni_available() {
-        "avx512-vnni"
-    } else {
-        "portable"
     }
 }
 

@@ -382,3 +382,45 @@ def test_native_rollout_errors():
         roll.run(frames, gi[:2], agg0, send, recv, [0, 1, 3], 3, 2)
     with pytest.raises(ValueError, match="nodes dividing 3 node rows"):
         roll.run(frames, gi, agg0, send, recv, [0, 1, 3], 2, 2)
+
+
+_PATH_SCRIPT = """
+import sys, warnings
+import numpy as np, torch
+sys.path.insert(0, {tests!r})
+from test_nri_inference import _input, _model
+from smgraph import _native
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    model = _model(use_velocity=True)
+    fast = model.for_inference("int8", backend="native")
+np.save({out!r}, fast(_input(model), 4, "true").predictions.numpy())
+print(_native.int8_path(), any("portable loop" in str(w.message) for w in caught))
+"""
+
+
+@pytest.mark.parametrize("path", ["avx512-vnni", "portable"])
+def test_every_int8_path_gives_the_same_rollout(tmp_path, path):
+    """SMGRAPH_INT8_PATH selects a slower path; the integers, so the predictions, are equal."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+    from smgraph._native import int8_path
+
+    here = int8_path()
+    model = _model(use_velocity=True)
+    ref = _native(model)(_input(model), 4, "true").predictions.numpy()
+    out = tmp_path / "preds.npy"
+    script = _PATH_SCRIPT.format(tests=str(Path(__file__).parent), out=str(out))
+    env = {**os.environ, "SMGRAPH_INT8_PATH": path}
+    res = subprocess.run(
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True
+    )
+    got_path, warned = res.stdout.split()
+    order = ["amx", "avx512-vnni", "portable"]
+    assert got_path == order[max(order.index(here), order.index(path))]
+    assert warned == str(got_path == "portable")
+    np.testing.assert_array_equal(np.load(out), ref)

@@ -32,6 +32,14 @@ everything else (gathers, activations, the GRU state, the sums at the receivers,
 position update, the encoder's last layer) stays float32. ``"int8"`` quantises the same
 weights per output channel, activations dynamically per tensor (the kernels behind
 ``torch.ao.quantization.quantize_dynamic``).
+
+Backends (``BACKENDS``) of the decoder: ``"torch"`` (the TorchScript loop above, any
+precision) and ``"native"`` (:class:`NativeRollout`, with ``precision="int8"``): the
+inputs are prepared by the same :class:`RolloutInputs`, then the whole loop runs in
+one call of the Rust core (``smgraph._native.Int8GruRollout``, ``src/gru_rollout.rs``):
+int8 weights per output channel, activations per row, on AMX tiles
+(``src/qgemm.rs``; AVX-512 VNNI where AMX is missing, the same integers), the gathers,
+``tanh``, sums at the receivers and GRU update fused around them in float32.
 """
 
 import copy
@@ -467,8 +475,8 @@ class NativeRollout(nn.Module):
     :class:`RolloutInputs`, then the whole loop runs natively: every product but the
     two small ones (state part of the input gates, the output layer) in int8, weights
     per output channel, activations per row, on the CPU's AMX tile unit where it has
-    one (``smgraph._native.amx_available()``; elsewhere a portable loop computes the same
-    integers); the element-wise functions as float32 polynomials. One thread.
+    one (``smgraph._native.int8_path()``: AVX-512 VNNI or a portable loop elsewhere, the
+    same integers); the element-wise functions as float32 polynomials. One thread.
     """
 
     def __init__(
@@ -537,6 +545,13 @@ class RNNInference:
             )
         if not isinstance(model.decoder, RNNDecoder):
             raise ValueError(f"for_inference needs an 'nri-rnn' model, got {model.name!r}")
+        if backend == "native" and _native.int8_path() == "portable":
+            warnings.warn(
+                "this CPU has neither AMX nor AVX-512 VNNI: the native rollout's int8 "
+                "products run a portable loop, much slower than backend='torch'",
+                RuntimeWarning,
+                stacklevel=3,
+            )
         if not model.cfg.hard_eval:
             raise ValueError("for_inference needs ModelConfig.hard_eval=True (one-hot edges)")
         # a snapshot: the checks and the features run on a frozen eval-mode copy
