@@ -346,6 +346,17 @@ def test_native_rollout_errors():
         model.for_inference("int8", backend="cuda")
     with pytest.raises(ValueError, match="pass precision='int8'"):
         model.for_inference("fp32", backend="native")
+    inp = _input(model)
+    fast = _native(model)
+    nan = ModelInput(inp.positions.clone(), inp.actions, edges=inp.edges)
+    nan.positions[0, 1, 2, 0] = float("nan")
+    with pytest.raises(ValueError, match="needs finite positions and actions"):
+        fast(nan, STEPS, "true")
+    broken = _model()
+    with torch.no_grad():
+        broken.decoder.hidden_gates.weight[0, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"non-finite weights in .*hidden_gates\.weight"):
+        _native(broken)
     h, d = 8, 2
     w = {
         "fused_w": torch.zeros(h, 5 * h),

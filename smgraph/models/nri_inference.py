@@ -494,6 +494,9 @@ class NativeRollout(nn.Module):
         self, pos: Tensor, actions: Tensor, labels: Tensor, fs: Tensor, fr: Tensor, steps: int
     ) -> Tensor:
         b, n, d = pos.shape[0], pos.shape[1], pos.shape[3]
+        if not (torch.isfinite(pos).all() and torch.isfinite(actions).all()):
+            # int8 quantisation would turn a NaN into some finite value: refuse instead
+            raise ValueError("the native rollout needs finite positions and actions")
         frames, gi_act, agg0, send, recv, _kind, starts = self.inputs(
             pos, actions, labels, fs, fr, steps
         )
@@ -587,6 +590,9 @@ class RNNInference:
             w_state = ig.weight[:s_dim].detach().clone()
             decoder: nn.Module
             if backend == "native":
+                bad = [n for n, p in model.decoder.named_parameters() if not p.isfinite().all()]
+                if bad:
+                    raise ValueError(f"the decoder has non-finite weights in {bad}")
                 decoder = NativeRollout(
                     inputs,
                     _native.Int8GruRollout(
