@@ -76,6 +76,13 @@ BACKENDS: tuple[str, ...] = ("torch", "native")
 ACTIVATIONS: tuple[str, ...] = ("none", "relu", "tanh")
 
 
+def _script(module: nn.Module) -> nn.Module:
+    """``torch.jit.script(module)``, without the deprecation warning of torch 2.15."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        return torch.jit.script(module)
+
+
 def bf16_supported() -> bool:
     """Whether oneDNN's prepacked bfloat16 linear runs on this CPU."""
     try:
@@ -483,11 +490,7 @@ class NativeRollout(nn.Module):
         self, inputs: RolloutInputs, rollout: "_native.Int8GruRollout", script: bool = True
     ) -> None:
         super().__init__()
-        self.inputs: nn.Module = inputs
-        if script:
-            with warnings.catch_warnings():  # torch 2.15 marks torch.jit.script deprecated
-                warnings.simplefilter("ignore", FutureWarning)
-                self.inputs = torch.jit.script(inputs)
+        self.inputs: nn.Module = _script(inputs) if script else inputs
         self.rollout = rollout
 
     def forward(
@@ -593,21 +596,21 @@ class RNNInference:
                 bad = [n for n, p in model.decoder.named_parameters() if not p.isfinite().all()]
                 if bad:
                     raise ValueError(f"the decoder has non-finite weights in {bad}")
-                decoder = NativeRollout(
-                    inputs,
-                    _native.Int8GruRollout(
-                        *(
-                            w.detach().float().contiguous().numpy()
-                            for w in (w_cat, b_cat, msg.w2, msg.b2, dec.hidden_gates.weight)
-                        ),
-                        *(
-                            w.detach().float().contiguous().numpy()
-                            for w in (out.fc2.weight, out.fc2.bias, fc3_w, fc3_b, w_state)
-                        ),
-                        velocity=cfg.use_velocity,
-                    ),
-                    script=script,
-                )
+                weights = {
+                    "fused_w": w_cat,
+                    "fused_b": b_cat,
+                    "second_w": msg.w2,
+                    "second_b": msg.b2,
+                    "gates_w": dec.hidden_gates.weight,
+                    "fc2_w": out.fc2.weight,
+                    "fc2_b": out.fc2.bias,
+                    "fc3_w": fc3_w,
+                    "fc3_b": fc3_b,
+                    "w_state": w_state,
+                }
+                arrays = {k: w.detach().float().contiguous().numpy() for k, w in weights.items()}
+                rollout = _native.Int8GruRollout(**arrays, velocity=cfg.use_velocity)
+                decoder = NativeRollout(inputs, rollout, script=script)
             else:
                 decoder = RolloutDecoder(
                     inputs,
@@ -629,11 +632,9 @@ class RNNInference:
         self.decoder: nn.Module = decoder
         self.encoder: nn.Module = encoder
         if script:
-            with warnings.catch_warnings():  # torch 2.15 marks torch.jit.script deprecated
-                warnings.simplefilter("ignore", FutureWarning)
-                if backend == "torch":
-                    self.decoder = torch.jit.script(decoder)
-                self.encoder = torch.jit.script(encoder)
+            if backend == "torch":  # the native one scripts its input preparation itself
+                self.decoder = _script(decoder)
+            self.encoder = _script(encoder)
         self._flat_edges: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
         self._encoder_pairs: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
 
