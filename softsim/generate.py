@@ -84,8 +84,8 @@ __all__ = [
 OPTIONAL = ("tension", "config_index", "elasticity_index", "draw", "noise_std")
 EXECUTION_SETTINGS = ("cpu_threads", "cuda_graph")
 """SimSettings fields that change how fast, not what, is simulated (stored under
-``attrs["execution"]`` with the device, workers and batch size, which a resume does
-not compare: CUDA and CPU runs agree to about 1e-14 m)."""
+``attrs["execution"]`` with the device, band solver, workers and batch size, which a
+resume does not compare: CUDA and CPU runs agree to about 1e-14 m)."""
 CUDA_FINGERS_PER_CALL = 16384
 """Default finger trials per simulator call on CUDA: the paper's 11 068 in one call
 (a CUDA frame costs about the same for any batch up to thousands of fingers)."""
@@ -108,6 +108,8 @@ class GenerateConfig:
             the batch, so per-chunk calls keep memory and progress fine-grained).
         workers: packs of chunks simulated at once, one thread and simulator each (>= 1).
         sim_overrides: field values replacing :class:`softsim.solver.SimSettings` defaults.
+        band_solver: the simulator's factor / solve kernels (``FingerSimulator``'s
+            ``band_solver``: "auto", "native" or "warp"); the same results on each.
         overwrite: replace existing stores instead of resuming them.
         progress: show a tqdm bar (hands of all requested splits).
     """
@@ -121,6 +123,7 @@ class GenerateConfig:
     batch_fingers: int | None = None
     workers: int = 1
     sim_overrides: dict[str, Any] = field(default_factory=dict)
+    band_solver: str = "auto"
     overwrite: bool = False
     progress: bool = True
 
@@ -196,6 +199,11 @@ class _Simulators:
                     f"device {cfg.device!r} requested but Warp finds no CUDA device; "
                     "use --device cpu"
                 )
+        if cfg.band_solver not in ("auto", "native", "warp"):
+            raise ValueError(
+                f"band_solver must be 'auto', 'native' or 'warp', got {cfg.band_solver!r}"
+            )
+        self.band_solver = cfg.band_solver
         self.settings = _sim_settings(cfg.sim_overrides)
         self.geometry = FingerGeometry()
         self.mesh = finger_mesh(self.geometry, resolution=cfg.resolution)
@@ -207,7 +215,9 @@ class _Simulators:
         if sim is None:
             from softsim.solver import FingerSimulator
 
-            sim = FingerSimulator(self.mesh, self.settings, device=self.device)
+            sim = FingerSimulator(
+                self.mesh, self.settings, device=self.device, band_solver=self.band_solver
+            )
             self._local.sim = sim
         return sim
 
@@ -249,6 +259,7 @@ def split_attrs(split: str, cfg: GenerateConfig, sims: _Simulators) -> dict[str,
                 "device": cfg.device,
                 "workers": cfg.workers,
                 "batch_fingers": cfg.fingers_per_call,
+                "band_solver": cfg.band_solver,
                 **{k: v for k, v in _jsonable(sims.settings).items() if k in EXECUTION_SETTINGS},
             },
         }
@@ -495,6 +506,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="largest cable shortening, mm (default softsim.cable.MAX_PULL)",
     )
     p.add_argument("--device", default=None, help="cpu or cuda (default cuda if available)")
+    p.add_argument(
+        "--band-solver",
+        default="auto",
+        choices=["auto", "native", "warp"],
+        help="factor / solve kernels of the simulator (same results; default auto)",
+    )
     p.add_argument("--resolution", type=int, default=1, help="finger mesh resolution")
     p.add_argument("--chunk", type=int, default=64, help="samples per chunk / work unit")
     p.add_argument(
@@ -553,6 +570,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             batch_fingers=args.batch,
             workers=workers,
             sim_overrides=dict(args.sim),
+            band_solver=args.band_solver,
             overwrite=args.overwrite,
             progress=not args.no_progress,
         )

@@ -148,6 +148,21 @@ def test_a_store_made_on_another_device_resumes_here(tiny, tmp_path):
         generate(other)
 
 
+def test_the_band_solver_changes_speed_not_results(tiny, tmp_path):
+    """band_solver="warp" (the Warp factor kernels on the CPU) writes the stores of the
+    default (the C++ ones) to float32 rounding, and records itself as execution detail."""
+    cfg, run = tiny
+    out = tmp_path / "warp"
+    generate(dataclasses.replace(cfg, out=out, splits=("valid",), band_solver="warp"))
+    ref = open_store(next(r.path for r in run.splits if r.split == "valid"))
+    got = open_store(out / "valid.zarr")
+    np.testing.assert_allclose(got.positions, ref.positions, rtol=0, atol=1e-6)
+    assert got.attrs["execution"]["band_solver"] == "warp"
+    assert ref.attrs["execution"]["band_solver"] == "auto"
+    with pytest.raises(ValueError, match="band_solver must be 'auto', 'native' or 'warp'"):
+        generate(dataclasses.replace(cfg, out=tmp_path / "bad", band_solver="cholmod"))
+
+
 @pytest.mark.parametrize(
     ("splits", "batch"),
     [(["train"], "0"), (["train", "valid"], "8")],
