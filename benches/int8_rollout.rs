@@ -9,7 +9,7 @@
 //! (`SMGRAPH_INT8_PATH=avx512-vnni` or `=portable` selects a slower one).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use smgraph_native::gru_rollout::{GruRollout, GruWeights, RolloutEdges};
+use smgraph_native::gru_rollout::{GruRollout, GruWeights, RolloutEdges, RolloutInput};
 use smgraph_native::qgemm::{gemm, gemm_path, Int8Linear, QuantRows, N_BLOCK};
 use std::hint::black_box;
 
@@ -88,25 +88,22 @@ fn bench_rollout(c: &mut Criterion) {
         }
     }
     let starts = [0, send.len() / 2, send.len()];
-    let edges = RolloutEdges {
-        send: &send,
-        recv: &recv,
-        starts: &starts,
+    let inp = RolloutInput {
+        frames: &frames,
+        burn_in,
+        bn: N,
+        nodes: N,
+        gi_act: &gi_act,
+        agg0: &agg0,
+        edges: RolloutEdges {
+            send: &send,
+            recv: &recv,
+            starts: &starts,
+        },
+        steps,
     };
     c.bench_function(&format!("int8_rollout/{}", gemm_path().name()), |b| {
-        b.iter(|| {
-            roll.run(
-                black_box(&frames),
-                burn_in,
-                N,
-                N,
-                &gi_act,
-                &agg0,
-                &edges,
-                steps,
-            )
-            .expect("valid inputs")
-        })
+        b.iter(|| roll.run(black_box(&inp)).expect("valid inputs"))
     });
 }
 

@@ -69,6 +69,24 @@ pub struct RolloutEdges<'a> {
     pub starts: &'a [usize],
 }
 
+/// What one call of [`GruRollout::run`] reads, for `BN = B n` node rows.
+pub struct RolloutInput<'a> {
+    /// The given frames `[burn_in, BN, D]`.
+    pub frames: &'a [f32],
+    pub burn_in: usize,
+    /// Node rows `BN` and nodes per graph `n`.
+    pub bn: usize,
+    pub nodes: usize,
+    /// The action part of the input gates, with their bias: `[total, B, 3H]`,
+    /// `total = burn_in - 1 + steps`.
+    pub gi_act: &'a [f32],
+    /// The messages of the zero state at the receivers `[BN, H]`.
+    pub agg0: &'a [f32],
+    pub edges: RolloutEdges<'a>,
+    /// Predicted frames.
+    pub steps: usize,
+}
+
 impl GruRollout {
     /// Quantise and pack the weights of a decoder with hidden size `hid`, `types`
     /// message-carrying edge types and `dims`-dimensional positions.
@@ -136,19 +154,18 @@ impl GruRollout {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn check(
-        &self,
-        frames: &[f32],
-        burn_in: usize,
-        bn: usize,
-        nodes: usize,
-        gi_act: &[f32],
-        agg0: &[f32],
-        edges: &RolloutEdges<'_>,
-        steps: usize,
-    ) -> Result<(), PipelineError> {
+    fn check(&self, inp: &RolloutInput<'_>) -> Result<(), PipelineError> {
         let (h, d) = (self.hid, self.dims);
+        let RolloutInput {
+            frames,
+            burn_in,
+            bn,
+            nodes,
+            gi_act,
+            agg0,
+            ref edges,
+            steps,
+        } = *inp;
         if burn_in == 0 || steps == 0 || nodes == 0 || !bn.is_multiple_of(nodes) {
             return Err(PipelineError::Shape {
                 name: "burn_in, steps, nodes",
@@ -191,22 +208,9 @@ impl GruRollout {
         Ok(())
     }
 
-    /// Run the rollout: `frames [burn_in, BN, D]` the given frames, `gi_act [total, B, 3H]`
-    /// the action part of the input gates (with their bias), `agg0 [BN, H]` the messages
-    /// of the zero state, `nodes` = `n` nodes per graph -> predictions `[BN, steps, D]`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn run(
-        &self,
-        frames: &[f32],
-        burn_in: usize,
-        bn: usize,
-        nodes: usize,
-        gi_act: &[f32],
-        agg0: &[f32],
-        edges: &RolloutEdges<'_>,
-        steps: usize,
-    ) -> Result<Vec<f32>, PipelineError> {
-        self.check(frames, burn_in, bn, nodes, gi_act, agg0, edges, steps)?;
+    /// Run the rollout -> predictions `[BN, steps, D]`; every input is checked first.
+    pub fn run(&self, inp: &RolloutInput<'_>) -> Result<Vec<f32>, PipelineError> {
+        self.check(inp)?;
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512bw")
@@ -215,45 +219,31 @@ impl GruRollout {
             && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU has the features the variant is compiled for.
-            return Ok(unsafe {
-                self.run_avx512(frames, burn_in, bn, nodes, gi_act, agg0, edges, steps)
-            });
+            return Ok(unsafe { self.run_avx512(inp) });
         }
-        Ok(self.run_body::<false>(frames, burn_in, bn, nodes, gi_act, agg0, edges, steps))
+        Ok(self.run_body::<false>(inp))
     }
 
     /// [`GruRollout::run_body`] compiled for AVX-512, its tanh and sigmoid 16 lanes at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn run_avx512(
-        &self,
-        frames: &[f32],
-        burn_in: usize,
-        bn: usize,
-        nodes: usize,
-        gi_act: &[f32],
-        agg0: &[f32],
-        edges: &RolloutEdges<'_>,
-        steps: usize,
-    ) -> Vec<f32> {
-        self.run_body::<true>(frames, burn_in, bn, nodes, gi_act, agg0, edges, steps)
+    unsafe fn run_avx512(&self, inp: &RolloutInput<'_>) -> Vec<f32> {
+        self.run_body::<true>(inp)
     }
 
     /// The rollout; `AVX512`: the element-wise functions in AVX-512 (only from `run_avx512`).
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn run_body<const AVX512: bool>(
-        &self,
-        frames: &[f32],
-        burn_in: usize,
-        bn: usize,
-        nodes: usize,
-        gi_act: &[f32],
-        agg0: &[f32],
-        edges: &RolloutEdges<'_>,
-        steps: usize,
-    ) -> Vec<f32> {
+    fn run_body<const AVX512: bool>(&self, inp: &RolloutInput<'_>) -> Vec<f32> {
+        let RolloutInput {
+            frames,
+            burn_in,
+            bn,
+            nodes,
+            gi_act,
+            agg0,
+            ref edges,
+            steps,
+        } = *inp;
         let (h, t, d) = (self.hid, self.types, self.dims);
         let batch = bn / nodes;
         let total = burn_in - 1 + steps;

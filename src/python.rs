@@ -19,7 +19,7 @@ use pyo3::prelude::*;
 
 use crate::error::PipelineError;
 use crate::gather::{self as core_gather, Layout};
-use crate::gru_rollout::{GruRollout, GruWeights, RolloutEdges};
+use crate::gru_rollout::{GruRollout, GruWeights, RolloutEdges, RolloutInput};
 use crate::{permute, shuffle, windows as core_windows};
 
 type F32Array<'py> = Bound<'py, PyArrayDyn<f32>>;
@@ -681,13 +681,22 @@ impl Int8GruRollout {
         let (send, _) = indices(send, "send", "M")?;
         let (recv, _) = indices(recv, "recv", "M")?;
         let (f, g, a) = (fr.as_slice()?, gi.as_slice()?, a0.as_slice()?);
-        let edges = RolloutEdges {
-            send: &send,
-            recv: &recv,
-            starts: &starts,
+        let inp = RolloutInput {
+            frames: f,
+            burn_in,
+            bn,
+            nodes,
+            gi_act: g,
+            agg0: a,
+            edges: RolloutEdges {
+                send: &send,
+                recv: &recv,
+                starts: &starts,
+            },
+            steps,
         };
         let inner = &self.inner;
-        let preds = py.detach(|| inner.run(f, burn_in, bn, nodes, g, a, &edges, steps))?;
+        let preds = py.detach(|| inner.run(&inp))?;
         preds.into_pyarray(py).reshape(vec![bn, steps, inner.dims])
     }
 }

@@ -53,6 +53,17 @@ def _fast(model: NRIModel, precision: str, script: bool = True):
     return model.for_inference(precision, script=script)
 
 
+def _permuted(inp: ModelInput, perm: torch.Tensor) -> ModelInput:
+    """``inp`` with its nodes relabelled: new node i is old node perm[i]."""
+    return ModelInput(
+        positions=inp.positions[:, perm],
+        actions=inp.actions,
+        context_positions=inp.context_positions[:, perm],
+        context_actions=inp.context_actions,
+        edges=inp.edges[:, perm][:, :, perm],
+    )
+
+
 def _rel_diff(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a - b).abs().max() / b.abs().max())
 
@@ -112,13 +123,7 @@ def test_fast_rollout_is_permutation_equivariant(precision):
     fast = _fast(model, precision)
     inp = _input(model)
     perm = torch.tensor([3, 0, 4, 1, 2])
-    permuted = ModelInput(
-        positions=inp.positions[:, perm],
-        actions=inp.actions,
-        context_positions=inp.context_positions[:, perm],
-        context_actions=inp.context_actions,
-        edges=inp.edges[:, perm][:, :, perm],
-    )
+    permuted = _permuted(inp, perm)
     for source in ("inferred", "true"):
         a = fast(inp, STEPS, source).predictions[:, perm]
         b = fast(permuted, STEPS, source).predictions
@@ -324,13 +329,7 @@ def test_native_rollout_is_permutation_equivariant_and_eager_equals_scripted():
     fast, eager = _native(model), _native(model, script=False)
     inp = _input(model)
     perm = torch.tensor([3, 0, 4, 1, 2])
-    permuted = ModelInput(
-        positions=inp.positions[:, perm],
-        actions=inp.actions,
-        context_positions=inp.context_positions[:, perm],
-        context_actions=inp.context_actions,
-        edges=inp.edges[:, perm][:, :, perm],
-    )
+    permuted = _permuted(inp, perm)
     for source in ("inferred", "true"):
         a = fast(inp, STEPS, source).predictions
         assert torch.equal(a, eager(inp, STEPS, source).predictions)
