@@ -18,7 +18,7 @@
 //! `x` is the given frame during the burn-in and the previous prediction after
 //! it. This is `smgraph.models.nri_inference.RolloutDecoder.loop` with every
 //! product but the two small ones (`W_state`, `Wfc3`, float32) in int8; the
-//! element-wise functions are polynomial approximations good to a few ulp.
+//! element-wise functions are rational and polynomial approximations good to a few ulp.
 
 use crate::error::{check_len, PipelineError};
 use crate::qgemm::{gemm, Int8Linear, QuantRows, N_BLOCK};
@@ -483,12 +483,36 @@ pub fn exp(x: f32) -> f32 {
     e * f32::from_bits(((ni + 127) << 23) as u32)
 }
 
-/// `tanh(x)` as `(e - 1) / (e + 1)`, `e = exp(2 x)`, `|x|` clamped to 9 (where tanh rounds
-/// to +-1): absolute error below 1e-7.
+/// Eigen's single-precision rational `tanh`: `x P(x^2) / Q(x^2)`, `P` of degree 6 and `Q`
+/// of degree 3 in `x^2` (coefficients from the highest power down), `|x|` clamped to
+/// `TANH_CLAMP` where it reaches +-1.
+const TANH_P: [f32; 7] = [
+    -2.760_768_5e-16,
+    2.000_188e-13,
+    -8.604_672e-11,
+    5.122_297e-8,
+    1.485_722_4e-5,
+    6.372_619_3e-4,
+    4.893_524_6e-3,
+];
+const TANH_Q: [f32; 4] = [1.198_258_4e-6, 1.185_347_1e-4, 2.268_434_6e-3, 4.893_525e-3];
+const TANH_CLAMP: f32 = 7.905_311;
+
+/// `tanh(x)` as Eigen's rational function (`TANH_P`, `TANH_Q`): absolute error below
+/// 4e-7, no `exp`, one division.
 #[inline(always)]
 pub fn tanh(x: f32) -> f32 {
-    let e = exp(2.0 * x.clamp(-9.0, 9.0));
-    (e - 1.0) / (e + 1.0)
+    let x = x.clamp(-TANH_CLAMP, TANH_CLAMP);
+    let x2 = x * x;
+    let mut p = TANH_P[0];
+    for &c in &TANH_P[1..] {
+        p = p * x2 + c;
+    }
+    let mut q = TANH_Q[0];
+    for &c in &TANH_Q[1..] {
+        q = q * x2 + c;
+    }
+    x * p / q
 }
 
 /// `1 / (1 + exp(-x))`.
@@ -561,7 +585,7 @@ mod avx512 {
         _mm512_mul_ps(e, _mm512_castsi512_ps(pow2))
     }
 
-    /// `1 / d` for `d >= 1`: the 14-bit estimate and one Newton step.
+    /// `1 / d` for `d > 0` (normal): the 14-bit estimate and one Newton step.
     #[inline]
     #[target_feature(enable = "avx512f")]
     unsafe fn recip16(d: __m512) -> __m512 {
@@ -571,10 +595,18 @@ mod avx512 {
 
     #[target_feature(enable = "avx512f")]
     pub unsafe fn tanh16(x: __m512) -> __m512 {
-        let x = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-9.0)), _mm512_set1_ps(9.0));
-        let e = exp16(_mm512_add_ps(x, x));
-        let one = _mm512_set1_ps(1.0);
-        _mm512_mul_ps(_mm512_sub_ps(e, one), recip16(_mm512_add_ps(e, one)))
+        let c = super::TANH_CLAMP;
+        let x = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-c)), _mm512_set1_ps(c));
+        let x2 = _mm512_mul_ps(x, x);
+        let mut p = _mm512_set1_ps(super::TANH_P[0]);
+        for &k in &super::TANH_P[1..] {
+            p = _mm512_fmadd_ps(p, x2, _mm512_set1_ps(k));
+        }
+        let mut q = _mm512_set1_ps(super::TANH_Q[0]);
+        for &k in &super::TANH_Q[1..] {
+            q = _mm512_fmadd_ps(q, x2, _mm512_set1_ps(k));
+        }
+        _mm512_mul_ps(_mm512_mul_ps(x, p), recip16(q))
     }
 
     #[target_feature(enable = "avx512f")]
@@ -598,9 +630,10 @@ mod tests {
             worst[2] = worst[2].max((sigmoid(x) as f64 - 1.0 / (1.0 + (-x as f64).exp())).abs());
         }
         assert!(worst[0] < 3e-7, "exp relative error {}", worst[0]);
-        assert!(worst[1] < 2e-7, "tanh absolute error {}", worst[1]);
+        assert!(worst[1] < 4e-7, "tanh absolute error {}", worst[1]);
         assert!(worst[2] < 2e-7, "sigmoid absolute error {}", worst[2]);
-        assert_eq!((tanh(50.0), tanh(-50.0), sigmoid(200.0)), (1.0, -1.0, 1.0));
+        assert!((tanh(50.0) - 1.0).abs() < 2e-7 && tanh(-50.0) == -tanh(50.0));
+        assert!(tanh(f32::INFINITY) <= 1.0 + 2e-7 && sigmoid(200.0) == 1.0);
         assert!(sigmoid(-200.0) < 1e-30);
     }
 
