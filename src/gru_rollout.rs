@@ -20,6 +20,8 @@
 //! product but the two small ones (`W_state`, `Wfc3`, float32) in int8; the
 //! element-wise functions are rational and polynomial approximations good to a few ulp.
 
+use rayon::prelude::*;
+
 use crate::error::{check_len, PipelineError};
 use crate::qgemm::{gemm, Int8Linear, QuantRows, N_BLOCK};
 
@@ -211,6 +213,91 @@ impl GruRollout {
     /// Run the rollout -> predictions `[BN, steps, D]`; every input is checked first.
     pub fn run(&self, inp: &RolloutInput<'_>) -> Result<Vec<f32>, PipelineError> {
         self.check(inp)?;
+        Ok(self.run_checked(inp))
+    }
+
+    /// [`GruRollout::run`] with the graphs split into `threads` contiguous groups rolled
+    /// out in parallel on rayon's pool: the same predictions bit for bit (graphs are
+    /// independent, and every product is per row), about `threads` times the throughput
+    /// for batches of rollouts.
+    pub fn run_parallel(
+        &self,
+        inp: &RolloutInput<'_>,
+        threads: usize,
+    ) -> Result<Vec<f32>, PipelineError> {
+        self.check(inp)?;
+        let batch = inp.bn / inp.nodes;
+        let parts = threads.clamp(1, batch);
+        if parts == 1 {
+            return Ok(self.run_checked(inp));
+        }
+        let (n, d, g3) = (inp.nodes, self.dims, 3 * self.hid);
+        let e = &inp.edges;
+        for k in 0..self.types {
+            let (lo, hi) = (e.starts[k], e.starts[k + 1]);
+            let graph = |m: usize| e.send[m] as usize / n;
+            if let Some(m) = (lo..hi).find(|&m| {
+                e.recv[m] as usize / n != graph(m) || (m > lo && graph(m) < graph(m - 1))
+            }) {
+                return Err(PipelineError::Shape {
+                    name: "send, recv",
+                    detail: format!(
+                        "edge {m} ({} -> {}) breaks the split by graph: each edge must join \
+                         two nodes of one graph, and within a type the edges must be in \
+                         graph order",
+                        e.send[m], e.recv[m]
+                    ),
+                });
+            }
+        }
+        let bounds: Vec<(usize, usize)> = (0..parts)
+            .map(|p| (p * batch / parts, (p + 1) * batch / parts))
+            .collect();
+        let results: Vec<Vec<f32>> = bounds
+            .par_iter()
+            .map(|&(g0, g1)| {
+                let (r0, r1) = (g0 * n, g1 * n);
+                let frames: Vec<f32> = (0..inp.burn_in)
+                    .flat_map(|s| inp.frames[(s * inp.bn + r0) * d..(s * inp.bn + r1) * d].iter())
+                    .copied()
+                    .collect();
+                let total = inp.burn_in - 1 + inp.steps;
+                let gi_act: Vec<f32> = (0..total)
+                    .flat_map(|s| inp.gi_act[(s * batch + g0) * g3..(s * batch + g1) * g3].iter())
+                    .copied()
+                    .collect();
+                // within a type the edges are in graph order: each group's are a sub-range
+                let (mut send, mut recv, mut starts) = (Vec::new(), Vec::new(), vec![0]);
+                for k in 0..self.types {
+                    let (lo, hi) = (e.starts[k], e.starts[k + 1]);
+                    let of_type = &e.send[lo..hi];
+                    let a = lo + of_type.partition_point(|&v| (v as usize) < r0);
+                    let b = lo + of_type.partition_point(|&v| (v as usize) < r1);
+                    send.extend(e.send[a..b].iter().map(|&v| v - r0 as u32));
+                    recv.extend(e.recv[a..b].iter().map(|&v| v - r0 as u32));
+                    starts.push(send.len());
+                }
+                let part = RolloutInput {
+                    frames: &frames,
+                    burn_in: inp.burn_in,
+                    bn: r1 - r0,
+                    nodes: n,
+                    gi_act: &gi_act,
+                    agg0: &inp.agg0[r0 * self.hid..r1 * self.hid],
+                    edges: RolloutEdges {
+                        send: &send,
+                        recv: &recv,
+                        starts: &starts,
+                    },
+                    steps: inp.steps,
+                };
+                self.run_checked(&part)
+            })
+            .collect();
+        Ok(results.concat()) // [BN, steps, D]: groups of whole rows, in order
+    }
+
+    fn run_checked(&self, inp: &RolloutInput<'_>) -> Vec<f32> {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512bw")
@@ -219,9 +306,9 @@ impl GruRollout {
             && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU has the features the variant is compiled for.
-            return Ok(unsafe { self.run_avx512(inp) });
+            return unsafe { self.run_avx512(inp) };
         }
-        Ok(self.run_body::<false>(inp))
+        self.run_body::<false>(inp)
     }
 
     /// [`GruRollout::run_body`] compiled for AVX-512, its tanh and sigmoid 16 lanes at a time.
@@ -635,6 +722,106 @@ mod tests {
         assert!((tanh(50.0) - 1.0).abs() < 2e-7 && tanh(-50.0) == -tanh(50.0));
         assert!(tanh(f32::INFINITY) <= 1.0 + 2e-7 && sigmoid(200.0) == 1.0);
         assert!(sigmoid(-200.0) < 1e-30);
+    }
+
+    fn lcg(seed: &mut u64) -> f32 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    }
+
+    #[test]
+    fn parallel_groups_of_graphs_give_the_serial_rollout() {
+        let (h, t, d, n, batch, burn_in, steps) = (24, 2, 3, 4, 5, 3, 4);
+        let mut seed = 11;
+        let mut r = |len: usize, scale: f32| -> Vec<f32> {
+            (0..len).map(|_| lcg(&mut seed) * scale).collect()
+        };
+        let fw = (2 * t + 1) * h;
+        let w = [
+            r(h * fw, 0.3),
+            r(fw, 0.1),
+            r(t * h * h, 0.3),
+            r(t * h, 0.1),
+            r(h * 3 * h, 0.3),
+            r(h * h, 0.3),
+            r(h, 0.1),
+            r(h * d, 0.3),
+            r(d, 0.1),
+            r(2 * d * 3 * h, 0.3),
+        ];
+        let weights = GruWeights {
+            fused_w: &w[0],
+            fused_b: &w[1],
+            second_w: &w[2],
+            second_b: &w[3],
+            gates_w: &w[4],
+            fc2_w: &w[5],
+            fc2_b: &w[6],
+            fc3_w: &w[7],
+            fc3_b: &w[8],
+            w_state: &w[9],
+        };
+        let roll = GruRollout::new(&weights, h, t, d, true).unwrap();
+        let bn = batch * n;
+        let total = burn_in - 1 + steps;
+        let (frames, gi_act, agg0) = (
+            r(burn_in * bn * d, 1.0),
+            r(total * batch * 3 * h, 0.5),
+            r(bn * h, 0.5),
+        );
+        // every ordered pair of each graph; type by parity, graphs in order within a type
+        let (mut send, mut recv, mut starts) = (Vec::new(), Vec::new(), vec![0]);
+        for k in 0..t {
+            for g in 0..batch {
+                for a in 0..n {
+                    for b in (0..n).filter(|&b| b != a && (a + b) % t == k) {
+                        send.push((g * n + a) as u32);
+                        recv.push((g * n + b) as u32);
+                    }
+                }
+            }
+            starts.push(send.len());
+        }
+        let inp = RolloutInput {
+            frames: &frames,
+            burn_in,
+            bn,
+            nodes: n,
+            gi_act: &gi_act,
+            agg0: &agg0,
+            edges: RolloutEdges {
+                send: &send,
+                recv: &recv,
+                starts: &starts,
+            },
+            steps,
+        };
+        let serial = roll.run(&inp).unwrap();
+        assert!(serial.iter().all(|v| v.is_finite()) && serial.len() == bn * steps * d);
+        for threads in [1, 2, 3, 5, 8] {
+            assert_eq!(
+                roll.run_parallel(&inp, threads).unwrap(),
+                serial,
+                "threads {threads}"
+            );
+        }
+        // an edge between two graphs cannot be split
+        let mut bad = recv.clone();
+        bad[0] = (n + 1) as u32;
+        let cross = RolloutInput {
+            edges: RolloutEdges {
+                send: &send,
+                recv: &bad,
+                starts: &starts,
+            },
+            ..inp
+        };
+        assert!(matches!(
+            roll.run_parallel(&cross, 2),
+            Err(PipelineError::Shape { .. })
+        ));
     }
 
     #[test]

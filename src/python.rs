@@ -659,7 +659,9 @@ impl Int8GruRollout {
     /// the given frames, the action part of the input gates (with their bias) per step
     /// and graph, the zero state's messages, the message edges sorted by type (type k
     /// is ``starts[k]:starts[k + 1]``), n nodes per graph (total = burn_in - 1 + steps).
-    #[pyo3(signature = (frames, gi_act, agg0, send, recv, starts, nodes, steps))]
+    /// ``threads`` > 1 rolls out groups of graphs in parallel (rayon's pool; the same
+    /// predictions bit for bit; within a type the edges must then be in graph order).
+    #[pyo3(signature = (frames, gi_act, agg0, send, recv, starts, nodes, steps, threads=1))]
     #[allow(clippy::too_many_arguments)]
     fn run<'py>(
         &self,
@@ -672,8 +674,10 @@ impl Int8GruRollout {
         starts: Vec<usize>,
         nodes: i128,
         steps: i128,
+        threads: i128,
     ) -> PyResult<F32Array<'py>> {
         let (nodes, steps) = (size("nodes", nodes)?, size("steps", steps)?);
+        let threads = size("threads", threads)?;
         let fr = typed::<f32>(frames, "frames", "L,BN,D", "float32")?;
         let gi = typed::<f32>(gi_act, "gi_act", "S,B,G", "float32")?;
         let a0 = typed::<f32>(agg0, "agg0", "BN,H", "float32")?;
@@ -696,7 +700,7 @@ impl Int8GruRollout {
             steps,
         };
         let inner = &self.inner;
-        let preds = py.detach(|| inner.run(&inp))?;
+        let preds = py.detach(|| inner.run_parallel(&inp, threads))?;
         preds.into_pyarray(py).reshape(vec![bn, steps, inner.dims])
     }
 }

@@ -1,5 +1,6 @@
 """NRIModel.for_inference: the fused fp32 rollout is the model's function; bf16 / int8 are close."""
 
+import dataclasses
 import warnings
 
 import pytest
@@ -335,6 +336,25 @@ def test_native_rollout_is_permutation_equivariant_and_eager_equals_scripted():
         assert torch.equal(a, eager(inp, STEPS, source).predictions)
         b = fast(permuted, STEPS, source).predictions
         assert _rel_diff(b, a[:, perm]) < 1e-5  # the sums at the receivers in another order
+
+
+def test_native_rollout_splits_batches_over_threads_bit_for_bit():
+    model = _model(use_velocity=True)
+    fast = _native(model)
+    inp = random_input(model, 5, N, STEPS, seed=3)  # 5 graphs: groups of 2 and 3 on 2 threads
+    before = torch.get_num_threads()
+    try:
+        outs = []
+        for threads in (1, 2, 4):
+            torch.set_num_threads(threads)
+            outs.append(fast(inp, STEPS, "inferred").predictions)
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(outs[0], outs[1]) and torch.equal(outs[0], outs[2])
+    # and each graph alone gives its rows of the batch (up to the action product's rounding)
+    fields = (getattr(inp, f.name) for f in dataclasses.fields(inp))
+    one = ModelInput(*(None if v is None else v[3:4] for v in fields))
+    assert _rel_diff(fast(one, STEPS, "inferred").predictions[0], outs[0][3]) < 1e-5
 
 
 def test_native_rollout_errors():

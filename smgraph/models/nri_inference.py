@@ -483,7 +483,10 @@ class NativeRollout(nn.Module):
     two small ones (state part of the input gates, the output layer) in int8, weights
     per output channel, activations per row, on the CPU's AMX tile unit where it has
     one (``smgraph._native.int8_path()``: AVX-512 VNNI or a portable loop elsewhere, the
-    same integers); the element-wise functions as float32 polynomials. One thread.
+    same integers); the element-wise functions as float32 rational functions and
+    polynomials. A batch of B graphs is split into up to ``torch.get_num_threads()``
+    groups rolled out in parallel (the same predictions bit for bit); one graph runs on
+    one thread.
     """
 
     def __init__(
@@ -512,6 +515,7 @@ class NativeRollout(nn.Module):
             starts,
             n,
             steps,
+            torch.get_num_threads(),  # batches of graphs in parallel, as torch's ops would be
         )
         return torch.from_numpy(preds).view(b, n, steps, d)
 
