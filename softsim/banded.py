@@ -86,14 +86,21 @@ def add_diagonal(
     scale: real,
     n: int,
     bw: int,
+    per_thread: int,
     # in/out
     band: wp.array(dtype=real),
 ):
-    """A[p, p] += scale * diagonal[p] for thread b * n + p (the lumped mass term)."""
+    """A[p, p] += scale * diagonal[p] (the lumped mass term), ``per_thread`` consecutive
+    entries of one finger per thread: launch ``dim = B * ceil(n / per_thread)``. On CUDA
+    one entry per thread; on the CPU, where every thread of a launch costs a call, a
+    whole finger per thread."""
     tid = wp.tid()
-    b = tid // n
-    p = tid - b * n
-    band[b * n * (bw + 1) + (bw + 1) * p] += scale * diagonal[p]
+    chunks = (n + per_thread - 1) // per_thread
+    b = tid // chunks
+    p0 = (tid - b * chunks) * per_thread
+    base = b * n * (bw + 1)
+    for p in range(p0, wp.min(p0 + per_thread, n)):
+        band[base + (bw + 1) * p] += scale * diagonal[p]
 
 
 @wp.kernel

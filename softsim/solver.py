@@ -476,11 +476,12 @@ class FingerSimulator:
         n, bw = 3 * self.num_free, self.bandwidth
         band = st["band"]
         if mass_coeff > 0.0:
+            per_thread = 1 if dev.is_cuda else n
             self._launch(
                 ops,
                 banded.add_diagonal,
-                dim=batch * n,
-                inputs=[w["mass_dofs"], mass_coeff, n, bw],
+                dim=batch * (-(-n // per_thread)),
+                inputs=[w["mass_dofs"], mass_coeff, n, bw, per_thread],
                 outputs=[band],
                 device=dev,
             )

@@ -98,9 +98,17 @@ def _system(sim, bent, tension=3.0):
         ],
         outputs=[st["length"], st["point_grad"], st["points"]],
     )  # fmt: skip
+    one = wp.clone(st["band"])
     wp.launch(
-        banded.add_diagonal, dim=b * n, inputs=[w["mass_dofs"], 2304.0, n, bw], outputs=[st["band"]]
+        banded.add_diagonal, dim=b * n, inputs=[w["mass_dofs"], 2304.0, n, bw, 1], outputs=[one]
     )
+    wp.launch(  # 7 entries per thread: whole and partial chunks give the same band
+        banded.add_diagonal,
+        dim=b * (-(-n // 7)),
+        inputs=[w["mass_dofs"], 2304.0, n, bw, 7],
+        outputs=[st["band"]],
+    )
+    np.testing.assert_array_equal(st["band"].numpy(), one.numpy())
     before = st["band"].numpy().copy()
     wp.launch(
         banded.add_cable_stiffness,
