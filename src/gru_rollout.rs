@@ -34,8 +34,8 @@ pub struct GruRollout {
     pub dims: usize,
     /// Whether the state input is `[x, x - x_prev]` (else `x`).
     pub velocity: bool,
+    /// `[W1 | Wo1]`; its blocks from column `2 t H` on are the output layer alone.
     fused: Int8Linear,
-    head: Int8Linear,
     second: Vec<Int8Linear>,
     gates: Int8Linear,
     fc2: Int8Linear,
@@ -118,17 +118,12 @@ impl GruRollout {
         check_len("fc3_w", w.fc3_w.len(), &[h, dims])?;
         check_len("fc3_b", w.fc3_b.len(), &[dims])?;
         check_len("w_state", w.w_state.len(), &[s_dim, 3 * h])?;
-        // the output MLP's first layer alone (the last step needs nothing else)
-        let head_w: Vec<f32> = (0..h)
-            .flat_map(|i| w.fused_w[i * fw + 2 * t * h..(i + 1) * fw].iter().copied())
-            .collect();
         Ok(GruRollout {
             hid,
             types,
             dims,
             velocity,
             fused: Int8Linear::new(w.fused_w, Some(w.fused_b), h, fw),
-            head: Int8Linear::new(&head_w, Some(&w.fused_b[2 * t * h..]), h, h),
             second: (0..t)
                 .map(|k| {
                     Int8Linear::new(
@@ -415,16 +410,13 @@ impl GruRollout {
                         &mut q,
                         &mut acc,
                     );
+                    // the messages (their inputs are quantised in q: msg is free again)
+                    dequantise(&q, &acc, layer, rows, 0..h, &mut msg, h);
                     for (mi, m) in (lo..hi).enumerate() {
-                        let (sa, row) = (q.scale[mi], &acc[mi * layer.np..][..h]);
-                        for (((o, &c), &sw), &bias) in
-                            tmp.iter_mut().zip(row).zip(&layer.scale).zip(&layer.bias)
-                        {
-                            *o = c as f32 * (sa * sw) + bias;
-                        }
-                        tanh_in_place::<AVX512>(&mut tmp);
+                        let row = &mut msg[mi * h..(mi + 1) * h];
+                        tanh_in_place::<AVX512>(row);
                         let dst = &mut agg[edges.recv[m] as usize * h..][..h];
-                        for (o, &v) in dst.iter_mut().zip(&tmp) {
+                        for (o, &v) in dst.iter_mut().zip(row.iter()) {
                             *o += v;
                         }
                     }
@@ -433,7 +425,7 @@ impl GruRollout {
             // the GRU update
             let gl = &self.gates;
             product(&agg, bn, h, gl, 0, gl.np / N_BLOCK, &mut q, &mut acc);
-            dequantise(&q, &acc, gl, bn, 3 * h, &mut g, 3 * h);
+            dequantise(&q, &acc, gl, bn, 0..3 * h, &mut g, 3 * h);
             for i in 0..bn {
                 let (gr, ir) = (
                     &g[i * 3 * h..(i + 1) * 3 * h],
@@ -453,30 +445,34 @@ impl GruRollout {
                     hr[j] = c + rz[h + j] * (hr[j] - c);
                 }
             }
-            // the next step's message products and the output layer 1, or that layer alone
-            if s + 1 < total {
-                let fl = &self.fused;
-                product(&hidden, bn, h, fl, 0, fl.np / N_BLOCK, &mut q, &mut acc);
-                dequantise(&q, &acc, fl, bn, fnp, &mut fused, fnp);
-                for i in 0..bn {
-                    for (o, &v) in out1[i * h..(i + 1) * h]
-                        .iter_mut()
-                        .zip(&fused[i * fnp + 2 * t * h..][..h])
-                    {
-                        *o = v.max(0.0);
-                    }
+            // the next step's message products and the output layer 1; the last step
+            // needs only that layer: the blocks of fused from column 2 t H on
+            let fl = &self.fused;
+            let c0 = if s + 1 < total { 0 } else { 2 * t * h };
+            product(
+                &hidden,
+                bn,
+                h,
+                fl,
+                c0 / N_BLOCK,
+                fl.np / N_BLOCK,
+                &mut q,
+                &mut acc,
+            );
+            dequantise(&q, &acc, fl, bn, c0..fnp, &mut fused, fnp);
+            for i in 0..bn {
+                for (o, &v) in out1[i * h..(i + 1) * h]
+                    .iter_mut()
+                    .zip(&fused[i * fnp + 2 * t * h..][..h])
+                {
+                    *o = v.max(0.0);
                 }
-            } else {
-                let hl = &self.head;
-                product(&hidden, bn, h, hl, 0, hl.np / N_BLOCK, &mut q, &mut acc);
-                dequantise(&q, &acc, hl, bn, h, &mut out1, h);
-                out1.iter_mut().for_each(|v| *v = v.max(0.0));
             }
             if s + 1 >= burn_in {
                 let p = s + 1 - burn_in;
                 let l2 = &self.fc2;
                 product(&out1, bn, h, l2, 0, l2.np / N_BLOCK, &mut q, &mut acc);
-                dequantise(&q, &acc, l2, bn, h, &mut y, h);
+                dequantise(&q, &acc, l2, bn, 0..h, &mut y, h);
                 for i in 0..bn {
                     let yr = &y[i * h..(i + 1) * h];
                     for c in 0..d {
@@ -514,7 +510,7 @@ fn product(
     gemm(q, w, nb0, nb1, acc);
 }
 
-/// `out[i, j] = acc[i, j] sa[i] sw[j] + b[j]` for `rows` rows and `cols` columns
+/// `out[i, j] = acc[i, j] sa[i] sw[j] + b[j]` for `rows` rows and the columns `cols`
 /// (`out` row stride `stride`).
 #[inline(always)]
 fn dequantise(
@@ -522,18 +518,18 @@ fn dequantise(
     acc: &[i32],
     w: &Int8Linear,
     rows: usize,
-    cols: usize,
+    cols: std::ops::Range<usize>,
     out: &mut [f32],
     stride: usize,
 ) {
     for i in 0..rows {
         let sa = q.scale[i];
-        let src = &acc[i * w.np..][..cols];
-        for (((o, &c), &sw), &b) in out[i * stride..][..cols]
+        let src = &acc[i * w.np + cols.start..i * w.np + cols.end];
+        for (((o, &c), &sw), &b) in out[i * stride + cols.start..i * stride + cols.end]
             .iter_mut()
             .zip(src)
-            .zip(&w.scale)
-            .zip(&w.bias)
+            .zip(&w.scale[cols.clone()])
+            .zip(&w.bias[cols.clone()])
         {
             *o = c as f32 * (sa * sw) + b;
         }
@@ -706,6 +702,7 @@ mod avx512 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::qgemm::tests::lcg;
 
     #[test]
     fn the_elementwise_functions_match_std() {
@@ -722,13 +719,6 @@ mod tests {
         assert!((tanh(50.0) - 1.0).abs() < 2e-7 && tanh(-50.0) == -tanh(50.0));
         assert!(tanh(f32::INFINITY) <= 1.0 + 2e-7 && sigmoid(200.0) == 1.0);
         assert!(sigmoid(-200.0) < 1e-30);
-    }
-
-    fn lcg(seed: &mut u64) -> f32 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
     }
 
     #[test]
