@@ -47,7 +47,7 @@ import torch
 
 from smgraph import _native
 from smgraph.models import ModelConfig, ModelInput, build_model
-from smgraph.models.nri_inference import PRECISIONS, bf16_supported
+from smgraph.models.nri_inference import PRECISIONS, bf16_supported, script_module
 
 __all__ = [
     "PAPER_TABLE_VII_MS",
@@ -617,15 +617,11 @@ class _ProductsOnly(torch.nn.Module):
 def products_floor(model, precision: str, bc: BenchConfig) -> dict[str, Any]:
     """CPU ms of a decoder-only ``for_inference(precision)`` rollout (hand graph) against
     its products alone (same layers, shapes and order, no other op), interleaved."""
-    import warnings
-
     from smgraph.graph import edges_to_labels, fully_connected
 
     fast = model.for_inference(precision)
     eager = model.for_inference(precision, script=False)
-    with warnings.catch_warnings():  # torch.jit.script is marked deprecated
-        warnings.simplefilter("ignore", FutureWarning)
-        products = torch.jit.script(_ProductsOnly(eager.decoder))
+    products = script_module(_ProductsOnly(eager.decoder))
     inp = _bench_input(model, model.cfg, "true", bc)
     n, h = bc.n_nodes, model.cfg.decoder_hidden
     labels = edges_to_labels(inp.edges, *fully_connected(n)).reshape(-1)

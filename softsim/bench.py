@@ -41,7 +41,7 @@ import warp as wp
 
 from softsim.cable import MAX_PULL
 from softsim.mesh import finger_mesh
-from softsim.solver import FingerSimulator, SimSettings
+from softsim.solver import KERNEL_CHOICES, FingerSimulator, SimSettings
 
 __all__ = ["benchmark", "compare", "main"]
 
@@ -239,7 +239,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--resolution", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="SimSettings.cpu_threads")
-    p.add_argument("--band-solver", default="auto", choices=["auto", "native", "warp"])
+    p.add_argument("--band-solver", default="auto", choices=KERNEL_CHOICES)
     p.add_argument("--repeats", type=int, default=1, help="timed runs per batch (best kept)")
     p.add_argument("--profile", action="store_true", help="per-kernel wall-time fractions")
     p.add_argument("--baseline", default=None, help="directory of a softsim copy to compare with")

@@ -42,8 +42,18 @@ __all__ = ["FingerSimulator", "SimResult", "SimSettings"]
 #: noise (0.94-1.18x), the chunks being balanced over the threads.
 _CPU_CHUNK_BYTES = 8 << 20
 
+#: Choices of ``FingerSimulator``'s ``band_solver`` and ``element_kernel``.
+KERNEL_CHOICES = ("auto", "native", "warp")
+
 #: First Newton iterate of a BDF2 step (``SimSettings.predictor``).
 PREDICTORS = ("velocity", "linear", "quadratic", "taylor", "bdf2")
+
+
+def _check_choice(name: str, value: str) -> None:
+    """ValueError unless ``value`` is one of ``KERNEL_CHOICES``."""
+    if value not in KERNEL_CHOICES:
+        *head, last = (repr(c) for c in KERNEL_CHOICES)
+        raise ValueError(f"{name} must be {', '.join(head)} or {last}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -146,18 +156,14 @@ class FingerSimulator:
         self.settings = SimSettings() if settings is None else settings
         if not isinstance(self.settings, SimSettings):
             raise TypeError(f"settings must be SimSettings, got {type(self.settings)!r}")
-        if band_solver not in ("auto", "native", "warp"):
-            raise ValueError(f"band_solver must be 'auto', 'native' or 'warp', got {band_solver!r}")
+        _check_choice("band_solver", band_solver)
         wp.init()
         self.device = wp.get_device(device)
         # load every module whose kernels run launches, now: a first launch from run's
         # threads would load one concurrently (measured: a segmentation fault)
         for module in ("softsim.kernels", "softsim.banded", "softsim.cable"):
             wp.load_module(module, device=self.device)
-        if element_kernel not in ("auto", "native", "warp"):
-            raise ValueError(
-                f"element_kernel must be 'auto', 'native' or 'warp', got {element_kernel!r}"
-            )
+        _check_choice("element_kernel", element_kernel)
         if element_kernel == "native" and self.device.is_cuda:
             raise ValueError("element_kernel='native' runs on the CPU only; use 'warp' or 'auto'")
         self.element_kernel = (
@@ -295,35 +301,24 @@ class FingerSimulator:
     def _state(self, batch: int) -> dict:
         dev, nv, ne = self.device, self.mesh.num_vertices, self.mesh.num_tets
         c = len(self.mesh.cable_tets)
-        z3 = lambda n: wp.zeros(n, dtype=vec3, device=dev)  # noqa: E731
+        z3 = lambda size: wp.zeros(size, dtype=vec3, device=dev)  # noqa: E731
+        zr = lambda size: wp.zeros(size, dtype=real, device=dev)  # noqa: E731
+        n = 3 * self.num_free
+        band = n * (self.bandwidth + 1)  # one finger's band
         return {
             "u": z3(batch * nv),
             "u_prev": z3(batch * nv),
             "v_prev": z3(batch * nv),
             "f_ext": z3(batch * nv),
             "corner_force": z3(batch * ne * 4),
-            "band": wp.zeros(
-                batch * 3 * self.num_free * (self.bandwidth + 1), dtype=real, device=dev
-            ),
+            "band": zr(batch * band),
             "not_spd": wp.zeros(batch, dtype=wp.int32, device=dev),
             # CUDA native factor: L column-major (zero outside the envelope) and 1 / L[j, j]
-            "lcol": wp.zeros(
-                batch * 3 * self.num_free * (self.bandwidth + 1) if self._cuda_native else 0,
-                dtype=real,
-                device=dev,
-            ),
-            "inv_diag": wp.zeros(
-                batch * 3 * self.num_free if self._cuda_native else 0, dtype=real, device=dev
-            ),
+            "lcol": zr(batch * band if self._cuda_native else 0),
+            "inv_diag": zr(batch * n if self._cuda_native else 0),
             # CPU native factor: L of eight fingers interleaved (banded.band_cholesky_cpu)
-            "l8": wp.zeros(
-                -(-batch // 8) * 8 * 3 * self.num_free * (self.bandwidth + 1)
-                if self._cpu_native
-                else 0,
-                dtype=real,
-                device=dev,
-            ),
-            "z": wp.zeros((batch, 2, 3 * self.num_free), dtype=real, device=dev),
+            "l8": zr(-(-batch // 8) * 8 * band if self._cpu_native else 0),
+            "z": wp.zeros((batch, 2, n), dtype=real, device=dev),
             "inverted": wp.zeros(batch, dtype=wp.int32, device=dev),
             "mu": wp.zeros(batch, dtype=real, device=dev),
             "lam": wp.zeros(batch, dtype=real, device=dev),
@@ -331,8 +326,8 @@ class FingerSimulator:
             "point_grad": z3(batch * c),
             "points": z3(batch * c),
             "tension": wp.zeros(batch, dtype=real, device=dev),
-            "rhs": wp.zeros((batch, 2, 3 * self.num_free), dtype=real, device=dev),
-            "step": wp.zeros((batch, 3 * self.num_free), dtype=real, device=dev),
+            "rhs": wp.zeros((batch, 2, n), dtype=real, device=dev),
+            "step": wp.zeros((batch, n), dtype=real, device=dev),
         }
 
     @staticmethod

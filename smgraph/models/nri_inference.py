@@ -67,6 +67,7 @@ __all__ = [
     "RolloutInputs",
     "bf16_supported",
     "packed_linear",
+    "script_module",
 ]
 
 Precision = Literal["fp32", "bf16", "int8"]
@@ -76,7 +77,7 @@ BACKENDS: tuple[str, ...] = ("torch", "native")
 ACTIVATIONS: tuple[str, ...] = ("none", "relu", "tanh")
 
 
-def _script(module: nn.Module) -> nn.Module:
+def script_module(module: nn.Module) -> nn.Module:
     """``torch.jit.script(module)``, without the deprecation warning of torch 2.15."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
@@ -493,7 +494,7 @@ class NativeRollout(nn.Module):
         self, inputs: RolloutInputs, rollout: "_native.Int8GruRollout", script: bool = True
     ) -> None:
         super().__init__()
-        self.inputs: nn.Module = _script(inputs) if script else inputs
+        self.inputs: nn.Module = script_module(inputs) if script else inputs
         self.rollout = rollout
 
     def forward(
@@ -637,8 +638,8 @@ class RNNInference:
         self.encoder: nn.Module = encoder
         if script:
             if backend == "torch":  # the native one scripts its input preparation itself
-                self.decoder = _script(decoder)
-            self.encoder = _script(encoder)
+                self.decoder = script_module(decoder)
+            self.encoder = script_module(encoder)
         self._flat_edges: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
         self._encoder_pairs: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
 
