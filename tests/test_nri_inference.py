@@ -213,14 +213,24 @@ def test_packed_linear_matches_addmm(precision):
     assert torch.equal(y, ys)
 
 
-def test_default_size_fp32_rollout_equals_the_model_to_1e5():
-    model = _random_batchnorm(random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval())
+@pytest.fixture(scope="module")
+def default_size():
+    """The benchmark's nri-rnn (H = 400, 12 nodes, 10 steps) with drawn batch norms, and per
+    edge source its input and the model's predictions."""
     from smgraph.bench import BenchConfig, _bench_input
 
+    model = _random_batchnorm(random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval())
+    cases = {}
     for source in ("inferred", "true"):
         inp = _bench_input(model, model.cfg, source, BenchConfig())
         with torch.inference_mode():
-            ref = model(inp, 10, edge_source=source).predictions
+            cases[source] = (inp, model(inp, 10, edge_source=source).predictions)
+    return model, cases
+
+
+def test_default_size_fp32_rollout_equals_the_model_to_1e5(default_size):
+    model, cases = default_size
+    for source, (inp, ref) in cases.items():
         out = _fast(model, "fp32")(inp, 10, source)
         assert _rel_diff(out.predictions, ref) < 1e-5
         if source == "inferred":
@@ -312,15 +322,10 @@ def test_native_rollout_is_close_to_the_model(kw, edge_source):
     assert _rel_diff(out.predictions, torch_int8) < NATIVE_TOLERANCE
 
 
-def test_native_rollout_at_the_default_size():
+def test_native_rollout_at_the_default_size(default_size):
     """H = 400, 12 nodes, 10 steps: the shapes the benchmark times (AMX tiles filled)."""
-    model = _random_batchnorm(random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval())
-    from smgraph.bench import BenchConfig, _bench_input
-
-    for source in ("inferred", "true"):
-        inp = _bench_input(model, model.cfg, source, BenchConfig())
-        with torch.inference_mode():
-            ref = model(inp, 10, edge_source=source).predictions
+    model, cases = default_size
+    for source, (inp, ref) in cases.items():
         out = _native(model)(inp, 10, source).predictions
         assert 0 < _rel_diff(out, ref) < 1e-2
 
