@@ -87,16 +87,19 @@ def add_diagonal(
     n: int,
     bw: int,
     per_thread: int,
+    active: wp.array(dtype=wp.int32),
     # in/out
     band: wp.array(dtype=real),
 ):
     """A[p, p] += scale * diagonal[p] (the lumped mass term), ``per_thread`` consecutive
     entries of one finger per thread: launch ``dim = B * ceil(n / per_thread)``. On CUDA
     one entry per thread; on the CPU, where every thread of a launch costs a call, a
-    whole finger per thread."""
+    whole finger per thread. Fingers with ``active[b] == 0`` are skipped."""
     tid = wp.tid()
     chunks = (n + per_thread - 1) // per_thread
     b = tid // chunks
+    if active[b] == 0:
+        return
     p0 = (tid - b * chunks) * per_thread
     base = b * n * (bw + 1)
     for p in range(p0, wp.min(p0 + per_thread, n)):
@@ -115,6 +118,7 @@ def add_cable_stiffness(
     num_points: int,
     n: int,
     bw: int,
+    active: wp.array(dtype=wp.int32),
     # in/out
     band: wp.array(dtype=real),
 ):
@@ -123,10 +127,11 @@ def add_cable_stiffness(
     Segment s ends at point i and starts at point i - 1 (the fixed exit for
     i = 0); its Hessian in the point positions is ``T (I - d d^T) / l`` on the
     (i, i) and (i-1, i-1) blocks and minus that on (i, i-1) and (i-1, i).
+    Fingers with ``active[b] == 0`` are skipped.
     """
     b = wp.tid()
     tb = tension[b]
-    if tb <= real(0.0):
+    if tb <= real(0.0) or active[b] == 0:
         return
     base = b * n * (bw + 1)
     prev = vec3(cable_exit)
@@ -192,6 +197,7 @@ def band_cholesky(
     n: int,
     bw: int,
     row_start: wp.array(dtype=wp.int32),
+    active: wp.array(dtype=wp.int32),
     # in/out
     band: wp.array(dtype=real),
     failed: wp.array(dtype=wp.int32),
@@ -200,9 +206,12 @@ def band_cholesky(
 
     ``row_start[p]`` (>= p - bw) is the first column of row p's envelope:
     A[p, q] = 0 for q < row_start[p], and so is L[p, q] (Cholesky keeps the
-    envelope), so the inner products start there.
+    envelope), so the inner products start there. Fingers with ``active[b] == 0`` are
+    skipped.
     """
     b = wp.tid()
+    if active[b] == 0:
+        return
     base = b * n * (bw + 1)
     w = bw + 1
     for j in range(n):
@@ -230,12 +239,16 @@ def band_solve(
     bw: int,
     row_start: wp.array(dtype=wp.int32),
     num_rhs: int,
+    active: wp.array(dtype=wp.int32),
     # in/out
     rhs: wp.array3d(dtype=real),
 ):
-    """Solve L L^T z = rhs[b, r] in place for every right-hand side r (thread b * R + r)."""
+    """Solve L L^T z = rhs[b, r] in place for every right-hand side r (thread b * R + r)
+    of the fingers with ``active[b]``."""
     tid = wp.tid()
     b = tid // num_rhs
+    if active[b] == 0:
+        return
     r = tid - b * num_rhs
     base = b * n * (bw + 1)
     w = bw + 1
@@ -255,15 +268,17 @@ def band_solve(
 
 # --------------------------------------------------------------------------- CPU
 # The same factor and solve as C++ for the CPU (compiled away on CUDA), eight
-# fingers at a time: thread g factors fingers 8 g .. 8 g + 7 together, each
+# fingers at a time: thread g factors the fingers ``fingers[8 g .. 8 g + 7]`` (of
+# the first ``count[0]`` entries: all fingers, or those still iterating) together, each
 # scalar of band_cholesky becoming an 8-wide vector (one AVX-512 register) of the
 # eight fingers' entries, so the short inner products need no horizontal sums
 # and eight independent chains share each instruction (the envelope is the same
 # for every finger). The factor reads A from the band (which it leaves as it is)
 # and writes L interleaved, ``l8[8 (g bs + w p + (p - q)) + lane] = L[p, q]`` of
-# finger 8 g + lane (``bs = n w``); the solve reads l8. A last group of fewer
-# than eight fingers repeats its first finger in the spare lanes (computed,
-# never stored or flagged).
+# finger ``fingers[8 g + lane]`` (``bs = n w``); the solve reads l8. A last group of
+# fewer than eight fingers repeats its first finger in the spare lanes (computed,
+# never stored or flagged); threads past the list return. A lane's arithmetic does
+# not depend on the other lanes, so a finger's factor is the same in any group.
 
 _CHOLESKY_CPU = r"""
 #if !defined(__CUDA_ARCH__)
@@ -273,9 +288,11 @@ const int w = bw + 1;
 const size_t bs = (size_t)n * (size_t)w;
 v8* l8 = (v8*)l_interleaved.data + (size_t)g * bs;
 const int* start = row_start.data;
-const int lanes = batch - 8 * g < 8 ? batch - 8 * g : 8;
+const int lanes = count.data[0] - 8 * g < 8 ? count.data[0] - 8 * g : 8;
+if (lanes <= 0) return;
+const int* ids = fingers.data + 8 * g;
 const double* src[8];
-for (int l = 0; l < 8; ++l) src[l] = band.data + (size_t)(8 * g + (l < lanes ? l : 0)) * bs;
+for (int l = 0; l < 8; ++l) src[l] = band.data + (size_t)ids[l < lanes ? l : 0] * bs;
 v8 inv_diag[n];  // 1 / L[i, i]: a multiply instead of a divide in the chain below
 int bad = 0;  // lanes with a non-positive pivot
 for (int j = 0; j < n; ++j) {
@@ -324,16 +341,16 @@ for (int j = 0; j < n; ++j) {
     inv_diag[j] = inv;
 }
 for (int l = 0; l < lanes; ++l)
-    if ((bad >> l) & 1) failed.data[8 * g + l] = 1;
+    if ((bad >> l) & 1) failed.data[ids[l]] = 1;
 #endif
 """
 
 
 @wp.func_native(_CHOLESKY_CPU)
 def _cholesky_cpu(
-    n: int, bw: int, row_start: wp.array(dtype=wp.int32), batch: int,
-    band: wp.array(dtype=real), l_interleaved: wp.array(dtype=real),
-    failed: wp.array(dtype=wp.int32), g: int,
+    n: int, bw: int, row_start: wp.array(dtype=wp.int32), fingers: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32), band: wp.array(dtype=real),
+    l_interleaved: wp.array(dtype=real), failed: wp.array(dtype=wp.int32), g: int,
 ): ...  # fmt: skip
 
 
@@ -342,17 +359,19 @@ def band_cholesky_cpu(
     n: int,
     bw: int,
     row_start: wp.array(dtype=wp.int32),
-    batch: int,
+    fingers: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
     band: wp.array(dtype=real),
     # outputs
     l_interleaved: wp.array(dtype=real),
     failed: wp.array(dtype=wp.int32),
 ):
     """:func:`band_cholesky` of eight fingers per thread as vectorised C++ (CPU only;
-    contiguous arrays; ``dim = ceil(batch / 8)``). ``band`` is read, not overwritten;
-    L goes to ``l_interleaved`` [ceil(batch / 8) * 8 * n * (bw + 1)], the eight
-    fingers of a group side by side (see the comment above)."""
-    _cholesky_cpu(n, bw, row_start, batch, band, l_interleaved, failed, wp.tid())
+    contiguous arrays; ``dim = ceil(B / 8)``), for the fingers ``fingers[:count[0]]``
+    (int32 [B] and [1]). ``band`` is read, not overwritten; L goes to
+    ``l_interleaved`` [ceil(B / 8) * 8 * n * (bw + 1)], the eight fingers of a group
+    side by side (see the comment above)."""
+    _cholesky_cpu(n, bw, row_start, fingers, count, band, l_interleaved, failed, wp.tid())
 
 
 _SOLVE_CPU = r"""
@@ -363,10 +382,12 @@ const int w = bw + 1;
 const size_t bs = (size_t)n * (size_t)w;
 const v8* l8 = (const v8*)l_interleaved.data + (size_t)g * bs;
 const int* start = row_start.data;
-const int lanes = batch - 8 * g < 8 ? batch - 8 * g : 8;
+const int lanes = count.data[0] - 8 * g < 8 ? count.data[0] - 8 * g : 8;
+if (lanes <= 0) return;
+const int* ids = fingers.data + 8 * g;
 v8 z0[n], z1[n];  // the two right-hand sides of the eight fingers
 for (int l = 0; l < 8; ++l) {
-    const double* r = rhs.data + (size_t)(8 * g + (l < lanes ? l : 0)) * 2 * (size_t)n;
+    const double* r = rhs.data + (size_t)ids[l < lanes ? l : 0] * 2 * (size_t)n;
     for (int p = 0; p < n; ++p) {
         z0[p][l] = r[p];
         z1[p][l] = r[n + p];
@@ -396,7 +417,7 @@ for (int i = n - 1; i >= 0; --i) {
     }
 }
 for (int l = 0; l < lanes; ++l) {
-    double* r = rhs.data + (size_t)(8 * g + l) * 2 * (size_t)n;
+    double* r = rhs.data + (size_t)ids[l] * 2 * (size_t)n;
     for (int p = 0; p < n; ++p) {
         r[p] = z0[p][l];
         r[n + p] = z1[p][l];
@@ -409,7 +430,8 @@ for (int l = 0; l < lanes; ++l) {
 @wp.func_native(_SOLVE_CPU)
 def _solve_cpu(
     l_interleaved: wp.array(dtype=real), n: int, bw: int, row_start: wp.array(dtype=wp.int32),
-    batch: int, rhs: wp.array3d(dtype=real), g: int,
+    fingers: wp.array(dtype=wp.int32), count: wp.array(dtype=wp.int32),
+    rhs: wp.array3d(dtype=real), g: int,
 ): ...  # fmt: skip
 
 
@@ -419,14 +441,15 @@ def band_solve_cpu(
     n: int,
     bw: int,
     row_start: wp.array(dtype=wp.int32),
-    batch: int,
+    fingers: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
     # in/out
     rhs: wp.array3d(dtype=real),
 ):
     """:func:`band_solve` for two right-hand sides ``rhs[b, 0:2]`` from the factor of
-    :func:`band_cholesky_cpu`, eight fingers per thread as vectorised C++ (CPU only;
-    contiguous arrays; ``dim = ceil(batch / 8)``)."""
-    _solve_cpu(l_interleaved, n, bw, row_start, batch, rhs, wp.tid())
+    :func:`band_cholesky_cpu` with the same ``fingers`` and ``count``, eight fingers per
+    thread as vectorised C++ (CPU only; contiguous arrays; ``dim = ceil(B / 8)``)."""
+    _solve_cpu(l_interleaved, n, bw, row_start, fingers, count, rhs, wp.tid())
 
 
 def unpack_interleaved(l_interleaved, batch: int, n: int, bw: int):
@@ -523,6 +546,7 @@ def band_cholesky_cuda(
     n: int,
     bw: int,
     row_start: wp.array(dtype=wp.int32),
+    active: wp.array(dtype=wp.int32),
     # in/out
     band: wp.array(dtype=real),
     lcol: wp.array(dtype=real),
@@ -531,9 +555,12 @@ def band_cholesky_cuda(
 ):
     """:func:`band_cholesky` with one warp per finger (thread 32 b + lane; CUDA only,
     ``bw + 1 <= 64``). Also writes L column-major to ``lcol`` (same size as ``band``,
-    zero outside the envelope: allocate it zeroed) and 1 / L[j, j] to ``inv_diag[b n + j]``."""
+    zero outside the envelope: allocate it zeroed) and 1 / L[j, j] to ``inv_diag[b n + j]``.
+    Fingers with ``active[b] == 0`` are skipped (their whole warp returns)."""
     tid = wp.tid()
     b = tid // 32
+    if active[b] == 0:
+        return
     _cholesky_cuda(n, bw, row_start, band, lcol, inv_diag, failed, b, tid - 32 * b)
 
 
@@ -630,12 +657,16 @@ def band_solve_cuda(
     inv_diag: wp.array(dtype=real),
     n: int,
     bw: int,
+    active: wp.array(dtype=wp.int32),
     # in/out
     rhs: wp.array3d(dtype=real),
 ):
     """:func:`band_solve` for two right-hand sides ``rhs[b, 0:2]`` with one warp per
     finger (thread 32 b + lane; CUDA only, ``bw + 1 <= 64``), from the factor of
-    :func:`band_cholesky_cuda`. The envelope needs no table: L is zero outside it."""
+    :func:`band_cholesky_cuda`. The envelope needs no table: L is zero outside it.
+    Fingers with ``active[b] == 0`` are skipped."""
     tid = wp.tid()
     b = tid // 32
+    if active[b] == 0:
+        return
     _solve_cuda(n, bw, band, lcol, inv_diag, rhs, b, tid - 32 * b)

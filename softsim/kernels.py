@@ -42,6 +42,7 @@ __all__ = [
     "bdf2_end",
     "cable_target",
     "cable_tension_step",
+    "compact_fingers",
     "corotated_element_forces",
     "corotated_element_hessian",
     "corotated_element_system",
@@ -50,6 +51,7 @@ __all__ = [
     "embedded_points",
     "gather_residual",
     "jacobi_svd3",
+    "newton_continue",
     "predict_step",
     "predict_tension",
 ]
@@ -247,6 +249,7 @@ def gather_residual(
     num_tets: int,
     num_vertices: int,
     num_points: int,
+    active: wp.array(dtype=wp.int32),
     # outputs
     rhs: wp.array3d(dtype=real),
 ):
@@ -255,13 +258,13 @@ def gather_residual(
     g = m (inertia (u - u_prev) - velocity_coeff v_prev) + m mass_damping (u - u_prev)
         - sum of corner forces - m gravity - external + T dL/dx.
     Writes g to ``rhs[b, 0, 3 f + k]`` and dL/dx to ``rhs[b, 1, 3 f + k]``
-    (f: the vertex's free index).
+    (f: the vertex's free index). Fingers with ``active[b] == 0`` are skipped.
     """
     tid = wp.tid()
     b = tid // num_vertices
     vtx = tid - b * num_vertices
     fi = free_index[vtx]
-    if fi < 0:
+    if fi < 0 or active[b] == 0:
         return
     m = mass[vtx]
     dx = u[tid] - u_prev[tid]
@@ -285,15 +288,16 @@ def apply_step(
     step: wp.array2d(dtype=real),
     free_index: wp.array(dtype=wp.int32),
     num_vertices: int,
+    active: wp.array(dtype=wp.int32),
     # in/out
     u: wp.array(dtype=vec3),
 ):
-    """u_v -= step[b, 3 f : 3 f + 3] at every free vertex."""
+    """u_v -= step[b, 3 f : 3 f + 3] at every free vertex of the fingers with ``active[b]``."""
     tid = wp.tid()
     b = tid // num_vertices
     vtx = tid - b * num_vertices
     fi = free_index[vtx]
-    if fi < 0:
+    if fi < 0 or active[b] == 0:
         return
     s = vec3(step[b, 3 * fi], step[b, 3 * fi + 1], step[b, 3 * fi + 2])
     u[tid] = u[tid] - s
@@ -332,17 +336,22 @@ def cable_tension_step(
     length: wp.array(dtype=real),
     target: wp.array(dtype=real),
     n: int,
+    active: wp.array(dtype=wp.int32),
     # in/out
     tension: wp.array(dtype=real),
     step: wp.array2d(dtype=real),
+    step_max: wp.array(dtype=real),
 ):
     """Schur complement of the pull-only cable for finger b (one thread per finger).
 
     With z_u = K^-1 g and z_c = K^-1 dL/dx: the tension change making the
     linearised length hit ``target``, dT = (L - target - dL.z_u) / (dL.z_c),
-    clamped so T >= 0; the Newton step is z_u + dT z_c.
+    clamped so T >= 0; the Newton step is z_u + dT z_c, and ``step_max[b]`` its largest
+    entry in magnitude (m). Fingers with ``active[b] == 0`` are left as they are.
     """
     b = wp.tid()
+    if active[b] == 0:
+        return
     a = real(0.0)
     d = real(0.0)
     for i in range(n):
@@ -352,8 +361,51 @@ def cable_tension_step(
     t_new = wp.max(t_old + (length[b] - target[b] - a) / wp.max(d, real(1.0e-30)), real(0.0))
     tension[b] = t_new
     dt = t_new - t_old
+    largest = real(0.0)
     for i in range(n):
-        step[b, i] = z[b, 0, i] + dt * z[b, 1, i]
+        si = z[b, 0, i] + dt * z[b, 1, i]
+        step[b, i] = si
+        largest = wp.max(largest, wp.abs(si))
+    step_max[b] = largest
+
+
+@wp.kernel
+def newton_continue(
+    step_max: wp.array(dtype=real),
+    tolerance: real,
+    was_active: wp.array(dtype=wp.int32),
+    # outputs
+    active: wp.array(dtype=wp.int32),
+    # in/out
+    iterated: wp.array(dtype=wp.int32),
+):
+    """``active[b] = 1`` if finger b iterated (``was_active[b]``) and its last Newton
+    update's largest entry is at least ``tolerance`` (m), else 0; ``iterated[b]`` counts
+    the 1s (one thread per finger; ``active`` may be ``was_active``)."""
+    b = wp.tid()
+    keep = 0
+    if was_active[b] != 0 and step_max[b] >= tolerance:
+        keep = 1
+    active[b] = keep
+    iterated[b] += keep
+
+
+@wp.kernel
+def compact_fingers(
+    active: wp.array(dtype=wp.int32),
+    batch: int,
+    # outputs
+    fingers: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
+):
+    """The fingers b with ``active[b]``, in order, into ``fingers[:count[0]]`` (one
+    thread; for the CPU factor, which takes eight listed fingers per thread)."""
+    k = wp.int32(0)  # dynamic: mutated in the loop
+    for b in range(batch):
+        if active[b] != 0:
+            fingers[k] = b
+            k += 1
+    count[0] = k
 
 
 @wp.kernel
@@ -563,6 +615,7 @@ def corotated_element_system(
     num_vertices: int,
     n: int,
     bw: int,
+    active: wp.array(dtype=wp.int32),
     # outputs
     corner_force: wp.array(dtype=vec3),
     inverted: wp.array(dtype=wp.int32),
@@ -575,10 +628,13 @@ def corotated_element_system(
     ``inverted[b]``); the 12 x 12 stiffness is :func:`corotated_element_hessian`'s,
     entry for entry, added into finger b's band (``band[b n (bw + 1) + ...]``)
     at the free dofs, only where the lower band stores it (row >= column), in the
-    order :func:`softsim.banded.add_element_hessians` adds it.
+    order :func:`softsim.banded.add_element_hessians` adds it. Fingers with
+    ``active[b] == 0`` are skipped.
     """
     tid = wp.tid()
     b = tid // num_tets
+    if active[b] == 0:
+        return
     e = tid - b * num_tets
     off = b * num_vertices
     t = tets[e]
@@ -1018,6 +1074,7 @@ def corotated_element_system_cpu(
     num_vertices: int,
     n: int,
     bw: int,
+    active: wp.array(dtype=wp.int32),
     # outputs
     corner_force: wp.array(dtype=vec3),
     inverted: wp.array(dtype=wp.int32),
@@ -1028,7 +1085,10 @@ def corotated_element_system_cpu(
     arrays). Launch with ``dim = B * ceil(num_tets / ELEMENT_LANES)``: thread
     ``b * chunks + k`` takes tets ``k L .. k L + L - 1`` of finger b (L = ELEMENT_LANES).
     ``slots`` [E * 90] are :func:`element_band_slots` (in place of ``free_index``).
-    Unlike the Warp kernel it overwrites the band (thread k = 0 clears finger b's first)."""
+    Unlike the Warp kernel it overwrites the band (thread k = 0 clears finger b's first).
+    Fingers with ``active[b] == 0`` are skipped."""
+    if active[wp.tid() // ((num_tets + ELEMENT_LANES - 1) // ELEMENT_LANES)] == 0:
+        return
     _element_system_cpu(
         u, u_prev, tets, dm_inv, rest_volume, mu, lam, stiffness_damping, slots,
         num_tets, num_vertices, n, bw, corner_force, inverted, band, wp.tid(),

@@ -64,6 +64,9 @@ class SimSettings:
     """BDF2 steps per output frame (h = 1 / (fps * substeps)), >= 1."""
     iterations: int = 2
     """Newton iterations per step, >= 1 (the convergence test checks 4 x 2 against 16 x 8)."""
+    newton_tolerance: float = 2e-5
+    """A finger stops iterating within a step once a Newton update moves no vertex more
+    than this [m] (>= 0; 0 always runs all ``iterations``)."""
     density: float = 1070.0
     """Mass density [kg/m^3]."""
     rayleigh_mass: float = 0.1
@@ -90,6 +93,11 @@ class SimSettings:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"SimSettings.{name} must be an integer >= 1, got {value!r}")
+        if not (math.isfinite(self.newton_tolerance) and self.newton_tolerance >= 0):
+            raise ValueError(
+                f"SimSettings.newton_tolerance must be finite and >= 0 m, "
+                f"got {self.newton_tolerance!r}"
+            )
         if not (math.isfinite(self.gravity) and self.gravity >= 0):
             raise ValueError(f"SimSettings.gravity must be finite and >= 0, got {self.gravity!r}")
         if not (math.isfinite(self.settle_tolerance) and self.settle_tolerance > 0):
@@ -126,6 +134,9 @@ class SimResult:
     """float32 [B, T, V, 3] [m], or None unless ``record_vertices``."""
     fps: float
     """Output frame rate [Hz]; frame k is at time k / fps."""
+    newton_iterations: np.ndarray
+    """int64 [B]: Newton iterations each finger ran, at most T x substeps x iterations
+    (fewer where ``SimSettings.newton_tolerance`` ended a step's iterations early)."""
 
 
 class FingerSimulator:
@@ -328,6 +339,16 @@ class FingerSimulator:
             "tension": wp.zeros(batch, dtype=real, device=dev),
             "rhs": wp.zeros((batch, 2, n), dtype=real, device=dev),
             "step": wp.zeros((batch, n), dtype=real, device=dev),
+            "step_max": wp.zeros(batch, dtype=real, device=dev),
+            # the fingers that iterate: all, or those whose last update was large
+            # (kernels.newton_continue), as flags [B] and as a list [B] with its length [1]
+            "all_active": wp.ones(batch, dtype=wp.int32, device=dev),
+            "all_fingers": wp.array(np.arange(batch, dtype=np.int32), device=dev),
+            "all_count": wp.array([batch], dtype=wp.int32, device=dev),
+            "active": wp.ones(batch, dtype=wp.int32, device=dev),
+            "fingers": wp.array(np.arange(batch, dtype=np.int32), device=dev),
+            "count": wp.array([batch], dtype=wp.int32, device=dev),
+            "iterated": wp.zeros(batch, dtype=wp.int32, device=dev),  # narrowed iterations run
         }
 
     @staticmethod
@@ -358,8 +379,11 @@ class FingerSimulator:
         target: wp.array,
         coeffs: tuple[float, float, float, float],
         ops: list | None = None,
+        narrowed: bool = False,
     ) -> None:
-        """One Newton iteration of the implicit step for the whole batch (in place on ``st``).
+        """One Newton iteration of the implicit step (in place on ``st``) for the whole
+        batch, or with ``narrowed`` only for the fingers still iterating
+        (``st["active"]``, ``st["fingers"]``, ``st["count"]``; see :meth:`_frame`).
 
         ``coeffs`` = (1/h^2, 1/h, alpha/h, beta/h), all 0 for a static solve.
         With ``ops`` a list, the work is appended to it for replay instead (see
@@ -370,6 +394,9 @@ class FingerSimulator:
         nv, ne, c = m.num_vertices, m.num_tets, len(m.cable_tets)
         n, bw = 3 * self.num_free, self.bandwidth
         band = st["band"]
+        which = "" if narrowed else "all_"
+        active = st[which + "active"]
+        fingers, count = st[which + "fingers"], st[which + "count"]
         native_elements = self.element_kernel == "native"
         if not native_elements:  # the C++ element kernel clears each finger's band itself
             self._do(ops, band.zero_)
@@ -383,7 +410,7 @@ class FingerSimulator:
             inputs=[
                 st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
                 stiffness_damping, w["band_slots"] if native_elements else w["free_index"],
-                ne, nv, n, bw,
+                ne, nv, n, bw, active,
             ],
             outputs=[st["corner_force"], st["inverted"], band],
             device=dev,
@@ -408,19 +435,19 @@ class FingerSimulator:
                 vec3(0.0, 0.0, -st["gravity"]), st["corner_force"],
                 w["adj_offsets"], w["adj_corners"], st["point_grad"], w["cable_offsets"],
                 w["cable_points"], w["cable_weights"], st["tension"], w["free_index"],
-                inertia, velocity, mass_damping, ne, nv, c,
+                inertia, velocity, mass_damping, ne, nv, c, active,
             ],
             outputs=[st["rhs"]],
             device=dev,
         )  # fmt: skip
-        self._factor(st, batch, inertia + mass_damping, ops)
+        self._factor(st, batch, inertia + mass_damping, active, fingers, count, ops)
         self._do(ops, functools.partial(wp.copy, st["z"], st["rhs"]))
         if self._cuda_native:
             self._launch(
                 ops,
                 banded.band_solve_cuda,
                 dim=batch * 32,
-                inputs=[band, st["lcol"], st["inv_diag"], n, bw],
+                inputs=[band, st["lcol"], st["inv_diag"], n, bw, active],
                 outputs=[st["z"]],
                 device=dev,
             )
@@ -429,7 +456,7 @@ class FingerSimulator:
                 ops,
                 banded.band_solve_cpu,
                 dim=-(-batch // 8),
-                inputs=[st["l8"], n, bw, w["row_start"], batch],
+                inputs=[st["l8"], n, bw, w["row_start"], fingers, count],
                 outputs=[st["z"]],
                 device=dev,
             )
@@ -438,7 +465,7 @@ class FingerSimulator:
                 ops,
                 banded.band_solve,
                 dim=batch * 2,
-                inputs=[band, n, bw, w["row_start"], 2],
+                inputs=[band, n, bw, w["row_start"], 2, active],
                 outputs=[st["z"]],
                 device=dev,
             )
@@ -446,21 +473,31 @@ class FingerSimulator:
             ops,
             kernels.cable_tension_step,
             dim=batch,
-            inputs=[st["rhs"], st["z"], st["length"], target, n],
-            outputs=[st["tension"], st["step"]],
+            inputs=[st["rhs"], st["z"], st["length"], target, n, active],
+            outputs=[st["tension"], st["step"], st["step_max"]],
             device=dev,
         )
         self._launch(
             ops,
             kernels.apply_step,
             dim=batch * nv,
-            inputs=[st["step"], w["free_index"], nv],
+            inputs=[st["step"], w["free_index"], nv, active],
             outputs=[st["u"]],
             device=dev,
         )
 
-    def _factor(self, st: dict, batch: int, mass_coeff: float, ops: list | None = None) -> None:
-        """Complete and factor every finger's banded system matrix at the current state.
+    def _factor(
+        self,
+        st: dict,
+        batch: int,
+        mass_coeff: float,
+        active: wp.array,
+        fingers: wp.array,
+        count: wp.array,
+        ops: list | None = None,
+    ) -> None:
+        """Complete and factor the banded system matrix of every finger with ``active[b]``
+        (also listed as ``fingers[:count[0]]``) at the current state.
 
         The band holds the element stiffnesses (added by ``corotated_element_system``);
         this adds ``mass_coeff`` M and the cable's T d2L/dx2 (cable points and
@@ -476,7 +513,7 @@ class FingerSimulator:
                 ops,
                 banded.add_diagonal,
                 dim=batch * (-(-n // per_thread)),
-                inputs=[w["mass_dofs"], mass_coeff, n, bw, per_thread],
+                inputs=[w["mass_dofs"], mass_coeff, n, bw, per_thread, active],
                 outputs=[band],
                 device=dev,
             )
@@ -486,7 +523,7 @@ class FingerSimulator:
             dim=batch,
             inputs=[
                 st["points"], vec3(*m.cable_exit), st["tension"], w["tets"], w["cable_tets"],
-                w["cable_bary"], w["free_index"], c, n, bw,
+                w["cable_bary"], w["free_index"], c, n, bw, active,
             ],
             outputs=[band],
             device=dev,
@@ -496,7 +533,7 @@ class FingerSimulator:
                 ops,
                 banded.band_cholesky_cuda,
                 dim=batch * 32,
-                inputs=[n, bw, w["row_start"]],
+                inputs=[n, bw, w["row_start"], active],
                 outputs=[band, st["lcol"], st["inv_diag"], st["not_spd"]],
                 device=dev,
             )
@@ -506,7 +543,7 @@ class FingerSimulator:
                 ops,
                 banded.band_cholesky_cpu,
                 dim=-(-batch // 8),
-                inputs=[n, bw, w["row_start"], batch, band],
+                inputs=[n, bw, w["row_start"], fingers, count, band],
                 outputs=[st["l8"], st["not_spd"]],
                 device=dev,
             )
@@ -515,7 +552,7 @@ class FingerSimulator:
             ops,
             banded.band_cholesky,
             dim=batch,
-            inputs=[n, bw, w["row_start"]],
+            inputs=[n, bw, w["row_start"], active],
             outputs=[band, st["not_spd"]],
             device=dev,
         )
@@ -565,8 +602,32 @@ class FingerSimulator:
                     outputs=[st["tension"]],
                     device=self.device,
                 )
-            for _ in range(s.iterations):
-                self._iterate(st, batch, st["target"], coeffs, ops)
+            # a finger whose update moved no vertex more than newton_tolerance stops
+            # iterating in this step; the others go on (iteration 0 runs them all)
+            narrow = s.newton_tolerance > 0.0
+            for it in range(s.iterations):
+                self._iterate(st, batch, st["target"], coeffs, ops, narrowed=narrow and it > 0)
+                if narrow and it + 1 < s.iterations:
+                    self._launch(
+                        ops,
+                        kernels.newton_continue,
+                        dim=batch,
+                        inputs=[
+                            st["step_max"], s.newton_tolerance,
+                            st["all_active" if it == 0 else "active"],
+                        ],
+                        outputs=[st["active"], st["iterated"]],
+                        device=self.device,
+                    )  # fmt: skip
+                    if self._cpu_native:
+                        self._launch(
+                            ops,
+                            kernels.compact_fingers,
+                            dim=1,
+                            inputs=[st["active"], batch],
+                            outputs=[st["fingers"], st["count"]],
+                            device=self.device,
+                        )
             self._launch(
                 ops,
                 kernels.bdf2_end,
@@ -696,6 +757,7 @@ class FingerSimulator:
             tension=np.concatenate([p.tension for p in parts]),
             vertices=None if not record_vertices else np.concatenate([p.vertices for p in parts]),
             fps=parts[0].fps,
+            newton_iterations=np.concatenate([p.newton_iterations for p in parts]),
         )
 
     def _static_equilibrium(
@@ -835,4 +897,12 @@ class FingerSimulator:
             tension=tension_out.cpu().numpy().astype(np.float32),
             vertices=verts_out,
             fps=float(fps),
+            newton_iterations=self._newton_iterations(st, frames),
         )
+
+    def _newton_iterations(self, st: dict, frames: int) -> np.ndarray:
+        """int64 [B]: the Newton iterations each finger ran over ``frames`` frames."""
+        s = self.settings
+        if s.newton_tolerance > 0.0 and s.iterations > 1:  # the first one, and the counted
+            return frames * s.substeps + st["iterated"].numpy().astype(np.int64)
+        return np.full(st["iterated"].shape[0], frames * s.substeps * s.iterations, np.int64)

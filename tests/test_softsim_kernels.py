@@ -100,12 +100,15 @@ def _system(sim, bent, tension=3.0):
     )  # fmt: skip
     one = wp.clone(st["band"])
     wp.launch(
-        banded.add_diagonal, dim=b * n, inputs=[w["mass_dofs"], 2304.0, n, bw, 1], outputs=[one]
+        banded.add_diagonal,
+        dim=b * n,
+        inputs=[w["mass_dofs"], 2304.0, n, bw, 1, _all(b)],
+        outputs=[one],
     )
     wp.launch(  # 7 entries per thread: whole and partial chunks give the same band
         banded.add_diagonal,
         dim=b * (-(-n // 7)),
-        inputs=[w["mass_dofs"], 2304.0, n, bw, 7],
+        inputs=[w["mass_dofs"], 2304.0, n, bw, 7, _all(b)],
         outputs=[st["band"]],
     )
     np.testing.assert_array_equal(st["band"].numpy(), one.numpy())
@@ -115,7 +118,7 @@ def _system(sim, bent, tension=3.0):
         dim=b,
         inputs=[
             st["points"], wp.vec3d(*m.cable_exit), st["tension"], w["tets"], w["cable_tets"],
-            w["cable_bary"], w["free_index"], len(m.cable_tets), n, bw,
+            w["cable_bary"], w["free_index"], len(m.cable_tets), n, bw, _all(b),
         ],
         outputs=[st["band"]],
     )  # fmt: skip
@@ -147,18 +150,33 @@ def _factor(kernel, band, sim):
     b, n, w = band.shape
     arr = wp.array(band.ravel(), dtype=wp.float64)
     failed = wp.zeros(b, dtype=wp.int32)
-    wp.launch(kernel, dim=b, inputs=[n, w - 1, sim._w["row_start"]], outputs=[arr, failed])
+    wp.launch(kernel, dim=b, inputs=[n, w - 1, sim._w["row_start"], _all(b)],
+              outputs=[arr, failed])  # fmt: skip
     return arr, failed.numpy()
 
 
-def _factor_cpu(band, sim):
-    """The eight-finger C++ factor of ``band`` [B, n, w] -> (L [B, n, w], failed [B])."""
+def _all(b, device=None):
+    """Every one of ``b`` fingers active (the kernels' ``active`` flags)."""
+    return wp.ones(b, dtype=wp.int32, device=device)
+
+
+def _list(fingers):
+    """``fingers`` as the C++ factor's list and count."""
+    ids = np.asarray(fingers, dtype=np.int32)
+    return wp.array(ids, dtype=wp.int32), wp.array([len(ids)], dtype=wp.int32)
+
+
+def _factor_cpu(band, sim, fingers=None):
+    """The eight-finger C++ factor of ``band`` [B, n, w] (of the listed ``fingers``, default
+    all) -> (L [ceil(B / 8) * 8 * n * w] interleaved, failed [B])."""
     b, n, w = band.shape
     arr = wp.array(band.ravel(), dtype=wp.float64)
     l8 = wp.zeros(-(-b // 8) * 8 * n * w, dtype=wp.float64)
     failed = wp.zeros(b, dtype=wp.int32)
+    ids, count = _list(np.arange(b) if fingers is None else fingers)
     wp.launch(banded.band_cholesky_cpu, dim=-(-b // 8),
-              inputs=[n, w - 1, sim._w["row_start"], b, arr], outputs=[l8, failed])  # fmt: skip
+              inputs=[n, w - 1, sim._w["row_start"], ids, count, arr],
+              outputs=[l8, failed])  # fmt: skip
     np.testing.assert_array_equal(arr.numpy(), band.ravel())  # the band is only read
     return l8, failed.numpy()
 
@@ -191,12 +209,42 @@ def test_native_factor_and_solve_match_warp(sim, bent, fingers):
     z_ref = wp.array(rhs, dtype=wp.float64)
     z_nat = wp.array(rhs, dtype=wp.float64)
     start = sim._w["row_start"]
-    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2], outputs=[z_ref])
-    wp.launch(banded.band_solve_cpu, dim=-(-b // 8), inputs=[l8, n, w - 1, start, b],
+    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2, _all(b)],
+              outputs=[z_ref])  # fmt: skip
+    wp.launch(banded.band_solve_cpu, dim=-(-b // 8), inputs=[l8, n, w - 1, start, *_list(range(b))],
               outputs=[z_nat])  # fmt: skip
     zr, zn = z_ref.numpy(), z_nat.numpy()
     np.testing.assert_allclose(zn, zr, rtol=0, atol=1e-10 * np.abs(zr).max())
     np.testing.assert_allclose(full @ zn[-1, 1], rhs[-1, 1], rtol=0, atol=1e-8 * np.abs(rhs).max())
+
+
+def test_native_factor_and_solve_take_a_list_of_fingers(sim, bent):
+    """Only the listed fingers, lane l of group g being ``fingers[8 g + l]`` (how the Newton
+    iterations after a step's first run the fingers still iterating): the same L and
+    solutions bit for bit as in the full batch, whatever the group; the others untouched."""
+    band = _system(sim, bent)
+    b, n, w = band.shape
+    full, _ = _factor_cpu(band, sim)
+    band[1, 100, 0] = -1.0  # finger 1 is indefinite but not listed: not flagged
+    part, failed = _factor_cpu(band, sim, fingers=[2, 0])
+    np.testing.assert_array_equal(failed, [0, 0, 0])
+    lf = banded.unpack_interleaved(full, b, n, w - 1)
+    lp = banded.unpack_interleaved(part, 2, n, w - 1)
+    np.testing.assert_array_equal(lp, lf[[2, 0]])
+    rhs = np.random.default_rng(5).standard_normal((b, 2, n))
+    start = sim._w["row_start"]
+    z_full = wp.array(rhs, dtype=wp.float64)
+    z_part = wp.array(rhs, dtype=wp.float64)
+    wp.launch(banded.band_solve_cpu, dim=1, inputs=[full, n, w - 1, start, *_list(range(b))],
+              outputs=[z_full])  # fmt: skip
+    wp.launch(banded.band_solve_cpu, dim=1, inputs=[part, n, w - 1, start, *_list([2, 0])],
+              outputs=[z_part])  # fmt: skip
+    zf, zp = z_full.numpy(), z_part.numpy()
+    np.testing.assert_array_equal(zp[[0, 2]], zf[[0, 2]])
+    np.testing.assert_array_equal(zp[1], rhs[1])
+    # an empty list does nothing
+    none, failed = _factor_cpu(band, sim, fingers=[])
+    assert not failed.any() and not none.numpy().any()
 
 
 def test_native_factor_flags_an_indefinite_matrix(sim, bent):
@@ -239,13 +287,13 @@ def test_cuda_factor_and_solve_match_warp(sim, bent):
     start = wp.array(sim._row_start.astype(np.int32), dtype=wp.int32, device="cuda")
     ref = wp.array(band.ravel(), dtype=wp.float64, device="cuda")
     ref_failed = wp.zeros(b, dtype=wp.int32, device="cuda")
-    wp.launch(banded.band_cholesky, dim=b, inputs=[n, w - 1, start], outputs=[ref, ref_failed],
-              device="cuda")  # fmt: skip
+    wp.launch(banded.band_cholesky, dim=b, inputs=[n, w - 1, start, _all(b, "cuda")],
+              outputs=[ref, ref_failed], device="cuda")  # fmt: skip
     arr = wp.array(band.ravel(), dtype=wp.float64, device="cuda")
     lcol = wp.zeros(band.size, dtype=wp.float64, device="cuda")
     inv = wp.zeros(b * n, dtype=wp.float64, device="cuda")
     failed = wp.zeros(b, dtype=wp.int32, device="cuda")
-    wp.launch(banded.band_cholesky_cuda, dim=b * 32, inputs=[n, w - 1, start],
+    wp.launch(banded.band_cholesky_cuda, dim=b * 32, inputs=[n, w - 1, start, _all(b, "cuda")],
               outputs=[arr, lcol, inv, failed], device="cuda")  # fmt: skip
     assert not ref_failed.numpy().any() and not failed.numpy().any()
     lr, ln = ref.numpy().reshape(b, n, w), arr.numpy().reshape(b, n, w)
@@ -259,16 +307,17 @@ def test_cuda_factor_and_solve_match_warp(sim, bent):
     rhs = np.random.default_rng(4).standard_normal((b, 2, n))
     z_ref = wp.array(rhs, dtype=wp.float64, device="cuda")
     z = wp.array(rhs, dtype=wp.float64, device="cuda")
-    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2], outputs=[z_ref],
-              device="cuda")  # fmt: skip
-    wp.launch(banded.band_solve_cuda, dim=b * 32, inputs=[arr, lcol, inv, n, w - 1], outputs=[z],
+    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2, _all(b, "cuda")],
+              outputs=[z_ref], device="cuda")  # fmt: skip
+    wp.launch(banded.band_solve_cuda, dim=b * 32,
+              inputs=[arr, lcol, inv, n, w - 1, _all(b, "cuda")], outputs=[z],
               device="cuda")  # fmt: skip
     zr = z_ref.numpy()
     np.testing.assert_allclose(z.numpy(), zr, rtol=0, atol=1e-10 * np.abs(zr).max())
     band[1, 100, 0] = -1.0
     arr = wp.array(band.ravel(), dtype=wp.float64, device="cuda")
     failed.zero_()
-    wp.launch(banded.band_cholesky_cuda, dim=b * 32, inputs=[n, w - 1, start],
+    wp.launch(banded.band_cholesky_cuda, dim=b * 32, inputs=[n, w - 1, start, _all(b, "cuda")],
               outputs=[arr, lcol, inv, failed], device="cuda")  # fmt: skip
     np.testing.assert_array_equal(failed.numpy(), [0, 1, 0])
 
@@ -375,6 +424,7 @@ def _element_outputs(sim, st, damping, num_tets, native):
         inputs=[
             st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
             damping, w["band_slots"] if native else w["free_index"], num_tets, nv, n, bw,
+            _all(b),
         ],
         outputs=[st["corner_force"], st["inverted"], st["band"]],
     )  # fmt: skip

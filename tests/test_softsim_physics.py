@@ -7,6 +7,9 @@ from softsim.cable import MAX_PULL
 from softsim.mesh import bar_mesh, finger_mesh
 from softsim.solver import FingerSimulator, SimSettings
 
+# the reference: 4x the production steps and iterations, every iteration run
+FINE = SimSettings(substeps=16, iterations=8, newton_tolerance=0.0)
+
 
 @pytest.mark.slow
 def test_production_settings_are_converged():
@@ -14,7 +17,8 @@ def test_production_settings_are_converged():
     iterations, on the fastest motion (a full 1 Hz pull) and the stiffest material corner."""
     mesh = finger_mesh(resolution=1)
     prod = SimSettings()
-    fine = SimSettings(substeps=4 * prod.substeps, iterations=4 * prod.iterations)
+    fine = FINE
+    assert (fine.substeps, fine.iterations) == (4 * prod.substeps, 4 * prod.iterations)
     t = np.arange(8) / 8.0
     cable = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 2)
     e, nu = [6e5, 1.2e6], [0.45, 0.49]
@@ -65,7 +69,7 @@ def test_production_settings_are_converged_at_every_material_corner():
     t = np.arange(8) / 8.0
     cable = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 4)
     e, nu = [3e5, 6e5, 1.2e6, 1.2e6], [0.30, 0.45, 0.30, 0.49]
-    fine = FingerSimulator(mesh, SimSettings(substeps=16, iterations=8)).run(e, nu, cable)
+    fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
     travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
 
     def error(settings: SimSettings) -> np.ndarray:
@@ -74,3 +78,39 @@ def test_production_settings_are_converged_at_every_material_corner():
 
     assert np.all(error(SimSettings()) < 0.02)
     assert error(SimSettings(substeps=3, iterations=8))[0] > 0.015
+
+
+@pytest.mark.slow
+def test_newton_tolerance_keeps_babbling_trials_converged():
+    """Motor babbling (the protocol's smooth signals) at the soft and the stiff corner: the
+    early stop skips most second iterations, and stays within 0.2 % of the tip's travel of
+    all iterations and within the 2 % bound of the 16 x 8 run; on the fastest motion it
+    skips few."""
+    from softsim import protocol
+
+    cfg = protocol.ProtocolConfig(frames=40)
+    sample = protocol.split_plan("train", cfg)[0]
+    cable = protocol.sample_actions(sample, cfg)[:2] * 1e-3  # two fingers, 5 s
+    mesh = finger_mesh(resolution=1)
+    e, nu = [3e5, 1.2e6], [0.30, 0.49]
+    prod = SimSettings()
+    assert prod.newton_tolerance > 0
+    early = FingerSimulator(mesh, prod).run(e, nu, cable)
+    every = FingerSimulator(mesh, SimSettings(newton_tolerance=0.0)).run(e, nu, cable)
+    fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
+    steps = 40 * prod.substeps
+    np.testing.assert_array_equal(every.newton_iterations, 2 * steps)
+    assert np.all(early.newton_iterations >= steps)
+    assert np.all(early.newton_iterations < 1.5 * steps), early.newton_iterations / steps
+    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
+    assert np.all(travel > 0.01)
+    to_every = np.linalg.norm(early.keypoints - every.keypoints, axis=-1).max(axis=(1, 2))
+    to_fine = np.linalg.norm(early.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2))
+    assert np.all(to_every > 0)  # the stop did change something
+    assert np.all(to_every < 0.002 * travel), to_every / travel
+    assert np.all(to_fine < 0.02 * travel), to_fine / travel
+    # a full 1 Hz pull: the updates stay large, so most steps take both iterations
+    t = np.arange(8) / 8.0
+    fast = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 2)
+    n_fast = FingerSimulator(mesh, prod).run(e, nu, fast).newton_iterations
+    assert np.all(n_fast > 1.5 * 8 * prod.substeps), n_fast

@@ -31,6 +31,8 @@ def held_pulls(sim):
         ({"density": -5.0}, "density"),
         ({"rayleigh_stiffness": -0.1}, "rayleigh_stiffness"),
         ({"settle_tolerance": 0.0}, "settle_tolerance"),
+        ({"newton_tolerance": -1e-5}, "newton_tolerance"),
+        ({"newton_tolerance": float("nan")}, "newton_tolerance"),
     ],
 )
 def test_settings_validation(kwargs, name):
@@ -151,7 +153,9 @@ def smooth_trial(sim):
     t = np.arange(12) / 8.0
     cable = np.repeat((MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t / 1.5)))[None], 2, axis=0)
     e, nu = np.array([3e5, 1.2e6]), np.array([0.3, 0.49])
-    fine = FingerSimulator(sim.mesh, SimSettings(substeps=16, iterations=8), device="cpu")
+    fine = FingerSimulator(
+        sim.mesh, SimSettings(substeps=16, iterations=8, newton_tolerance=0.0), device="cpu"
+    )
     return e, nu, cable, fine.run(e, nu, cable)
 
 
