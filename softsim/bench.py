@@ -1,19 +1,24 @@
 """Simulator throughput: finger-seconds per wall-second and element-iterations per second.
 
     python -m softsim.bench --json out.json [--device cpu|cuda] [--batches 1,8,64]
-        [--threads 2] [--band-solver auto|native|warp] [--repeats 1] [--profile]
+        [--frames 100] [--motion babbling|fast] [--threads 2]
+        [--band-solver auto|native|warp] [--repeats 1] [--profile]
         [--baseline DIR --rounds 3]
 
 Each batch size runs a warm-up trial (kernel compilation, settling) and then
 times ``FingerSimulator.run`` on fingers with the datasets' four
-elasticities and smooth random cable signals (the best of ``--repeats``
-runs, all of them in the JSON). An element-iteration is one element visited
-by one Newton iteration (forces, Hessian, assembly) of one substep of one
-finger. ``--profile`` adds each kernel's share of the launch time (CPU
-launches are synchronous) and the launches' share of the wall time (per
-thread; the rest is Python and host work); on CUDA, from Warp's CUDA activity
-timing of one more run without graph capture, and kernel time over that run's
-wall time.
+elasticities (the best of ``--repeats`` runs, all of them in the JSON). The
+cable signals are the datasets' motor babbling (``--motion babbling``, the
+default: the training families, amplitudes and frequencies of
+:class:`softsim.protocol.MotionRanges`, with the start ramp) or full pulls at
+0.2-1 Hz (``fast``, about five times faster). An element-iteration is one
+element visited by one Newton iteration (forces, Hessian, assembly) of one
+substep of one finger, counted as run (``SimSettings.newton_tolerance`` ends
+some steps' iterations early); ``newton_iterations_per_step`` is their mean.
+``--profile`` adds each kernel's share of the launch time (CPU launches are
+synchronous) and the launches' share of the wall time (per thread; the rest is
+Python and host work); on CUDA, from Warp's CUDA activity timing of one more
+run without graph capture, and kernel time over that run's wall time.
 
 ``--baseline DIR`` compares side by side: DIR holds another copy of the
 ``softsim`` package (e.g. an older commit's); each of ``--rounds`` rounds runs
@@ -39,18 +44,36 @@ from dataclasses import asdict, replace
 import numpy as np
 import warp as wp
 
+from softsim import protocol
 from softsim.cable import MAX_PULL
 from softsim.mesh import finger_mesh
 from softsim.solver import KERNEL_CHOICES, FingerSimulator, SimSettings
 
-__all__ = ["benchmark", "compare", "main"]
+__all__ = ["MOTIONS", "benchmark", "compare", "main"]
+
+#: Cable signals: the datasets' babbling, or full pulls about five times faster.
+MOTIONS = ("babbling", "fast")
 
 #: The datasets' elasticities: 2 Young's moduli x 2 Poisson ratios.
 ELASTICITIES = ((4e5, 0.3), (4e5, 0.45), (8e5, 0.3), (8e5, 0.45))
 
 
-def _signals(batch: int, frames: int, fps: float, seed: int) -> np.ndarray:
+def _signals(batch: int, frames: int, fps: float, seed: int, motion: str) -> np.ndarray:
+    """Cable shortening [m], float64 [batch, frames] (see the module docstring)."""
     rng = np.random.default_rng(seed)
+    if motion == "babbling":
+        ranges = protocol.MotionRanges()
+        amp = rng.uniform(*ranges.amplitude, batch) * MAX_PULL
+        freq = rng.uniform(*ranges.frequency, batch)
+        phase = rng.uniform(0, 2 * np.pi, batch)
+        families = protocol.TRAIN_FAMILIES
+        out = np.empty((batch, frames))
+        for k, fam in enumerate(families):
+            i = np.arange(k, batch, len(families))
+            out[i] = protocol.actuation(fam, amp[i], freq[i], phase[i], frames, fps)
+        return out
+    if motion != "fast":
+        raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
     t = np.arange(frames) / fps
     freq = rng.uniform(0.2, 1.0, (batch, 1))
     phase = rng.uniform(0, 2 * np.pi, (batch, 1))
@@ -107,6 +130,7 @@ def benchmark(
     band_solver: str = "auto",
     repeats: int = 1,
     profile: bool = False,
+    motion: str = "babbling",
 ) -> dict:
     """Time ``run`` for each batch size; returns a JSON-ready dict."""
     if repeats < 1:
@@ -123,7 +147,7 @@ def benchmark(
     rows = []
     for batch in batches:
         mats = np.array([ELASTICITIES[i % 4] for i in range(batch)])
-        cable = _signals(batch, frames, fps, seed)
+        cable = _signals(batch, frames, fps, seed, motion)
         sim.run(mats[:, 0], mats[:, 1], cable[:, :1], fps=fps)  # warm-up: compile, settle
         walls = []
         kernel_s: dict[str, float] = collections.defaultdict(float)
@@ -149,7 +173,8 @@ def benchmark(
                 kernel_s[_kernel_name(activity.name)] += activity.elapsed / 1000.0
         wall = min(walls)
         finger_seconds = batch * frames / fps
-        elem_iters = batch * mesh.num_tets * frames * settings.substeps * settings.iterations
+        iterations = int(res.newton_iterations.sum())
+        elem_iters = mesh.num_tets * iterations
         row = {
             "batch": batch,
             "frames": frames,
@@ -157,6 +182,7 @@ def benchmark(
             "wall_s_all": walls,
             "finger_seconds_per_s": finger_seconds / wall,
             "element_iterations_per_s": elem_iters / wall,
+            "newton_iterations_per_step": iterations / (batch * frames * settings.substeps),
         }
         if profile:
             row["launch_fraction_of_wall"] = (
@@ -187,6 +213,7 @@ def benchmark(
         "mesh": {"tets": mesh.num_tets, "vertices": mesh.num_vertices, "resolution": resolution},
         "bandwidth": sim.bandwidth,
         "band_solver": sim.band_solver,
+        "motion": motion,
         "settings": asdict(settings),
         "results": rows,
     }
@@ -195,10 +222,22 @@ def benchmark(
 def compare(baseline: str, rounds: int, args: list[str]) -> dict:
     """Run ``python -m softsim.bench args`` alternately with ``baseline``'s softsim package and
     this one, ``rounds`` times each; returns both runs per round and the speed ratios."""
-    if not os.path.isfile(os.path.join(baseline, "softsim", "bench.py")):
+    source = os.path.join(baseline, "softsim", "bench.py")
+    if not os.path.isfile(source):
         raise ValueError(
             f"--baseline must be a directory holding softsim/bench.py, got {baseline!r}"
         )
+    with open(source) as f:
+        has_motion = '"--motion"' in f.read()
+    if not has_motion:  # an older bench: it always ran the fast signals
+        if "--motion" in args and args[args.index("--motion") + 1] != "fast":
+            raise ValueError(
+                f"--baseline {baseline!r} has a bench without --motion (it runs the fast "
+                "signals only): compare with --motion fast"
+            )
+        if "--motion" in args:
+            i = args.index("--motion")
+            args = args[:i] + args[i + 2 :]
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out: dict = {"baseline_dir": os.path.abspath(baseline), "rounds": []}
     with tempfile.TemporaryDirectory() as tmp:
@@ -235,7 +274,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--json", required=True, help="output JSON path")
     p.add_argument("--device", default="cpu")
     p.add_argument("--batches", default="1,8,64", help="comma-separated batch sizes")
-    p.add_argument("--frames", type=int, default=16, help="output frames per trial (8 Hz)")
+    p.add_argument(
+        "--frames", type=int, default=100, help="output frames per trial (8 Hz; default 100)"
+    )
+    p.add_argument("--motion", default="babbling", choices=MOTIONS, help="cable signals")
     p.add_argument("--resolution", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="SimSettings.cpu_threads")
@@ -258,6 +300,7 @@ def main(argv: list[str] | None = None) -> None:
         if a.rounds < 1:
             raise ValueError(f"--rounds must be >= 1, got {a.rounds}")
         common = ["--device", a.device, "--batches", a.batches, "--frames", str(a.frames)]
+        common += ["--motion", a.motion]
         common += ["--resolution", str(a.resolution), "--seed", str(a.seed)]
         if a.threads is not None:  # only for baselines whose bench has --threads
             common += ["--threads", str(a.threads)]
@@ -275,6 +318,7 @@ def main(argv: list[str] | None = None) -> None:
         band_solver=a.band_solver,
         repeats=a.repeats,
         profile=a.profile,
+        motion=a.motion,
     )
     with open(a.json, "w") as f:
         json.dump(out, f, indent=2)

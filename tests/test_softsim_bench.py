@@ -37,3 +37,27 @@ def test_benchmark_rows_and_profile(tmp_path):
 def test_bad_arguments_name_the_option(tmp_path, args, name):
     with pytest.raises(ValueError, match=name):
         bench.main(["--json", str(tmp_path / "x.json"), *args])
+
+
+def test_babbling_takes_fewer_newton_iterations_than_fast_pulls(tmp_path):
+    rows = {}
+    for motion in bench.MOTIONS:
+        out = tmp_path / f"{motion}.json"
+        args = ["--batches", "3", "--frames", "24", "--threads", "1", "--motion", motion]
+        bench.main(["--json", str(out), *args])
+        d = json.loads(out.read_text())
+        assert d["motion"] == motion
+        rows[motion] = row = d["results"][0]
+        iterations = row["newton_iterations_per_step"] * 3 * 24 * d["settings"]["substeps"]
+        np.testing.assert_allclose(
+            row["element_iterations_per_s"], d["mesh"]["tets"] * iterations / row["wall_s"]
+        )
+    babbling, fast = (rows[m]["newton_iterations_per_step"] for m in ("babbling", "fast"))
+    assert 1.0 <= babbling < fast <= 2.0, (babbling, fast)
+
+
+def test_a_baseline_without_motion_runs_only_the_fast_signals(tmp_path):
+    (tmp_path / "softsim").mkdir()
+    (tmp_path / "softsim" / "bench.py").write_text('p.add_argument("--frames")\n')
+    with pytest.raises(ValueError, match="--motion fast"):
+        bench.compare(str(tmp_path), 1, ["--frames", "2", "--motion", "babbling"])
