@@ -29,6 +29,7 @@ They agree to rounding (tested to 1e-10 relative); see ``docs/simulator.md``
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from softsim.kernels import band_add, real, vec3, vec4
@@ -45,6 +46,7 @@ __all__ = [
     "band_cholesky_cpu",
     "band_solve",
     "band_solve_cpu",
+    "lane_width",
     "unpack_interleaved",
 ]
 
@@ -274,74 +276,85 @@ def band_solve(
 # eight fingers' entries, so the short inner products need no horizontal sums
 # and eight independent chains share each instruction (the envelope is the same
 # for every finger). The factor reads A from the band (which it leaves as it is)
-# and writes L interleaved, ``l8[8 (g bs + w p + (p - q)) + lane] = L[p, q]`` of
-# finger ``fingers[8 g + lane]`` (``bs = n w``); the solve reads l8. A last group of
-# fewer than eight fingers repeats its first finger in the spare lanes (computed,
-# never stored or flagged); threads past the list return. A lane's arithmetic does
-# not depend on the other lanes, so a finger's factor is the same in any group.
+# and writes L interleaved, ``l8[8 g bs + W (w p + (p - q)) + lane] = L[p, q]`` of
+# finger ``fingers[8 g + lane]`` (``bs = n w``); the solve reads l8. A group of
+# fewer than eight fingers (the last of a batch, or the few fingers still iterating)
+# runs in the narrowest vectors that hold them, W = 2, 4 or 8 lanes (a lone finger
+# costs a quarter of eight), and repeats its first finger in the spare lanes
+# (computed, never stored or flagged); threads past the list return. A lane's
+# arithmetic does not depend on the other lanes or on W (element-wise operations
+# only), so a finger's factor is the same bit for bit in any group.
 
 _CHOLESKY_CPU = r"""
 #if !defined(__CUDA_ARCH__)
 #pragma clang diagnostic ignored "-Wvla-cxx-extension"
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+typedef double v4 __attribute__((vector_size(32), aligned(8)));
 typedef double v8 __attribute__((vector_size(64), aligned(8)));
 const int w = bw + 1;
 const size_t bs = (size_t)n * (size_t)w;
-v8* l8 = (v8*)l_interleaved.data + (size_t)g * bs;
 const int* start = row_start.data;
 const int lanes = count.data[0] - 8 * g < 8 ? count.data[0] - 8 * g : 8;
 if (lanes <= 0) return;
 const int* ids = fingers.data + 8 * g;
-const double* src[8];
-for (int l = 0; l < 8; ++l) src[l] = band.data + (size_t)ids[l < lanes ? l : 0] * bs;
-v8 inv_diag[n];  // 1 / L[i, i]: a multiply instead of a divide in the chain below
-int bad = 0;  // lanes with a non-positive pivot
-for (int j = 0; j < n; ++j) {
-    const int lo_j = start[j];
-    v8* rj = l8 + (size_t)w * j;  // rj[j - k] = L[j, k]
-    for (int d = 0; d <= j - lo_j; ++d) {  // A[j, j - d] of the eight fingers
-        v8 x;
-        for (int l = 0; l < 8; ++l) x[l] = src[l][(size_t)w * j + d];
-        rj[d] = x;
-    }
-    for (int i = lo_j; i < j; ++i) {
-        // L[j, i] = (A[j, i] - sum_k L[j, k] L[i, k]) / L[i, i], k from max(lo_j, lo_i)
-        const v8* x = rj + (j - i) + 1;  // L[j, i - 1 - t]
-        const v8* y = l8 + (size_t)w * i + 1;  // L[i, i - 1 - t]
-        const int count = i - (lo_j > start[i] ? lo_j : start[i]);
-        v8 s0 = {0.0}, s1 = {0.0}, s2 = {0.0}, s3 = {0.0};
+// the group's fingers as the lanes of a V (2, 4 or 8 wide, the narrowest that holds them)
+auto factor = [&](auto zero) {
+    typedef decltype(zero) V;
+    constexpr int W = sizeof(V) / sizeof(double);
+    V* l8 = (V*)(l_interleaved.data + (size_t)g * bs * 8);
+    const double* src[W];
+    for (int l = 0; l < W; ++l) src[l] = band.data + (size_t)ids[l < lanes ? l : 0] * bs;
+    V inv_diag[n];  // 1 / L[i, i]: a multiply instead of a divide in the chain below
+    int bad = 0;  // lanes with a non-positive pivot
+    for (int j = 0; j < n; ++j) {
+        const int lo_j = start[j];
+        V* rj = l8 + (size_t)w * j;  // rj[j - k] = L[j, k]
+        for (int d = 0; d <= j - lo_j; ++d) {  // A[j, j - d] of the group's fingers
+            V x;
+            for (int l = 0; l < W; ++l) x[l] = src[l][(size_t)w * j + d];
+            rj[d] = x;
+        }
+        for (int i = lo_j; i < j; ++i) {
+            // L[j, i] = (A[j, i] - sum_k L[j, k] L[i, k]) / L[i, i], k from max(lo_j, lo_i)
+            const V* x = rj + (j - i) + 1;  // L[j, i - 1 - t]
+            const V* y = l8 + (size_t)w * i + 1;  // L[i, i - 1 - t]
+            const int count = i - (lo_j > start[i] ? lo_j : start[i]);
+            V s0 = {0.0}, s1 = {0.0}, s2 = {0.0}, s3 = {0.0};
+            int t = 0;
+            for (; t + 4 <= count; t += 4) {
+                s0 += x[t] * y[t];
+                s1 += x[t + 1] * y[t + 1];
+                s2 += x[t + 2] * y[t + 2];
+                s3 += x[t + 3] * y[t + 3];
+            }
+            for (; t < count; ++t) s0 += x[t] * y[t];
+            rj[j - i] = (rj[j - i] - ((s0 + s1) + (s2 + s3))) * inv_diag[i];
+        }
+        const int count = j - lo_j;
+        V s0 = {0.0}, s1 = {0.0};
         int t = 0;
-        for (; t + 4 <= count; t += 4) {
-            s0 += x[t] * y[t];
-            s1 += x[t + 1] * y[t + 1];
-            s2 += x[t + 2] * y[t + 2];
-            s3 += x[t + 3] * y[t + 3];
+        for (; t + 2 <= count; t += 2) {
+            s0 += rj[1 + t] * rj[1 + t];
+            s1 += rj[2 + t] * rj[2 + t];
         }
-        for (; t < count; ++t) s0 += x[t] * y[t];
-        rj[j - i] = (rj[j - i] - ((s0 + s1) + (s2 + s3))) * inv_diag[i];
-    }
-    const int count = j - lo_j;
-    v8 s0 = {0.0}, s1 = {0.0};
-    int t = 0;
-    for (; t + 2 <= count; t += 2) {
-        s0 += rj[1 + t] * rj[1 + t];
-        s1 += rj[2 + t] * rj[2 + t];
-    }
-    if (t < count) s0 += rj[1 + t] * rj[1 + t];
-    v8 diag = rj[0] - (s0 + s1), root, inv;
-    for (int l = 0; l < 8; ++l) {
-        double dl = diag[l];
-        if (!(dl > 0.0)) {
-            if (l < lanes) bad |= 1 << l;
-            dl = 1.0e-300;
+        if (t < count) s0 += rj[1 + t] * rj[1 + t];
+        V diag = rj[0] - (s0 + s1), root, inv;
+        for (int l = 0; l < W; ++l) {
+            double dl = diag[l];
+            if (!(dl > 0.0)) {
+                if (l < lanes) bad |= 1 << l;
+                dl = 1.0e-300;
+            }
+            root[l] = wp::sqrt(dl);
+            inv[l] = 1.0 / root[l];
         }
-        root[l] = wp::sqrt(dl);
-        inv[l] = 1.0 / root[l];
+        rj[0] = root;
+        inv_diag[j] = inv;
     }
-    rj[0] = root;
-    inv_diag[j] = inv;
-}
-for (int l = 0; l < lanes; ++l)
-    if ((bad >> l) & 1) failed.data[ids[l]] = 1;
+    for (int l = 0; l < lanes; ++l)
+        if ((bad >> l) & 1) failed.data[ids[l]] = 1;
+};
+if (lanes <= 2) factor(v2{}); else if (lanes <= 4) factor(v4{}); else factor(v8{});
 #endif
 """
 
@@ -377,52 +390,59 @@ def band_cholesky_cpu(
 _SOLVE_CPU = r"""
 #if !defined(__CUDA_ARCH__)
 #pragma clang diagnostic ignored "-Wvla-cxx-extension"
+typedef double v2 __attribute__((vector_size(16), aligned(8)));
+typedef double v4 __attribute__((vector_size(32), aligned(8)));
 typedef double v8 __attribute__((vector_size(64), aligned(8)));
 const int w = bw + 1;
 const size_t bs = (size_t)n * (size_t)w;
-const v8* l8 = (const v8*)l_interleaved.data + (size_t)g * bs;
 const int* start = row_start.data;
 const int lanes = count.data[0] - 8 * g < 8 ? count.data[0] - 8 * g : 8;
 if (lanes <= 0) return;
 const int* ids = fingers.data + 8 * g;
-v8 z0[n], z1[n];  // the two right-hand sides of the eight fingers
-for (int l = 0; l < 8; ++l) {
-    const double* r = rhs.data + (size_t)ids[l < lanes ? l : 0] * 2 * (size_t)n;
-    for (int p = 0; p < n; ++p) {
-        z0[p][l] = r[p];
-        z1[p][l] = r[n + p];
+auto solve = [&](auto zero) {  // the factor's lane width for this group
+    typedef decltype(zero) V;
+    constexpr int W = sizeof(V) / sizeof(double);
+    const V* l8 = (const V*)(l_interleaved.data + (size_t)g * bs * 8);
+    V z0[n], z1[n];  // the two right-hand sides of the group's fingers
+    for (int l = 0; l < W; ++l) {
+        const double* r = rhs.data + (size_t)ids[l < lanes ? l : 0] * 2 * (size_t)n;
+        for (int p = 0; p < n; ++p) {
+            z0[p][l] = r[p];
+            z1[p][l] = r[n + p];
+        }
     }
-}
-// forward: L y = r, z_i = (r_i - sum_{k < i} L[i, k] z_k) / L[i, i]
-for (int i = 0; i < n; ++i) {
-    const v8* ri = l8 + (size_t)w * i;  // ri[i - k] = L[i, k]
-    v8 s0 = {0.0}, s1 = {0.0};
-    for (int k = start[i]; k < i; ++k) {
-        s0 += ri[i - k] * z0[k];
-        s1 += ri[i - k] * z1[k];
+    // forward: L y = r, z_i = (r_i - sum_{k < i} L[i, k] z_k) / L[i, i]
+    for (int i = 0; i < n; ++i) {
+        const V* ri = l8 + (size_t)w * i;  // ri[i - k] = L[i, k]
+        V s0 = {0.0}, s1 = {0.0};
+        for (int k = start[i]; k < i; ++k) {
+            s0 += ri[i - k] * z0[k];
+            s1 += ri[i - k] * z1[k];
+        }
+        z0[i] = (z0[i] - s0) / ri[0];
+        z1[i] = (z1[i] - s1) / ri[0];
     }
-    z0[i] = (z0[i] - s0) / ri[0];
-    z1[i] = (z1[i] - s1) / ri[0];
-}
-// backward: L^T z = y, column by column: z_i /= L[i, i]; z_k -= L[i, k] z_i (k < i)
-for (int i = n - 1; i >= 0; --i) {
-    const v8* ri = l8 + (size_t)w * i;
-    const v8 x0 = z0[i] / ri[0];
-    const v8 x1 = z1[i] / ri[0];
-    z0[i] = x0;
-    z1[i] = x1;
-    for (int k = start[i]; k < i; ++k) {
-        z0[k] -= ri[i - k] * x0;
-        z1[k] -= ri[i - k] * x1;
+    // backward: L^T z = y, column by column: z_i /= L[i, i]; z_k -= L[i, k] z_i (k < i)
+    for (int i = n - 1; i >= 0; --i) {
+        const V* ri = l8 + (size_t)w * i;
+        const V x0 = z0[i] / ri[0];
+        const V x1 = z1[i] / ri[0];
+        z0[i] = x0;
+        z1[i] = x1;
+        for (int k = start[i]; k < i; ++k) {
+            z0[k] -= ri[i - k] * x0;
+            z1[k] -= ri[i - k] * x1;
+        }
     }
-}
-for (int l = 0; l < lanes; ++l) {
-    double* r = rhs.data + (size_t)ids[l] * 2 * (size_t)n;
-    for (int p = 0; p < n; ++p) {
-        r[p] = z0[p][l];
-        r[n + p] = z1[p][l];
+    for (int l = 0; l < lanes; ++l) {
+        double* r = rhs.data + (size_t)ids[l] * 2 * (size_t)n;
+        for (int p = 0; p < n; ++p) {
+            r[p] = z0[p][l];
+            r[n + p] = z1[p][l];
+        }
     }
-}
+};
+if (lanes <= 2) solve(v2{}); else if (lanes <= 4) solve(v4{}); else solve(v8{});
 #endif
 """
 
@@ -452,12 +472,24 @@ def band_solve_cpu(
     _solve_cpu(l_interleaved, n, bw, row_start, fingers, count, rhs, wp.tid())
 
 
+def lane_width(lanes: int) -> int:
+    """The vector width (2, 4 or 8) in which the C++ factor and solve run a group of
+    ``lanes`` (1-8) fingers."""
+    return 2 if lanes <= 2 else 4 if lanes <= 4 else 8
+
+
 def unpack_interleaved(l_interleaved, batch: int, n: int, bw: int):
-    """[ceil(B / 8) * 8 * n * (bw + 1)] (the layout of :func:`band_cholesky_cpu`) ->
-    float64 [B, n, bw + 1], finger-major like the band."""
+    """[ceil(B / 8) * 8 * n * (bw + 1)] (the layout of :func:`band_cholesky_cpu` for the
+    first ``batch`` listed fingers) -> float64 [B, n, bw + 1], finger-major like the band."""
     flat = l_interleaved.numpy() if hasattr(l_interleaved, "numpy") else l_interleaved
-    groups = -(-batch // 8)
-    return flat.reshape(groups, n, bw + 1, 8).transpose(0, 3, 1, 2).reshape(-1, n, bw + 1)[:batch]
+    bs = n * (bw + 1)
+    out = []
+    for g in range(-(-batch // 8)):
+        lanes = min(8, batch - 8 * g)
+        width = lane_width(lanes)
+        part = flat[8 * g * bs : 8 * g * bs + width * bs].reshape(n, bw + 1, width)
+        out.append(part.transpose(2, 0, 1)[:lanes])
+    return np.concatenate(out)
 
 
 # -------------------------------------------------------------------------- CUDA

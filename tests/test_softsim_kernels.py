@@ -181,7 +181,7 @@ def _factor_cpu(band, sim, fingers=None):
     return l8, failed.numpy()
 
 
-@pytest.mark.parametrize("fingers", [3, 8, 11])  # a part group, one group, one and a part
+@pytest.mark.parametrize("fingers", [1, 3, 8, 13])  # 2-, 4-, 8-lane groups, 8 + 5
 def test_native_factor_and_solve_match_warp(sim, bent, fingers):
     """The C++ factor and solve, eight fingers per thread, against the one-finger-per-thread
     Warp kernels; the fingers differ (the three bent systems, scaled), so a mix-up of lanes
