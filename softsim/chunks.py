@@ -145,14 +145,15 @@ def simulate_fingers(
     cable_m: np.ndarray,
     fps: float,
     calls: Sequence[tuple[int, int]],
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Run B finger trials through ``sim.run``, one call per range of ``calls``.
 
     ``youngs_modulus``, ``poisson_ratio`` [B], ``cable_m`` [B, T]; ``calls`` cover
-    ``[0, B)`` in order. Returns keypoints float64 [B, T, 3, 3] m and tension float64
-    [B, T] N. Raises :class:`UnstableFinger` naming the failing trial's index in B.
+    ``[0, B)`` in order. Returns keypoints float64 [B, T, 3, 3] m, tension float64
+    [B, T] N and the Newton iterations the B trials ran in all. Raises
+    :class:`UnstableFinger` naming the failing trial's index in B.
     """
-    kps, tens = [], []
+    kps, tens, iterations = [], [], 0
     for a, b in calls:
         try:
             res = sim.run(youngs_modulus[a:b], poisson_ratio[a:b], cable_m[a:b], fps=fps)
@@ -165,7 +166,8 @@ def simulate_fingers(
             raise UnstableFinger(str(exc), finger) from exc
         kps.append(np.asarray(res.keypoints, dtype=np.float64))
         tens.append(np.asarray(res.tension, dtype=np.float64))
-    return np.concatenate(kps), np.concatenate(tens)
+        iterations += int(res.newton_iterations.sum())
+    return np.concatenate(kps), np.concatenate(tens), iterations
 
 
 def assemble_chunk(

@@ -277,7 +277,7 @@ def simulate_chunk(
     inputs = chunk_inputs(samples, cfg.protocol)
     n = len(inputs.youngs_modulus)
     (pack,) = pack_chunks([n], cfg.fingers_per_call)
-    kp, ten = simulate_fingers(
+    kp, ten, _ = simulate_fingers(
         sim, inputs.youngs_modulus, inputs.poisson_ratio, inputs.cable_m, cfg.protocol.fps,
         pack.calls,
     )  # fmt: skip
@@ -313,6 +313,10 @@ class RunReport:
     calls: int
     fingers_per_call: int
     wall_s: float
+    newton_iterations_per_step: float | None = None
+    """Mean Newton iterations per finger and step of the simulated trials (at most
+    ``SimSettings.iterations``; fewer where ``newton_tolerance`` stopped them); None
+    when nothing was simulated."""
 
 
 @dataclass
@@ -390,6 +394,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
             file=sys.stderr,
         )
     lock = threading.Lock()
+    iterations = [0]
 
     def work(pack: Pack) -> None:
         tp = time.perf_counter()
@@ -397,7 +402,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
         samples = [jobs[c.split].plan[c.start : c.stop] for c in members]
         inputs = [chunk_inputs(s, cfg.protocol) for s in samples]
         try:
-            kp, ten = simulate_fingers(
+            kp, ten, its = simulate_fingers(
                 sims.get(),
                 np.concatenate([x.youngs_modulus for x in inputs]),
                 np.concatenate([x.poisson_ratio for x in inputs]),
@@ -413,6 +418,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
             arrays.append(assemble_chunk(s, x, kp[sl], ten[sl], cfg.protocol))
             offset += c.fingers
         with lock:
+            iterations[0] += its
             for c, a in zip(members, arrays, strict=True):
                 write_samples(jobs[c.split].group, np.arange(c.start, c.stop), a)
                 jobs[c.split].report.finished_s = time.perf_counter() - t0
@@ -433,7 +439,14 @@ def generate(cfg: GenerateConfig) -> RunReport:
         if bar is not None:
             bar.close()
     calls = sum(len(p.calls) for p in packs)
-    return RunReport([j.report for j in jobs.values()], calls, limit, time.perf_counter() - t0)
+    steps = sum(c.fingers for c in chunks) * cfg.protocol.frames * sims.settings.substeps
+    return RunReport(
+        [j.report for j in jobs.values()],
+        calls,
+        limit,
+        time.perf_counter() - t0,
+        iterations[0] / steps if steps else None,
+    )
 
 
 def _where(members: Sequence[Chunk], exc: UnstableFinger) -> str:
@@ -592,13 +605,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{r.wall_s:>9.1f}{r.finished_s:>11.1f}"
         )
     each = f"at most {run.fingers_per_call} fingers" if run.fingers_per_call else "a chunk"
+    per_step = run.newton_iterations_per_step
+    newton = "" if per_step is None else f", {per_step:.2f} Newton iterations per step"
     print(
         f"total: {summary['samples']} samples, {summary['finger_trials']} finger trials "
         f"simulated in {run.calls} simulator call{'s' if run.calls != 1 else ''} ({each} "
         f"each), {run.wall_s:.1f} s wall, "
         f"{summary['finger_seconds_per_second']:.1f} finger-seconds per second on "
-        f"{cfg.device} ({cfg.workers} worker{'s' if cfg.workers > 1 else ''}); a split's "
-        "wall s is its share by finger trials of the calls it shared"
+        f"{cfg.device} ({cfg.workers} worker{'s' if cfg.workers > 1 else ''}){newton}; "
+        "a split's wall s is its share by finger trials of the calls it shared"
     )
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
@@ -639,6 +654,7 @@ def run_summary(run: RunReport, cfg: GenerateConfig) -> dict:
         "wall_s_attribution": WALL_ATTRIBUTION,
         "calls": run.calls,
         "finger_seconds_per_second": trials * trial_s / wall_s if wall_s > 0 else float("nan"),
+        "newton_iterations_per_step": run.newton_iterations_per_step,
         "frames": cfg.protocol.frames,
         "fps": cfg.protocol.fps,
         "device": cfg.device,

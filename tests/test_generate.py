@@ -27,6 +27,7 @@ from softsim.generate import (
 )
 from softsim.hand import hand_edges
 from softsim.protocol import SPLITS, ProtocolConfig, split_plan
+from softsim.solver import SimSettings
 from softsim.store import ARRAY_SPECS, completed, open_store, validate_store
 
 FRAMES = 6
@@ -50,6 +51,8 @@ def test_every_split_opens_and_validates(tiny):
     # CPU default: one chunk per simulator call
     assert run.fingers_per_call == 0
     assert run.calls == sum(-(-r.samples // CHUNK) for r in run.splits)
+    # the mean Newton iterations per finger and step: the early stop skips some
+    assert 1.0 <= run.newton_iterations_per_step < SimSettings().iterations
     for r in run.splits:
         assert r.calls == -(-r.samples // CHUNK)
         ds = open_store(r.path)
@@ -229,6 +232,7 @@ def test_command_line_errors(tiny, tmp_path, capsys):
         "wall_s": 0, "finished_s": 0,
     }  # fmt: skip
     assert summary["calls"] == 0 and "share" in summary["wall_s_attribution"]
+    assert summary["newton_iterations_per_step"] is None  # nothing simulated
     assert summary["device"] == "cpu" and summary["machine"]["cpus"] >= 1
 
 
