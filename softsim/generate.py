@@ -394,9 +394,10 @@ def generate(cfg: GenerateConfig) -> RunReport:
             file=sys.stderr,
         )
     lock = threading.Lock()
-    iterations = [0]
+    iterations = 0  # Newton iterations of all the packs' finger trials
 
     def work(pack: Pack) -> None:
+        nonlocal iterations
         tp = time.perf_counter()
         members = [chunks[i] for i in pack.chunks]
         samples = [jobs[c.split].plan[c.start : c.stop] for c in members]
@@ -418,7 +419,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
             arrays.append(assemble_chunk(s, x, kp[sl], ten[sl], cfg.protocol))
             offset += c.fingers
         with lock:
-            iterations[0] += its
+            iterations += its
             for c, a in zip(members, arrays, strict=True):
                 write_samples(jobs[c.split].group, np.arange(c.start, c.stop), a)
                 jobs[c.split].report.finished_s = time.perf_counter() - t0
@@ -445,7 +446,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
         calls,
         limit,
         time.perf_counter() - t0,
-        iterations[0] / steps if steps else None,
+        iterations / steps if steps else None,
     )
 
 

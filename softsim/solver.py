@@ -308,6 +308,12 @@ class FingerSimulator:
         """The factor and solve run as the one-warp-per-finger CUDA kernels."""
         return self.band_solver == "native" and self.device.is_cuda
 
+    @property
+    def _early_stop(self) -> bool:
+        """Iterations after a step's first run only the fingers still iterating
+        (``SimSettings.newton_tolerance``), counted in ``st["iterated"]``."""
+        return self.settings.newton_tolerance > 0.0 and self.settings.iterations > 1
+
     # --------------------------------------------------------------- the solve
     def _state(self, batch: int) -> dict:
         dev, nv, ne = self.device, self.mesh.num_vertices, self.mesh.num_tets
@@ -562,6 +568,7 @@ class FingerSimulator:
         recorded into ``ops``)."""
         s, nv = self.settings, self.mesh.num_vertices
         k = 2.0 * h / 3.0
+        narrow = self._early_stop
         for sub in range(1, s.substeps + 1):
             self._launch(
                 ops,
@@ -604,7 +611,6 @@ class FingerSimulator:
                 )
             # a finger whose update moved no vertex more than newton_tolerance stops
             # iterating in this step; the others go on (iteration 0 runs them all)
-            narrow = s.newton_tolerance > 0.0
             for it in range(s.iterations):
                 self._iterate(st, batch, st["target"], coeffs, ops, narrowed=narrow and it > 0)
                 if narrow and it + 1 < s.iterations:
@@ -903,6 +909,6 @@ class FingerSimulator:
     def _newton_iterations(self, st: dict, frames: int) -> np.ndarray:
         """int64 [B]: the Newton iterations each finger ran over ``frames`` frames."""
         s = self.settings
-        if s.newton_tolerance > 0.0 and s.iterations > 1:  # the first one, and the counted
+        if self._early_stop:  # the first iteration of every step, and the counted others
             return frames * s.substeps + st["iterated"].numpy().astype(np.int64)
         return np.full(st["iterated"].shape[0], frames * s.substeps * s.iterations, np.int64)
