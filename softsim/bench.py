@@ -70,7 +70,9 @@ def _signals(batch: int, frames: int, fps: float, seed: int, motion: str) -> np.
         out = np.empty((batch, frames))
         for k, fam in enumerate(families):
             i = np.arange(k, batch, len(families))
-            out[i] = protocol.actuation(fam, amp[i], freq[i], phase[i], frames, fps)
+            out[i] = protocol.actuation(
+                fam, amp[i], freq[i], phase[i], frames, fps, protocol.ProtocolConfig().ramp_s
+            )
         return out
     if motion != "fast":
         raise ValueError(f"motion must be one of {MOTIONS}, got {motion!r}")
@@ -229,15 +231,14 @@ def compare(baseline: str, rounds: int, args: list[str]) -> dict:
         )
     with open(source) as f:
         has_motion = '"--motion"' in f.read()
-    if not has_motion:  # an older bench: it always ran the fast signals
-        if "--motion" in args and args[args.index("--motion") + 1] != "fast":
+    if not has_motion and "--motion" in args:  # an older bench: it ran the fast signals
+        i = args.index("--motion")
+        if args[i + 1] != "fast":
             raise ValueError(
                 f"--baseline {baseline!r} has a bench without --motion (it runs the fast "
                 "signals only): compare with --motion fast"
             )
-        if "--motion" in args:
-            i = args.index("--motion")
-            args = args[:i] + args[i + 2 :]
+        args = args[:i] + args[i + 2 :]
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out: dict = {"baseline_dir": os.path.abspath(baseline), "rounds": []}
     with tempfile.TemporaryDirectory() as tmp:
