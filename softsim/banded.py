@@ -285,7 +285,10 @@ def band_solve(
 # arithmetic does not depend on the other lanes or on W (element-wise operations
 # only), so a finger's factor is the same bit for bit in any group.
 
-_CHOLESKY_CPU = r"""
+# The start of both: group g's fingers and ``by_width(body)``, which runs ``body(V{})``
+# with V the narrowest vector of 2, 4 or 8 doubles that holds them (lane_width), so
+# the factor and the solve of a group always agree on its layout.
+_CPU_GROUP = r"""
 #if !defined(__CUDA_ARCH__)
 #pragma clang diagnostic ignored "-Wvla-cxx-extension"
 typedef double v2 __attribute__((vector_size(16), aligned(8)));
@@ -297,8 +300,16 @@ const int* start = row_start.data;
 const int lanes = count.data[0] - 8 * g < 8 ? count.data[0] - 8 * g : 8;
 if (lanes <= 0) return;
 const int* ids = fingers.data + 8 * g;
-// the group's fingers as the lanes of a V (2, 4 or 8 wide, the narrowest that holds them)
-auto factor = [&](auto zero) {
+auto by_width = [&](auto body) {
+    if (lanes <= 2) body(v2{}); else if (lanes <= 4) body(v4{}); else body(v8{});
+};
+"""
+
+_CHOLESKY_CPU = (
+    _CPU_GROUP
+    + r"""
+// the group's fingers as the lanes of a V
+by_width([&](auto zero) {
     typedef decltype(zero) V;
     constexpr int W = sizeof(V) / sizeof(double);
     V* l8 = (V*)(l_interleaved.data + (size_t)g * bs * 8);
@@ -353,10 +364,10 @@ auto factor = [&](auto zero) {
     }
     for (int l = 0; l < lanes; ++l)
         if ((bad >> l) & 1) failed.data[ids[l]] = 1;
-};
-if (lanes <= 2) factor(v2{}); else if (lanes <= 4) factor(v4{}); else factor(v8{});
+});
 #endif
 """
+)
 
 
 @wp.func_native(_CHOLESKY_CPU)
@@ -387,19 +398,10 @@ def band_cholesky_cpu(
     _cholesky_cpu(n, bw, row_start, fingers, count, band, l_interleaved, failed, wp.tid())
 
 
-_SOLVE_CPU = r"""
-#if !defined(__CUDA_ARCH__)
-#pragma clang diagnostic ignored "-Wvla-cxx-extension"
-typedef double v2 __attribute__((vector_size(16), aligned(8)));
-typedef double v4 __attribute__((vector_size(32), aligned(8)));
-typedef double v8 __attribute__((vector_size(64), aligned(8)));
-const int w = bw + 1;
-const size_t bs = (size_t)n * (size_t)w;
-const int* start = row_start.data;
-const int lanes = count.data[0] - 8 * g < 8 ? count.data[0] - 8 * g : 8;
-if (lanes <= 0) return;
-const int* ids = fingers.data + 8 * g;
-auto solve = [&](auto zero) {  // the factor's lane width for this group
+_SOLVE_CPU = (
+    _CPU_GROUP
+    + r"""
+by_width([&](auto zero) {  // the factor's lane width for this group
     typedef decltype(zero) V;
     constexpr int W = sizeof(V) / sizeof(double);
     const V* l8 = (const V*)(l_interleaved.data + (size_t)g * bs * 8);
@@ -441,10 +443,10 @@ auto solve = [&](auto zero) {  // the factor's lane width for this group
             r[n + p] = z1[p][l];
         }
     }
-};
-if (lanes <= 2) solve(v2{}); else if (lanes <= 4) solve(v4{}); else solve(v8{});
+});
 #endif
 """
+)
 
 
 @wp.func_native(_SOLVE_CPU)
