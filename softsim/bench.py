@@ -184,7 +184,8 @@ def benchmark(
             "wall_s_all": walls,
             "finger_seconds_per_s": finger_seconds / wall,
             "element_iterations_per_s": elem_iters / wall,
-            "newton_iterations_per_step": iterations / (batch * frames * settings.substeps),
+            "newton_iterations_per_step": iterations / (frames * int(res.substeps.sum())),
+            "substeps_per_frame": float(res.substeps.mean()),
         }
         if profile:
             row["launch_fraction_of_wall"] = (

@@ -145,15 +145,16 @@ def simulate_fingers(
     cable_m: np.ndarray,
     fps: float,
     calls: Sequence[tuple[int, int]],
-) -> tuple[np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Run B finger trials through ``sim.run``, one call per range of ``calls``.
 
     ``youngs_modulus``, ``poisson_ratio`` [B], ``cable_m`` [B, T]; ``calls`` cover
     ``[0, B)`` in order. Returns keypoints float64 [B, T, 3, 3] m, tension float64
-    [B, T] N and the Newton iterations the B trials ran in all. Raises
+    [B, T] N, the Newton iterations the B trials ran in all and their BDF2 steps in all
+    (trials x frames x each one's steps per frame). Raises
     :class:`UnstableFinger` naming the failing trial's index in B.
     """
-    kps, tens, iterations = [], [], 0
+    kps, tens, iterations, steps = [], [], 0, 0
     for a, b in calls:
         try:
             res = sim.run(youngs_modulus[a:b], poisson_ratio[a:b], cable_m[a:b], fps=fps)
@@ -167,7 +168,8 @@ def simulate_fingers(
         kps.append(np.asarray(res.keypoints, dtype=np.float64))
         tens.append(np.asarray(res.tension, dtype=np.float64))
         iterations += int(res.newton_iterations.sum())
-    return np.concatenate(kps), np.concatenate(tens), iterations
+        steps += int(res.substeps.sum()) * res.keypoints.shape[1]
+    return np.concatenate(kps), np.concatenate(tens), iterations, steps
 
 
 def assemble_chunk(

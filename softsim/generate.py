@@ -277,7 +277,7 @@ def simulate_chunk(
     inputs = chunk_inputs(samples, cfg.protocol)
     n = len(inputs.youngs_modulus)
     (pack,) = pack_chunks([n], cfg.fingers_per_call)
-    kp, ten, _ = simulate_fingers(
+    kp, ten, _, _ = simulate_fingers(
         sim, inputs.youngs_modulus, inputs.poisson_ratio, inputs.cable_m, cfg.protocol.fps,
         pack.calls,
     )  # fmt: skip
@@ -315,8 +315,11 @@ class RunReport:
     wall_s: float
     newton_iterations_per_step: float | None = None
     """Mean Newton iterations per finger and step of the simulated trials (at most
-    ``SimSettings.iterations``; fewer where ``newton_tolerance`` stopped them); None
-    when nothing was simulated."""
+    ``SimSettings.iterations_at`` their steps; fewer where ``newton_tolerance`` stopped
+    them); None when nothing was simulated."""
+    substeps_per_frame: float | None = None
+    """Mean BDF2 steps per frame of the simulated trials (``SimSettings.steps_per_frame``);
+    None when nothing was simulated."""
 
 
 @dataclass
@@ -394,16 +397,16 @@ def generate(cfg: GenerateConfig) -> RunReport:
             file=sys.stderr,
         )
     lock = threading.Lock()
-    iterations = 0  # Newton iterations of all the packs' finger trials
+    iterations = steps = 0  # Newton iterations and BDF2 steps of all the packs' trials
 
     def work(pack: Pack) -> None:
-        nonlocal iterations
+        nonlocal iterations, steps
         tp = time.perf_counter()
         members = [chunks[i] for i in pack.chunks]
         samples = [jobs[c.split].plan[c.start : c.stop] for c in members]
         inputs = [chunk_inputs(s, cfg.protocol) for s in samples]
         try:
-            kp, ten, its = simulate_fingers(
+            kp, ten, its, n_steps = simulate_fingers(
                 sims.get(),
                 np.concatenate([x.youngs_modulus for x in inputs]),
                 np.concatenate([x.poisson_ratio for x in inputs]),
@@ -420,6 +423,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
             offset += c.fingers
         with lock:
             iterations += its
+            steps += n_steps
             for c, a in zip(members, arrays, strict=True):
                 write_samples(jobs[c.split].group, np.arange(c.start, c.stop), a)
                 jobs[c.split].report.finished_s = time.perf_counter() - t0
@@ -440,13 +444,14 @@ def generate(cfg: GenerateConfig) -> RunReport:
         if bar is not None:
             bar.close()
     calls = sum(len(p.calls) for p in packs)
-    steps = sum(c.fingers for c in chunks) * cfg.protocol.frames * sims.settings.substeps
+    frames = sum(c.fingers for c in chunks) * cfg.protocol.frames  # the simulated trials'
     return RunReport(
         [j.report for j in jobs.values()],
         calls,
         limit,
         time.perf_counter() - t0,
         iterations / steps if steps else None,
+        steps / frames if steps else None,
     )
 
 
@@ -606,8 +611,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{r.wall_s:>9.1f}{r.finished_s:>11.1f}"
         )
     each = f"at most {run.fingers_per_call} fingers" if run.fingers_per_call else "a chunk"
-    per_step = run.newton_iterations_per_step
-    newton = "" if per_step is None else f", {per_step:.2f} Newton iterations per step"
+    per_step, per_frame = run.newton_iterations_per_step, run.substeps_per_frame
+    newton = (
+        ""
+        if per_step is None or per_frame is None
+        else f", {per_frame:.2f} steps per frame, {per_step:.2f} Newton iterations per step"
+    )
     print(
         f"total: {summary['samples']} samples, {summary['finger_trials']} finger trials "
         f"simulated in {run.calls} simulator call{'s' if run.calls != 1 else ''} ({each} "
@@ -656,6 +665,7 @@ def run_summary(run: RunReport, cfg: GenerateConfig) -> dict:
         "calls": run.calls,
         "finger_seconds_per_second": trials * trial_s / wall_s if wall_s > 0 else float("nan"),
         "newton_iterations_per_step": run.newton_iterations_per_step,
+        "substeps_per_frame": run.substeps_per_frame,
         "frames": cfg.protocol.frames,
         "fps": cfg.protocol.fps,
         "device": cfg.device,

@@ -29,7 +29,7 @@ import torch
 import warp as wp
 
 from softsim import banded, kernels
-from softsim.cable import cable_length_kernel, check_command
+from softsim.cable import MAX_PULL, cable_length_kernel, check_command
 from softsim.kernels import mat33, real, vec3, vec4
 from softsim.material import Material
 from softsim.mesh import TetMesh
@@ -61,9 +61,19 @@ class SimSettings:
     """Integrator settings shared by every finger of a batch."""
 
     substeps: int = 4
-    """BDF2 steps per output frame (h = 1 / (fps * substeps)), >= 1."""
+    """BDF2 steps per output frame (h = 1 / (fps * substeps)) of the fastest commands, >= 1;
+    slower ones take fewer (``pull_per_step``)."""
     iterations: int = 2
-    """Newton iterations per step, >= 1 (the convergence test checks 4 x 2 against 16 x 8)."""
+    """Newton iterations per step at ``substeps`` steps per frame, >= 1 (the convergence
+    test checks 4 x 2 against 16 x 8); a finger at fewer steps per frame may take up to
+    ``iterations * substeps // steps`` per step, the same budget per frame."""
+    pull_per_step: float = 0.06
+    """Each finger takes the fewest BDF2 steps per frame (from ``min_substeps`` up to
+    ``substeps``) that keep its command's largest change in a frame within this many
+    ``MAX_PULL`` per step (>= 0; 0: every finger takes ``substeps``). The default keeps
+    the motions it slows to 2 or 3 steps within the bound of the convergence test."""
+    min_substeps: int = 2
+    """Fewest BDF2 steps per frame of the slowest commands (>= 1; at most ``substeps``)."""
     newton_tolerance: float = 2e-5
     """A finger stops iterating within a step once a Newton update moves no vertex more
     than this [m] (>= 0; 0 always runs all ``iterations``)."""
@@ -89,7 +99,7 @@ class SimSettings:
     """First Newton iterate of a step, one of ``PREDICTORS``: "velocity" ``u_n + h v_n``."""
 
     def __post_init__(self) -> None:
-        for name in ("substeps", "iterations", "cpu_threads", "settle_iterations"):
+        for name in ("substeps", "iterations", "min_substeps", "cpu_threads", "settle_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"SimSettings.{name} must be an integer >= 1, got {value!r}")
@@ -97,6 +107,11 @@ class SimSettings:
             raise ValueError(
                 f"SimSettings.newton_tolerance must be finite and >= 0 m, "
                 f"got {self.newton_tolerance!r}"
+            )
+        if not (math.isfinite(self.pull_per_step) and self.pull_per_step >= 0):
+            raise ValueError(
+                f"SimSettings.pull_per_step must be finite and >= 0 (a fraction of MAX_PULL), "
+                f"got {self.pull_per_step!r}"
             )
         if not (math.isfinite(self.gravity) and self.gravity >= 0):
             raise ValueError(f"SimSettings.gravity must be finite and >= 0, got {self.gravity!r}")
@@ -110,6 +125,21 @@ class SimSettings:
             )
         # density and damping are validated by Material.
         self.material(6e5, 0.45)
+
+    def steps_per_frame(self, cable: np.ndarray) -> np.ndarray:
+        """int64 [B]: the BDF2 steps per frame each finger of ``cable`` [B, T] (shortening
+        [m] at the frames, from 0 before frame 0) takes under ``pull_per_step``."""
+        cmd = np.asarray(cable, dtype=np.float64)
+        if self.pull_per_step == 0.0 or cmd.shape[1] == 0:
+            return np.full(cmd.shape[0], self.substeps, dtype=np.int64)
+        change = np.abs(np.diff(cmd, axis=1, prepend=0.0)).max(axis=1) / MAX_PULL
+        steps = np.ceil(change / self.pull_per_step - 1e-9)
+        low = min(self.min_substeps, self.substeps)
+        return np.clip(np.nan_to_num(steps, nan=self.substeps), low, self.substeps).astype(np.int64)
+
+    def iterations_at(self, steps: int) -> int:
+        """Newton iterations per step at most, for a finger at ``steps`` steps per frame."""
+        return max(1, self.iterations * self.substeps // steps)
 
     def material(self, youngs_modulus: float, poisson_ratio: float) -> Material:
         """The :class:`Material` of a finger with these settings' density and damping."""
@@ -135,8 +165,10 @@ class SimResult:
     fps: float
     """Output frame rate [Hz]; frame k is at time k / fps."""
     newton_iterations: np.ndarray
-    """int64 [B]: Newton iterations each finger ran, at most T x substeps x iterations
-    (fewer where ``SimSettings.newton_tolerance`` ended a step's iterations early)."""
+    """int64 [B]: Newton iterations each finger ran, at most T x steps x its iterations per
+    step (fewer where ``SimSettings.newton_tolerance`` ended a step's iterations early)."""
+    substeps: np.ndarray
+    """int64 [B]: BDF2 steps per frame each finger took (``SimSettings.steps_per_frame``)."""
 
 
 class FingerSimulator:
@@ -308,11 +340,10 @@ class FingerSimulator:
         """The factor and solve run as the one-warp-per-finger CUDA kernels."""
         return self.band_solver == "native" and self.device.is_cuda
 
-    @property
-    def _early_stop(self) -> bool:
+    def _early_stop(self, iterations: int) -> bool:
         """Iterations after a step's first run only the fingers still iterating
         (``SimSettings.newton_tolerance``), counted in ``st["iterated"]``."""
-        return self.settings.newton_tolerance > 0.0 and self.settings.iterations > 1
+        return self.settings.newton_tolerance > 0.0 and iterations > 1
 
     # --------------------------------------------------------------- the solve
     def _state(self, batch: int) -> dict:
@@ -563,18 +594,27 @@ class FingerSimulator:
             device=dev,
         )
 
-    def _frame(self, st: dict, batch: int, h: float, coeffs, ops: list | None = None) -> None:
-        """All substeps of one output frame (pure Warp work: capturable as a graph, or
-        recorded into ``ops``)."""
+    def _frame(
+        self,
+        st: dict,
+        batch: int,
+        steps: int,
+        coeffs,
+        ops: list | None = None,
+    ) -> None:
+        """The ``steps`` BDF2 steps of one output frame (pure Warp work: capturable as a
+        graph, or recorded into ``ops``); ``st["h"]`` is the step."""
         s, nv = self.settings, self.mesh.num_vertices
+        h = st["h"]
         k = 2.0 * h / 3.0
-        narrow = self._early_stop
-        for sub in range(1, s.substeps + 1):
+        iterations = s.iterations_at(steps)
+        narrow = self._early_stop(iterations)
+        for sub in range(1, steps + 1):
             self._launch(
                 ops,
                 kernels.cable_target,
                 dim=batch,
-                inputs=[st["rest_length"], st["cmd_from"], st["cmd_to"], sub / s.substeps],
+                inputs=[st["rest_length"], st["cmd_from"], st["cmd_to"], sub / steps],
                 outputs=[st["target"]],
                 device=self.device,
             )
@@ -611,9 +651,9 @@ class FingerSimulator:
                 )
             # a finger whose update moved no vertex more than newton_tolerance stops
             # iterating in this step; the others go on (iteration 0 runs them all)
-            for it in range(s.iterations):
+            for it in range(iterations):
                 self._iterate(st, batch, st["target"], coeffs, ops, narrowed=narrow and it > 0)
-                if narrow and it + 1 < s.iterations:
+                if narrow and it + 1 < iterations:
                     self._launch(
                         ops,
                         kernels.newton_continue,
@@ -659,8 +699,16 @@ class FingerSimulator:
         wp.to_torch(st["mu"]).copy_(torch.from_numpy(lame[:, 0]))
         wp.to_torch(st["lam"]).copy_(torch.from_numpy(lame[:, 1]))
 
-    def _check(self, st: dict, materials: list[Material], where: str, first: int = 0) -> None:
-        """Raise FloatingPointError for the first unstable finger (``first``: its batch offset)."""
+    def _check(
+        self,
+        st: dict,
+        materials: list[Material],
+        where: str,
+        index: np.ndarray | None = None,
+        steps: int | None = None,
+    ) -> None:
+        """Raise FloatingPointError for the first unstable finger (``index``: the fingers'
+        numbers in the caller's batch; ``steps``: their steps per frame)."""
         x = wp.to_torch(st["u"])
         nv = self.mesh.num_vertices
         bad_nan = ~torch.isfinite(x.view(len(materials), nv * 3)).all(1)
@@ -668,17 +716,25 @@ class FingerSimulator:
         bad = (bad_nan | bad_inv).cpu().numpy()
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
+            number = i if index is None else int(index[i])
             q = materials[i]
             kind = (
                 "non-finite positions"
                 if bool(bad_nan[i])
                 else "an inverted element or a singular step matrix"
             )
+            st_ = self.settings
+            at = "" if steps is None else f" at {steps} steps per frame"
+            fewer = (
+                ""
+                if steps is None or steps >= st_.substeps
+                else f", lower SimSettings.pull_per_step (now {st_.pull_per_step:g})"
+            )
             raise FloatingPointError(
-                f"finger {first + i} (youngs_modulus={q.youngs_modulus:g} Pa, "
-                f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}: {kind}. "
-                f"Increase SimSettings.substeps (now {self.settings.substeps}) or "
-                f"SimSettings.iterations (now {self.settings.iterations}), or slow the cable."
+                f"finger {number} (youngs_modulus={q.youngs_modulus:g} Pa, "
+                f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}{at}: {kind}. "
+                f"Increase SimSettings.substeps (now {st_.substeps}) or "
+                f"SimSettings.iterations (now {st_.iterations}){fewer}, or slow the cable."
             )
 
     def _torch_stream(self):
@@ -718,53 +774,74 @@ class FingerSimulator:
         shortening [m] at the output frames (linear in time between frames).
         Frame k is the state at time k / fps; the cable ramps from 0 to
         ``cable[:, 0]`` over one frame before frame 0 (a no-op when it is 0).
-        A finger's result does not depend on the rest of the batch. Raises
-        ``ValueError`` for bad inputs and ``FloatingPointError`` (naming the
+        Each finger takes the BDF2 steps per frame its command needs
+        (:meth:`SimSettings.steps_per_frame`); fingers of the same step count run
+        as one batch. A finger's result does not depend on the rest of the batch.
+        Raises ``ValueError`` for bad inputs and ``FloatingPointError`` (naming the
         finger, its material and the settings to change) if a finger becomes
         unstable.
         """
-        e = np.atleast_1d(np.asarray(youngs_modulus, dtype=np.float64))
-        nu = np.atleast_1d(np.asarray(poisson_ratio, dtype=np.float64))
+        materials = self._prepare(youngs_modulus, poisson_ratio)
+        e = np.array([q.youngs_modulus for q in materials])
+        nu = np.array([q.poisson_ratio for q in materials])
         batch = len(e)
-        threads = min(self.settings.cpu_threads, batch)
-        if (
-            self.device.is_cuda
-            or e.shape != nu.shape
-            or e.ndim != 1
-            or (threads <= 1 and batch <= self.cpu_chunk)
-        ):
-            with self._torch_stream():
-                return self._run(e, nu, cable, fps, record_vertices)
+        cable = check_command(cable, batch)
+        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be finite and > 0 Hz, got {fps!r}")
+        steps = self.settings.steps_per_frame(cable)
         # CPU: Warp runs a launch on one core; independent chunks of the batch in
         # threads (launches release the GIL) use the others; chunks of at most
         # cpu_chunk fingers bound the memory. Results are per finger, bit for bit.
-        cable = check_command(cable, batch)
+        threads = 1 if self.device.is_cuda else min(self.settings.cpu_threads, batch)
+        work = [
+            (int(s), idx)
+            for s in np.unique(steps)[::-1]
+            for idx in self._chunks(np.flatnonzero(steps == s), threads)
+        ]
         for a, b in zip(e, nu, strict=True):
             self.settled(a, b)  # fill the cache before the threads read it
-        # the same number of chunks per thread, so that none waits for another
-        rounds = -(-batch // (threads * self.cpu_chunk))
-        parts_wanted = threads * rounds
-        if batch >= 8 * parts_wanted:  # whole groups of eight for the C++ factor
-            groups = np.array_split(np.arange(-(-batch // 8)), parts_wanted)
-            chunks = [np.arange(8 * g[0], min(batch, 8 * g[-1] + 8)) for g in groups]
+
+        def part(item: tuple[int, np.ndarray]) -> SimResult:
+            s, idx = item
+            with self._torch_stream():
+                return self._run(e[idx], nu[idx], cable[idx], fps, s, record_vertices, idx)
+
+        if threads <= 1 or len(work) == 1:
+            parts = [part(item) for item in work]
         else:
-            chunks = np.array_split(np.arange(batch), parts_wanted)
-        with concurrent.futures.ThreadPoolExecutor(threads) as pool:
-            parts = list(
-                pool.map(
-                    lambda idx: self._run(
-                        e[idx], nu[idx], cable[idx], fps, record_vertices, int(idx[0])
-                    ),
-                    chunks,
-                )
-            )
+            with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+                parts = list(pool.map(part, work))
+        if len(parts) == 1:
+            return parts[0]
+        order = np.argsort(np.concatenate([idx for _, idx in work]), kind="stable")
+
+        def joined(name: str) -> np.ndarray:
+            return np.concatenate([getattr(p, name) for p in parts])[order]
+
         return SimResult(
-            keypoints=np.concatenate([p.keypoints for p in parts]),
-            tension=np.concatenate([p.tension for p in parts]),
-            vertices=None if not record_vertices else np.concatenate([p.vertices for p in parts]),
-            fps=parts[0].fps,
-            newton_iterations=np.concatenate([p.newton_iterations for p in parts]),
+            keypoints=joined("keypoints"),
+            tension=joined("tension"),
+            vertices=joined("vertices") if record_vertices else None,
+            fps=float(fps),
+            newton_iterations=joined("newton_iterations"),
+            substeps=joined("substeps"),
         )
+
+    def _chunks(self, fingers: np.ndarray, threads: int) -> list[np.ndarray]:
+        """``fingers`` (indices into a batch) split into the parts ``run`` simulates: at
+        most ``cpu_chunk`` each on the CPU, the same number for every thread (so that
+        none waits for another), whole groups of eight for the C++ factor where they
+        fit; all of them at once on CUDA."""
+        n = len(fingers)
+        if self.device.is_cuda or (threads <= 1 and n <= self.cpu_chunk):
+            return [fingers]
+        threads = min(threads, n)
+        rounds = -(-n // (threads * self.cpu_chunk))
+        parts_wanted = threads * rounds
+        if n >= 8 * parts_wanted:
+            groups = np.array_split(np.arange(-(-n // 8)), parts_wanted)
+            return [fingers[8 * g[0] : min(n, 8 * g[-1] + 8)] for g in groups]
+        return [p for p in np.array_split(fingers, parts_wanted) if len(p)]
 
     def _static_equilibrium(
         self,
@@ -809,21 +886,21 @@ class FingerSimulator:
 
     def _run(
         self,
-        youngs_modulus,
-        poisson_ratio,
-        cable,
-        fps: float = 8.0,
-        record_vertices: bool = False,
-        first: int = 0,
+        youngs_modulus: np.ndarray,
+        poisson_ratio: np.ndarray,
+        cmd: np.ndarray,
+        fps: float,
+        steps: int,
+        record_vertices: bool,
+        index: np.ndarray,
     ) -> SimResult:
+        """``run`` for fingers ``index`` of its batch (validated inputs), all at ``steps``
+        BDF2 steps per frame."""
         materials = self._prepare(youngs_modulus, poisson_ratio)
         batch, nv = len(materials), self.mesh.num_vertices
-        cmd = check_command(cable, batch)
-        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps must be finite and > 0 Hz, got {fps!r}")
         frames = cmd.shape[1]
         s = self.settings
-        h = 1.0 / (fps * s.substeps)
+        h = 1.0 / (fps * steps)
         tdev = self.torch_device
         w = self._w
         st = self._state(batch)
@@ -843,6 +920,7 @@ class FingerSimulator:
             device=self.device,
         )  # fmt: skip
         st["gravity"] = s.gravity
+        st["h"] = h
         alpha = s.rayleigh_mass
         hb = 2.0 * h / 3.0  # BDF2's effective step
         coeffs = (1.0 / hb**2, 1.0 / hb, alpha / hb, s.rayleigh_stiffness / hb)
@@ -866,19 +944,19 @@ class FingerSimulator:
                 wp.capture_launch(frame_graph)
             elif self.device.is_cuda and s.cuda_graph:
                 with wp.ScopedCapture(device=self.device) as capture:
-                    self._frame(st, batch, h, coeffs)
+                    self._frame(st, batch, steps, coeffs)
                 frame_graph = capture.graph
                 wp.capture_launch(frame_graph)
             elif self.device.is_cuda:
-                self._frame(st, batch, h, coeffs)
+                self._frame(st, batch, steps, coeffs)
             else:  # CPU: record the frame's launches once, replay them every frame
                 if frame_ops is None:
                     frame_ops = []
-                    self._frame(st, batch, h, coeffs, frame_ops)
+                    self._frame(st, batch, steps, coeffs, frame_ops)
                 for op in frame_ops:
                     op()
             wp.copy(st["cmd_from"], st["cmd_to"])
-            self._check(st, materials, f"at frame {frame}", first)
+            self._check(st, materials, f"at frame {frame}", index, steps)
             wp.launch(
                 kernels.embedded_points,
                 dim=batch * 3,
@@ -903,12 +981,14 @@ class FingerSimulator:
             tension=tension_out.cpu().numpy().astype(np.float32),
             vertices=verts_out,
             fps=float(fps),
-            newton_iterations=self._newton_iterations(st, frames),
+            newton_iterations=self._newton_iterations(st, frames, steps),
+            substeps=np.full(batch, steps, dtype=np.int64),
         )
 
-    def _newton_iterations(self, st: dict, frames: int) -> np.ndarray:
-        """int64 [B]: the Newton iterations each finger ran over ``frames`` frames."""
-        s = self.settings
-        if self._early_stop:  # the first iteration of every step, and the counted others
-            return frames * s.substeps + st["iterated"].numpy().astype(np.int64)
-        return np.full(st["iterated"].shape[0], frames * s.substeps * s.iterations, np.int64)
+    def _newton_iterations(self, st: dict, frames: int, steps: int) -> np.ndarray:
+        """int64 [B]: the Newton iterations each finger ran over ``frames`` frames of
+        ``steps`` steps."""
+        iterations = self.settings.iterations_at(steps)
+        if self._early_stop(iterations):  # the first iteration of every step, and the others
+            return frames * steps + st["iterated"].numpy().astype(np.int64)
+        return np.full(st["iterated"].shape[0], frames * steps * iterations, np.int64)

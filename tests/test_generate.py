@@ -51,8 +51,11 @@ def test_every_split_opens_and_validates(tiny):
     # CPU default: one chunk per simulator call
     assert run.fingers_per_call == 0
     assert run.calls == sum(-(-r.samples // CHUNK) for r in run.splits)
-    # the mean Newton iterations per finger and step: the early stop skips some
-    assert 1.0 <= run.newton_iterations_per_step < SimSettings().iterations
+    # babbling takes the fewest steps per frame, and the early stop skips some of their
+    # Newton iterations
+    settings = SimSettings()
+    assert run.substeps_per_frame == settings.min_substeps
+    assert 1.0 <= run.newton_iterations_per_step < settings.iterations_at(settings.min_substeps)
     for r in run.splits:
         assert r.calls == -(-r.samples // CHUNK)
         ds = open_store(r.path)
@@ -233,6 +236,7 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     }  # fmt: skip
     assert summary["calls"] == 0 and "share" in summary["wall_s_attribution"]
     assert summary["newton_iterations_per_step"] is None  # nothing simulated
+    assert summary["substeps_per_frame"] is None
     assert summary["device"] == "cpu" and summary["machine"]["cpus"] >= 1
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from softsim import bench
+from softsim.solver import SimSettings
 
 
 def test_benchmark_rows_and_profile(tmp_path):
@@ -39,7 +40,7 @@ def test_bad_arguments_name_the_option(tmp_path, args, name):
         bench.main(["--json", str(tmp_path / "x.json"), *args])
 
 
-def test_babbling_takes_fewer_newton_iterations_than_fast_pulls(tmp_path):
+def test_babbling_takes_fewer_steps_and_newton_iterations_than_fast_pulls(tmp_path):
     rows = {}
     for motion in bench.MOTIONS:
         out = tmp_path / f"{motion}.json"
@@ -48,12 +49,21 @@ def test_babbling_takes_fewer_newton_iterations_than_fast_pulls(tmp_path):
         d = json.loads(out.read_text())
         assert d["motion"] == motion
         rows[motion] = row = d["results"][0]
-        iterations = row["newton_iterations_per_step"] * 3 * 24 * d["settings"]["substeps"]
+        steps = 3 * 24 * row["substeps_per_frame"]
+        iterations = row["newton_iterations_per_step"] * steps
         np.testing.assert_allclose(
             row["element_iterations_per_s"], d["mesh"]["tets"] * iterations / row["wall_s"]
         )
-    babbling, fast = (rows[m]["newton_iterations_per_step"] for m in ("babbling", "fast"))
-    assert 1.0 <= babbling < fast <= 2.0, (babbling, fast)
+    # babbling is slow enough for the fewest steps per frame, the full pulls (0.2-1 Hz)
+    # take more, the fastest all of them
+    settings = SimSettings()
+    assert rows["babbling"]["substeps_per_frame"] == settings.min_substeps
+    assert settings.min_substeps < rows["fast"]["substeps_per_frame"] <= settings.substeps
+    per_frame = {
+        m: r["newton_iterations_per_step"] * r["substeps_per_frame"] for m, r in rows.items()
+    }
+    budget = settings.iterations * settings.substeps  # Newton iterations per frame
+    assert 2.0 <= per_frame["babbling"] < per_frame["fast"] <= budget, per_frame
 
 
 def test_a_baseline_without_motion_runs_only_the_fast_signals(tmp_path):

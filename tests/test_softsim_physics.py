@@ -1,5 +1,7 @@
 """Physics checks: time-step convergence and Euler-Bernoulli beam theory."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -7,8 +9,8 @@ from softsim.cable import MAX_PULL
 from softsim.mesh import bar_mesh, finger_mesh
 from softsim.solver import FingerSimulator, SimSettings
 
-# the reference: 4x the production steps and iterations, every iteration run
-FINE = SimSettings(substeps=16, iterations=8, newton_tolerance=0.0)
+# the reference: 4x the production steps and iterations, every step and iteration run
+FINE = SimSettings(substeps=16, iterations=8, newton_tolerance=0.0, pull_per_step=0.0)
 
 
 @pytest.mark.slow
@@ -23,6 +25,7 @@ def test_production_settings_are_converged():
     cable = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 2)
     e, nu = [6e5, 1.2e6], [0.45, 0.49]
     a = FingerSimulator(mesh, prod).run(e, nu, cable)
+    np.testing.assert_array_equal(a.substeps, prod.substeps)  # too fast to take fewer steps
     b = FingerSimulator(mesh, fine).run(e, nu, cable)
     travel = np.linalg.norm(b.keypoints[:, :, 2] - b.keypoints[:, :1, 2], axis=-1).max(1)
     assert np.all(travel > 0.03)
@@ -77,15 +80,15 @@ def test_production_settings_are_converged_at_every_material_corner():
         return np.linalg.norm(res.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
 
     assert np.all(error(SimSettings()) < 0.02)
-    assert error(SimSettings(substeps=3, iterations=8))[0] > 0.015
+    assert error(SimSettings(substeps=3, iterations=8, pull_per_step=0.0))[0] > 0.015
 
 
 @pytest.mark.slow
 def test_newton_tolerance_keeps_babbling_trials_converged():
-    """Motor babbling (the protocol's smooth signals) at the soft and the stiff corner: the
-    early stop skips most second iterations, and stays within 0.2 % of the tip's travel of
-    all iterations and within the 2 % bound of the 16 x 8 run; on the fastest motion it
-    skips few."""
+    """Motor babbling (the protocol's smooth signals) at the soft and the stiff corner, at
+    4 steps per frame: the early stop skips most second iterations, and stays within 0.2 %
+    of the tip's travel of all iterations and within the 2 % bound of the 16 x 8 run; on
+    the fastest motion it skips few."""
     from softsim import protocol
 
     cfg = protocol.ProtocolConfig(frames=40)
@@ -93,10 +96,10 @@ def test_newton_tolerance_keeps_babbling_trials_converged():
     cable = protocol.sample_actions(sample, cfg)[:2] * 1e-3  # two fingers, 5 s
     mesh = finger_mesh(resolution=1)
     e, nu = [3e5, 1.2e6], [0.30, 0.49]
-    prod = SimSettings()
+    prod = SimSettings(pull_per_step=0.0)
     assert prod.newton_tolerance > 0
     early = FingerSimulator(mesh, prod).run(e, nu, cable)
-    every = FingerSimulator(mesh, SimSettings(newton_tolerance=0.0)).run(e, nu, cable)
+    every = FingerSimulator(mesh, replace(prod, newton_tolerance=0.0)).run(e, nu, cable)
     fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
     steps = 40 * prod.substeps
     np.testing.assert_array_equal(every.newton_iterations, 2 * steps)

@@ -33,6 +33,9 @@ def held_pulls(sim):
         ({"settle_tolerance": 0.0}, "settle_tolerance"),
         ({"newton_tolerance": -1e-5}, "newton_tolerance"),
         ({"newton_tolerance": float("nan")}, "newton_tolerance"),
+        ({"pull_per_step": -0.01}, "pull_per_step"),
+        ({"pull_per_step": float("inf")}, "pull_per_step"),
+        ({"min_substeps": 0}, "min_substeps"),
     ],
 )
 def test_settings_validation(kwargs, name):
