@@ -14,7 +14,9 @@ default: the training families, amplitudes and frequencies of
 0.2-1 Hz (``fast``, about five times faster). An element-iteration is one
 element visited by one Newton iteration (forces, Hessian, assembly) of one
 substep of one finger, counted as run (``SimSettings.newton_tolerance`` ends
-some steps' iterations early); ``newton_iterations_per_step`` is their mean.
+some steps' iterations early); ``newton_iterations_per_step`` is their mean and
+``substeps_per_frame`` the fingers' mean BDF2 steps per frame
+(``SimSettings.pull_per_step``).
 ``--profile`` adds each kernel's share of the launch time (CPU launches are
 synchronous) and the launches' share of the wall time (per thread; the rest is
 Python and host work); on CUDA, from Warp's CUDA activity timing of one more

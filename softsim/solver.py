@@ -74,7 +74,7 @@ class SimSettings:
     the motions it slows to 2 or 3 steps within the bound of the convergence test."""
     min_substeps: int = 2
     """Fewest BDF2 steps per frame of the slowest commands (>= 1; at most ``substeps``)."""
-    newton_tolerance: float = 2e-5
+    newton_tolerance: float = 5e-5
     """A finger stops iterating within a step once a Newton update moves no vertex more
     than this [m] (>= 0; 0 always runs all ``iterations``)."""
     density: float = 1070.0
@@ -724,7 +724,7 @@ class FingerSimulator:
                 else "an inverted element or a singular step matrix"
             )
             st_ = self.settings
-            at = "" if steps is None else f" at {steps} steps per frame"
+            at = "" if steps is None else f" at {steps} step{'s' * (steps != 1)} per frame"
             fewer = (
                 ""
                 if steps is None or steps >= st_.substeps

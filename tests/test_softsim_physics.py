@@ -117,3 +117,53 @@ def test_newton_tolerance_keeps_babbling_trials_converged():
     fast = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 2)
     n_fast = FingerSimulator(mesh, prod).run(e, nu, fast).newton_iterations
     assert np.all(n_fast > 1.5 * 8 * prod.substeps), n_fast
+
+
+@pytest.mark.slow
+def test_fewer_steps_for_babbling_stay_converged():
+    """The protocol's babbling is slow enough for the fewest steps per frame (2, with up to
+    4 Newton iterations each): within the 2 % bound of the 16 x 8 run at the soft and the
+    stiff corner (measured 0.15 and 0.13 % here, at most 0.26 % on the datasets' splits,
+    0.08 % at 4 steps), and the iterations beyond the second are what keeps it there."""
+    from softsim import protocol
+
+    cfg = protocol.ProtocolConfig(frames=40)
+    sample = protocol.split_plan("train", cfg)[0]
+    cable = protocol.sample_actions(sample, cfg)[2:] * 1e-3  # two fingers, 5 s
+    mesh = finger_mesh(resolution=1)
+    e, nu = [3e5, 1.2e6], [0.30, 0.49]
+    prod = SimSettings()
+    res = FingerSimulator(mesh, prod).run(e, nu, cable)
+    np.testing.assert_array_equal(res.substeps, prod.min_substeps)
+    fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
+    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
+    err = np.linalg.norm(res.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+    assert np.all(err < 0.02), err
+    # 2 x 2 is several times further off (measured 0.42 and 0.73 %)
+    two = FingerSimulator(mesh, replace(prod, iterations=1)).run(e, nu, cable)
+    np.testing.assert_array_equal(two.substeps, prod.min_substeps)
+    err2 = np.linalg.norm(two.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+    assert np.all(err2 > 2 * err), (err2, err)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("steps", [2, 3])
+def test_the_fastest_commands_at_fewer_steps_stay_converged(steps):
+    """The harshest command ``pull_per_step`` leaves at 2 or 3 steps per frame: a ramp at
+    the largest change per frame those steps allow, a sudden hold at 96 % of the pull and
+    a release as fast, at every material corner: stable, and within the 2 % bound of the
+    16 x 8 run (measured 0.57-0.91 % at 2 steps, 0.68-1.42 % at 3)."""
+    prod = SimSettings()
+    rate = steps * prod.pull_per_step  # MAX_PULL per frame
+    k = np.arange(24)
+    level = np.minimum(np.minimum(k * rate, 0.96), np.maximum(0.96 - (k - 12) * rate, 0.0))
+    cable = np.repeat((MAX_PULL * level)[None], 4, axis=0)
+    e, nu = [3e5, 6e5, 1.2e6, 1.2e6], [0.30, 0.45, 0.30, 0.49]
+    mesh = finger_mesh(resolution=1)
+    res = FingerSimulator(mesh, prod).run(e, nu, cable)  # raises on NaN or inversion
+    np.testing.assert_array_equal(res.substeps, steps)
+    fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
+    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
+    assert np.all(travel > 0.03)
+    err = np.linalg.norm(res.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+    assert np.all(err < 0.02), err

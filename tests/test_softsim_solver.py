@@ -177,3 +177,64 @@ def test_every_predictor_converges_on_a_smooth_pull(sim, smooth_trial, settings)
     travel = np.abs(fine.keypoints[:, :, -1] - fine.keypoints[:, :1, -1]).max()
     assert travel > 0.03  # the tip moves several centimetres
     assert np.abs(out.keypoints - fine.keypoints).max() < 0.02 * travel
+
+
+def test_steps_per_frame_follow_the_largest_change_of_the_command():
+    s = SimSettings()  # 2 to 4 steps per frame, 0.06 MAX_PULL per step
+    assert (s.min_substeps, s.substeps, s.pull_per_step) == (2, 4, 0.06)
+    d = s.pull_per_step * MAX_PULL
+    cable = np.array(
+        [
+            [0.5 * d, 0.5 * d, 0.5 * d, 0.5 * d],  # 0.5 d from 0 before frame 0: the fewest
+            [2 * d, 2 * d, 2 * d, 2 * d],  # exactly 2 d in the first frame
+            [0, 0, 2.5 * d, 2.5 * d],
+            [3 * d, 3 * d, 3 * d, 3 * d],
+            [2 * d, 2 * d, 5.5 * d, 2 * d],  # a release counts as much as a pull
+            [0, 0, 0, MAX_PULL],  # faster than 4 steps allow: capped at substeps
+        ]
+    )
+    np.testing.assert_array_equal(s.steps_per_frame(cable), [2, 2, 3, 3, 4, 4])
+    np.testing.assert_array_equal(SimSettings(pull_per_step=0.0).steps_per_frame(cable), 4)
+    low = SimSettings(min_substeps=3).steps_per_frame(cable)
+    np.testing.assert_array_equal(low, [3, 3, 3, 3, 4, 4])
+    np.testing.assert_array_equal(SimSettings(substeps=1).steps_per_frame(cable), 1)
+    # the same Newton iterations per frame at every step count
+    assert [s.iterations_at(k) for k in (1, 2, 3, 4)] == [8, 4, 2, 2]
+
+
+def test_each_finger_runs_at_its_own_steps_per_frame():
+    """A batch of slow, medium and fast commands: each finger equals the same finger run
+    at its step count alone (bit for bit), in the batch's order, over chunks and threads."""
+    mesh = finger_mesh()
+    t = np.arange(10) / 8.0
+    slow = MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * 0.1 * t))  # 0.04 MAX_PULL a frame
+    medium = MAX_PULL * np.minimum(0.15 * np.arange(10), 0.9)  # 0.15 a frame
+    fast = MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))  # 0.35 a frame
+    cable = np.stack([fast, slow, medium, slow, fast, medium] * 3)
+    e = np.linspace(3e5, 1.2e6, len(cable))
+    nu = np.linspace(0.3, 0.49, len(cable))
+    sim = FingerSimulator(mesh)
+    sim.cpu_chunk = 2  # several chunks per step count
+    res = sim.run(e, nu, cable)
+    np.testing.assert_array_equal(res.substeps, [4, 2, 3, 2, 4, 3] * 3)
+    settings = SimSettings()
+    for steps in (2, 3, 4):
+        k = res.substeps == steps
+        fixed = SimSettings(
+            substeps=steps, iterations=settings.iterations_at(steps), pull_per_step=0.0
+        )
+        alone = FingerSimulator(mesh, fixed).run(e[k], nu[k], cable[k])
+        np.testing.assert_array_equal(res.keypoints[k], alone.keypoints)
+        np.testing.assert_array_equal(res.tension[k], alone.tension)
+        np.testing.assert_array_equal(res.newton_iterations[k], alone.newton_iterations)
+        assert np.all(res.newton_iterations[k] >= 10 * steps)
+        assert np.all(res.newton_iterations[k] <= 10 * steps * settings.iterations_at(steps))
+
+
+def test_unstable_at_fewer_steps_names_pull_per_step():
+    """A 6x overpull taken in one step per frame inverts an element (4 steps would not
+    take it in one): the error names the step count and pull_per_step."""
+    settings = SimSettings(substeps=4, min_substeps=1, iterations=1, pull_per_step=100.0)
+    coarse = FingerSimulator(finger_mesh(), settings)
+    with pytest.raises(FloatingPointError, match=r"at 1 step per frame.*pull_per_step \(now 100\)"):
+        coarse.run([6e5], [0.45], np.full((1, 3), 6 * MAX_PULL))
