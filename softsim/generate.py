@@ -77,6 +77,7 @@ __all__ = [
     "generate",
     "main",
     "run_summary",
+    "sim_settings",
     "simulate_chunk",
     "split_attrs",
 ]
@@ -160,13 +161,19 @@ class GenerateConfig:
         return CUDA_FINGERS_PER_CALL if self.device.startswith("cuda") else 0
 
 
-def _sim_settings(overrides: dict[str, Any]):
+def sim_settings(overrides: dict[str, Any], device: str = "cpu"):
+    """The :class:`softsim.solver.SimSettings` a run on ``device`` uses: the defaults with
+    ``overrides``, and on CUDA every finger at ``substeps`` steps per frame unless
+    ``pull_per_step`` is given (a latency-bound GPU runs the batches of different step
+    counts one after another, so one batch at the most steps takes less time)."""
     from softsim.solver import SimSettings
 
     names = {f.name for f in dataclasses.fields(SimSettings)}
     unknown = sorted(set(overrides) - names)
     if unknown:
         raise ValueError(f"unknown simulator settings {unknown}; SimSettings has {sorted(names)}")
+    if device.startswith("cuda"):
+        overrides = {"pull_per_step": 0.0, **overrides}
     return SimSettings(**overrides)
 
 
@@ -204,7 +211,7 @@ class _Simulators:
                 f"band_solver must be 'auto', 'native' or 'warp', got {cfg.band_solver!r}"
             )
         self.band_solver = cfg.band_solver
-        self.settings = _sim_settings(cfg.sim_overrides)
+        self.settings = sim_settings(cfg.sim_overrides, cfg.device)
         self.geometry = FingerGeometry()
         self.mesh = finger_mesh(self.geometry, resolution=cfg.resolution)
         self.device = cfg.device

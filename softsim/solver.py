@@ -129,13 +129,13 @@ class SimSettings:
     def steps_per_frame(self, cable: np.ndarray) -> np.ndarray:
         """int64 [B]: the BDF2 steps per frame each finger of ``cable`` [B, T] (shortening
         [m] at the frames, from 0 before frame 0) takes under ``pull_per_step``."""
-        cmd = np.asarray(cable, dtype=np.float64)
-        if self.pull_per_step == 0.0 or cmd.shape[1] == 0:
+        cmd = check_command(cable, len(np.asarray(cable)))
+        if self.pull_per_step == 0.0:
             return np.full(cmd.shape[0], self.substeps, dtype=np.int64)
         change = np.abs(np.diff(cmd, axis=1, prepend=0.0)).max(axis=1) / MAX_PULL
-        steps = np.ceil(change / self.pull_per_step - 1e-9)
+        steps = np.ceil(change / self.pull_per_step - 1e-9)  # a change of exactly k steps' worth: k
         low = min(self.min_substeps, self.substeps)
-        return np.clip(np.nan_to_num(steps, nan=self.substeps), low, self.substeps).astype(np.int64)
+        return np.clip(steps, low, self.substeps).astype(np.int64)
 
     def iterations_at(self, steps: int) -> int:
         """Newton iterations per step at most, for a finger at ``steps`` steps per frame."""
@@ -599,13 +599,13 @@ class FingerSimulator:
         st: dict,
         batch: int,
         steps: int,
+        h: float,
         coeffs,
         ops: list | None = None,
     ) -> None:
-        """The ``steps`` BDF2 steps of one output frame (pure Warp work: capturable as a
-        graph, or recorded into ``ops``); ``st["h"]`` is the step."""
+        """The ``steps`` BDF2 steps of length ``h`` of one output frame (pure Warp work:
+        capturable as a graph, or recorded into ``ops``)."""
         s, nv = self.settings, self.mesh.num_vertices
-        h = st["h"]
         k = 2.0 * h / 3.0
         iterations = s.iterations_at(steps)
         narrow = self._early_stop(iterations)
@@ -920,7 +920,6 @@ class FingerSimulator:
             device=self.device,
         )  # fmt: skip
         st["gravity"] = s.gravity
-        st["h"] = h
         alpha = s.rayleigh_mass
         hb = 2.0 * h / 3.0  # BDF2's effective step
         coeffs = (1.0 / hb**2, 1.0 / hb, alpha / hb, s.rayleigh_stiffness / hb)
@@ -944,15 +943,15 @@ class FingerSimulator:
                 wp.capture_launch(frame_graph)
             elif self.device.is_cuda and s.cuda_graph:
                 with wp.ScopedCapture(device=self.device) as capture:
-                    self._frame(st, batch, steps, coeffs)
+                    self._frame(st, batch, steps, h, coeffs)
                 frame_graph = capture.graph
                 wp.capture_launch(frame_graph)
             elif self.device.is_cuda:
-                self._frame(st, batch, steps, coeffs)
+                self._frame(st, batch, steps, h, coeffs)
             else:  # CPU: record the frame's launches once, replay them every frame
                 if frame_ops is None:
                     frame_ops = []
-                    self._frame(st, batch, steps, coeffs, frame_ops)
+                    self._frame(st, batch, steps, h, coeffs, frame_ops)
                 for op in frame_ops:
                     op()
             wp.copy(st["cmd_from"], st["cmd_to"])

@@ -23,6 +23,7 @@ from softsim.generate import (
     _Simulators,
     generate,
     main,
+    sim_settings,
     simulate_chunk,
 )
 from softsim.hand import hand_edges
@@ -378,3 +379,15 @@ def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeyp
     assert main(args) == 3  # resumes: the one pending pack fails again
     err = capsys.readouterr().err
     assert "pack of train samples 2..2, valid samples 0..0: finger 0 (...)" in err, err
+
+
+def test_cuda_runs_every_finger_at_the_most_steps_unless_told():
+    """On a latency-bound GPU one batch at 4 steps beats a batch per step count: the
+    generator's CUDA default turns the adaptive step count off; an explicit value wins."""
+    default = SimSettings()
+    assert sim_settings({}, "cpu") == default
+    assert sim_settings({}, "cuda").pull_per_step == 0.0
+    assert sim_settings({}, "cuda:0") == dataclasses.replace(default, pull_per_step=0.0)
+    assert sim_settings({"pull_per_step": 0.05}, "cuda").pull_per_step == 0.05
+    with pytest.raises(ValueError, match="unknown simulator settings"):
+        sim_settings({"substep": 3}, "cuda")

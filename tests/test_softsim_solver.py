@@ -200,6 +200,8 @@ def test_steps_per_frame_follow_the_largest_change_of_the_command():
     np.testing.assert_array_equal(SimSettings(substeps=1).steps_per_frame(cable), 1)
     # the same Newton iterations per frame at every step count
     assert [s.iterations_at(k) for k in (1, 2, 3, 4)] == [8, 4, 2, 2]
+    with pytest.raises(ValueError, match="cable must be finite"):
+        s.steps_per_frame(np.full((1, 2), np.nan))
 
 
 def test_each_finger_runs_at_its_own_steps_per_frame():
