@@ -723,18 +723,18 @@ class FingerSimulator:
                 if bool(bad_nan[i])
                 else "an inverted element or a singular step matrix"
             )
-            st_ = self.settings
+            cfg = self.settings
             at = "" if steps is None else f" at {steps} step{'s' * (steps != 1)} per frame"
             fewer = (
                 ""
-                if steps is None or steps >= st_.substeps
-                else f", lower SimSettings.pull_per_step (now {st_.pull_per_step:g})"
+                if steps is None or steps >= cfg.substeps
+                else f", lower SimSettings.pull_per_step (now {cfg.pull_per_step:g})"
             )
             raise FloatingPointError(
                 f"finger {number} (youngs_modulus={q.youngs_modulus:g} Pa, "
                 f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}{at}: {kind}. "
-                f"Increase SimSettings.substeps (now {st_.substeps}) or "
-                f"SimSettings.iterations (now {st_.iterations}){fewer}, or slow the cable."
+                f"Increase SimSettings.substeps (now {cfg.substeps}) or "
+                f"SimSettings.iterations (now {cfg.iterations}){fewer}, or slow the cable."
             )
 
     def _torch_stream(self):
