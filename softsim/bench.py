@@ -3,7 +3,7 @@
     python -m softsim.bench --json out.json [--device cpu|cuda] [--batches 1,8,64]
         [--frames 100] [--motion babbling|fast] [--threads 2]
         [--band-solver auto|native|warp] [--repeats 1] [--profile]
-        [--baseline DIR --rounds 3]
+        [--sim KEY=VALUE ...] [--baseline DIR --rounds 3]
 
 Each batch size runs a warm-up trial (kernel compilation, settling) and then
 times ``FingerSimulator.run`` on fingers with the datasets' four
@@ -17,8 +17,9 @@ substep of one finger, counted as run (``SimSettings.newton_tolerance`` ends
 some steps' iterations early); ``newton_iterations_per_step`` is their mean and
 ``substeps_per_frame`` the fingers' mean BDF2 steps per frame
 (``SimSettings.pull_per_step``).
-``--profile`` adds each kernel's share of the launch time (CPU launches are
-synchronous) and the launches' share of the wall time (per thread; the rest is
+``--sim KEY=VALUE`` overrides a ``SimSettings`` field (``pull_per_step=0``: every finger
+at ``substeps`` steps per frame, one batch). ``--profile`` adds each kernel's share
+of the launch time (CPU launches are synchronous) and the launches' share of the wall time (per thread; the rest is
 Python and host work); on CUDA, from Warp's CUDA activity timing of one more
 run without graph capture, and kernel time over that run's wall time.
 
@@ -48,8 +49,9 @@ import warp as wp
 
 from softsim import protocol
 from softsim.cable import MAX_PULL
+from softsim.generate import parse_override, sim_settings
 from softsim.mesh import finger_mesh
-from softsim.solver import KERNEL_CHOICES, FingerSimulator, SimSettings
+from softsim.solver import KERNEL_CHOICES, FingerSimulator
 
 __all__ = ["MOTIONS", "benchmark", "compare", "main"]
 
@@ -135,12 +137,16 @@ def benchmark(
     repeats: int = 1,
     profile: bool = False,
     motion: str = "babbling",
+    sim_overrides: dict | None = None,
 ) -> dict:
-    """Time ``run`` for each batch size; returns a JSON-ready dict."""
+    """Time ``run`` for each batch size; returns a JSON-ready dict. ``sim_overrides``
+    replace :class:`SimSettings` defaults (on every device alike)."""
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     mesh = finger_mesh(resolution=resolution)
-    settings = SimSettings() if threads is None else replace(SimSettings(), cpu_threads=threads)
+    settings = sim_settings(dict(sim_overrides or {}))
+    if threads is not None:
+        settings = replace(settings, cpu_threads=threads)
     sim = FingerSimulator(mesh, settings, device=device, band_solver=band_solver)
     cuda_profile = profile and sim.device.is_cuda
     if cuda_profile:  # kernel times come from CUDA activity timing, outside graphs
@@ -290,6 +296,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--profile", action="store_true", help="per-kernel wall-time fractions")
     p.add_argument("--baseline", default=None, help="directory of a softsim copy to compare with")
     p.add_argument("--rounds", type=int, default=3, help="baseline/current rounds (--baseline)")
+    p.add_argument(
+        "--sim",
+        type=parse_override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a SimSettings field (repeatable), e.g. pull_per_step=0",
+    )
     a = p.parse_args(argv)
     batches = [int(b) for b in a.batches.split(",") if b]
     if not batches or min(batches) < 1:
@@ -308,6 +322,8 @@ def main(argv: list[str] | None = None) -> None:
         common += ["--resolution", str(a.resolution), "--seed", str(a.seed)]
         if a.threads is not None:  # only for baselines whose bench has --threads
             common += ["--threads", str(a.threads)]
+        for key, value in a.sim:  # likewise --sim
+            common += ["--sim", f"{key}={value}"]
         out = compare(a.baseline, a.rounds, common)
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)
@@ -323,6 +339,7 @@ def main(argv: list[str] | None = None) -> None:
         repeats=a.repeats,
         profile=a.profile,
         motion=a.motion,
+        sim_overrides=dict(a.sim),
     )
     with open(a.json, "w") as f:
         json.dump(out, f, indent=2)

@@ -76,6 +76,7 @@ __all__ = [
     "SplitReport",
     "generate",
     "main",
+    "parse_override",
     "run_summary",
     "sim_settings",
     "simulate_chunk",
@@ -481,7 +482,8 @@ def _default_device() -> str:
         return "cpu"
 
 
-def _override(text: str) -> tuple[str, Any]:
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"KEY=VALUE"`` -> (key, value as int, float, bool or str): a ``--sim`` argument."""
     if text.count("=") != 1:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
     key, raw = text.split("=")
@@ -556,7 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--sim",
-        type=_override,
+        type=parse_override,
         action="append",
         default=[],
         metavar="KEY=VALUE",

@@ -71,3 +71,14 @@ def test_a_baseline_without_motion_runs_only_the_fast_signals(tmp_path):
     (tmp_path / "softsim" / "bench.py").write_text('p.add_argument("--frames")\n')
     with pytest.raises(ValueError, match="--motion fast"):
         bench.compare(str(tmp_path), 1, ["--frames", "2", "--motion", "babbling"])
+
+
+def test_sim_overrides_reach_the_simulator(tmp_path):
+    out = tmp_path / "fixed.json"
+    args = ["--batches", "2", "--frames", "4", "--threads", "1", "--sim", "pull_per_step=0"]
+    bench.main(["--json", str(out), *args])
+    d = json.loads(out.read_text())
+    assert d["settings"]["pull_per_step"] == 0
+    assert d["results"][0]["substeps_per_frame"] == SimSettings().substeps  # babbling, fixed
+    with pytest.raises(ValueError, match="unknown simulator settings"):
+        bench.main(["--json", str(out), "--batches", "1", "--frames", "2", "--sim", "steps=2"])
