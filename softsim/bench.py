@@ -19,9 +19,10 @@ some steps' iterations early); ``newton_iterations_per_step`` is their mean and
 (``SimSettings.pull_per_step``).
 ``--sim KEY=VALUE`` overrides a ``SimSettings`` field (``pull_per_step=0``: every finger
 at ``substeps`` steps per frame, one batch). ``--profile`` adds each kernel's share
-of the launch time (CPU launches are synchronous) and the launches' share of the wall time (per thread; the rest is
-Python and host work); on CUDA, from Warp's CUDA activity timing of one more
-run without graph capture, and kernel time over that run's wall time.
+of the launch time (CPU launches are synchronous) and the launches' share of the
+wall time (per thread; the rest is Python and host work); on CUDA, from Warp's CUDA
+activity timing of one more run without graph capture, and kernel time over that run's
+wall time.
 
 ``--baseline DIR`` compares side by side: DIR holds another copy of the
 ``softsim`` package (e.g. an older commit's); each of ``--rounds`` rounds runs
