@@ -50,7 +50,7 @@ import warp as wp
 
 from softsim import protocol
 from softsim.cable import MAX_PULL
-from softsim.generate import parse_override, sim_settings
+from softsim.generate import add_sim_argument, sim_settings
 from softsim.mesh import finger_mesh
 from softsim.solver import KERNEL_CHOICES, FingerSimulator
 
@@ -297,14 +297,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--profile", action="store_true", help="per-kernel wall-time fractions")
     p.add_argument("--baseline", default=None, help="directory of a softsim copy to compare with")
     p.add_argument("--rounds", type=int, default=3, help="baseline/current rounds (--baseline)")
-    p.add_argument(
-        "--sim",
-        type=parse_override,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a SimSettings field (repeatable), e.g. pull_per_step=0",
-    )
+    add_sim_argument(p)
     a = p.parse_args(argv)
     batches = [int(b) for b in a.batches.split(",") if b]
     if not batches or min(batches) < 1:

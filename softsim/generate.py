@@ -74,6 +74,7 @@ __all__ = [
     "GenerateConfig",
     "RunReport",
     "SplitReport",
+    "add_sim_argument",
     "generate",
     "main",
     "parse_override",
@@ -497,6 +498,18 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, raw
 
 
+def add_sim_argument(parser: argparse.ArgumentParser) -> None:
+    """``--sim KEY=VALUE`` (repeatable): ``SimSettings`` overrides, as (key, value) pairs."""
+    parser.add_argument(
+        "--sim",
+        type=parse_override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a SimSettings field (repeatable), e.g. pull_per_step=0",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line (``python -m softsim.generate --help``)."""
     d = ProtocolConfig()
@@ -556,14 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="packs of chunks simulated at once, a thread each (default 1: the simulator "
         "splits a CPU batch over SimSettings.cpu_threads)",
     )
-    p.add_argument(
-        "--sim",
-        type=parse_override,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a SimSettings field (repeatable)",
-    )
+    add_sim_argument(p)
     p.add_argument("--overwrite", action="store_true", help="regenerate existing stores")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--report", type=Path, default=None, help="write the summary as JSON here")
