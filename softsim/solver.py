@@ -7,7 +7,10 @@ Rayleigh damping. With ``k = 2h/3``, ``x_r = (4 x_n - x_{n-1}) / 3`` and
     M (x - x_r - k v_r) / k^2 + alpha M (x - x_r) / k
         = f_el(x) + f_damp(x) + M g + f_ext - T dL/dx,   L(x) <= L_0 - delta, T >= 0,
 
-(``v = (x - x_r) / k``), solved by a fixed number of Newton iterations. The
+(``v = (x - x_r) / k``), solved by Newton iterations (at most
+``SimSettings.iterations_at`` a step, fewer once an update is below
+``newton_tolerance``). A finger takes 2 to 4 steps per frame, as few as its command's
+largest change in a frame allows (``SimSettings.pull_per_step``). The
 system matrix is assembled per finger from the exact (PSD-projected) Hessian
 of the corotated energy, the corotated Rayleigh stiffness, the lumped mass
 and the cable's geometric stiffness ``T d2L/dx2``, and factored by a batched
