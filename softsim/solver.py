@@ -9,14 +9,14 @@ Rayleigh damping. With ``k = 2h/3``, ``x_r = (4 x_n - x_{n-1}) / 3`` and
 
 (``v = (x - x_r) / k``), solved by Newton iterations (at most
 ``SimSettings.iterations_at`` a step, fewer once an update is below
-``newton_tolerance``). A finger takes 2 to 4 steps per frame, as few as its command's
-largest change in a frame allows (``SimSettings.pull_per_step``). The
-system matrix is assembled per finger from the exact (PSD-projected) Hessian
-of the corotated energy, the corotated Rayleigh stiffness, the lumped mass
-and the cable's geometric stiffness ``T d2L/dx2``, and factored by a batched
-banded Cholesky (``softsim.banded``); the cable is an exact unilateral
-constraint solved by a Schur complement in every iteration. Warp kernels do
-all the element, cable, assembly and solve work on the CPU or a GPU.
+``newton_tolerance``). A finger takes ``min_substeps`` to ``substeps`` steps per frame
+(2 to 4 by default), as few as its command's largest change in a frame allows
+(``SimSettings.pull_per_step``). The system matrix is assembled per finger from the
+exact (PSD-projected) Hessian of the corotated energy, the corotated Rayleigh stiffness,
+the lumped mass and the cable's geometric stiffness ``T d2L/dx2``, and factored by a
+batched banded Cholesky (``softsim.banded``); the cable is an exact unilateral
+constraint solved by a Schur complement in every iteration. Warp kernels do all the
+element, cable, assembly and solve work on the CPU or a GPU.
 """
 
 from __future__ import annotations
