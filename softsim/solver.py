@@ -785,9 +785,7 @@ class FingerSimulator:
         unstable.
         """
         materials = self._prepare(youngs_modulus, poisson_ratio)
-        e = np.array([q.youngs_modulus for q in materials])
-        nu = np.array([q.poisson_ratio for q in materials])
-        batch = len(e)
+        batch = len(materials)
         cable = check_command(cable, batch)
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be finite and > 0 Hz, got {fps!r}")
@@ -801,13 +799,14 @@ class FingerSimulator:
             for s in np.unique(steps)[::-1]
             for idx in self._chunks(np.flatnonzero(steps == s), threads)
         ]
-        for a, b in zip(e, nu, strict=True):
-            self.settled(a, b)  # fill the cache before the threads read it
+        for q in materials:  # fill the cache before the threads read it
+            self.settled(q.youngs_modulus, q.poisson_ratio)
 
         def part(item: tuple[int, np.ndarray]) -> SimResult:
             s, idx = item
+            mats = [materials[i] for i in idx]
             with self._torch_stream():
-                return self._run(e[idx], nu[idx], cable[idx], fps, s, record_vertices, idx)
+                return self._run(mats, cable[idx], fps, s, record_vertices, idx)
 
         if threads <= 1 or len(work) == 1:
             parts = [part(item) for item in work]
@@ -889,17 +888,15 @@ class FingerSimulator:
 
     def _run(
         self,
-        youngs_modulus: np.ndarray,
-        poisson_ratio: np.ndarray,
+        materials: list[Material],
         cmd: np.ndarray,
         fps: float,
         steps: int,
         record_vertices: bool,
         index: np.ndarray,
     ) -> SimResult:
-        """``run`` for fingers ``index`` of its batch (validated inputs), all at ``steps``
-        BDF2 steps per frame."""
-        materials = self._prepare(youngs_modulus, poisson_ratio)
+        """``run`` for fingers ``index`` of its batch (``materials`` and ``cmd`` [B, T]
+        validated by it), all at ``steps`` BDF2 steps per frame."""
         batch, nv = len(materials), self.mesh.num_vertices
         frames = cmd.shape[1]
         s = self.settings

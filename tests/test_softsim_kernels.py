@@ -393,7 +393,7 @@ def test_cpu_chunks_give_the_unchunked_result(sim):
     e, nu = rng.uniform(3e5, 1.2e6, b), rng.uniform(0.3, 0.49, b)
     cable = rng.uniform(0, MAX_PULL / 2, (b, 2))
     steps = sim.settings.substeps  # the whole batch at once, at one step count
-    whole = sim._run(e, nu, cable, 8.0, steps, False, np.arange(b))
+    whole = sim._run(sim._prepare(e, nu), cable, 8.0, steps, False, np.arange(b))
     for threads in (1, 2):
         fixed = SimSettings(cpu_threads=threads, pull_per_step=0.0)
         chunked = FingerSimulator(sim.mesh, fixed, band_solver=sim.band_solver)
