@@ -13,6 +13,16 @@ from softsim.solver import FingerSimulator, SimSettings
 FINE = SimSettings(substeps=16, iterations=8, newton_tolerance=0.0, pull_per_step=0.0)
 
 
+def _travel(res) -> np.ndarray:
+    """[B]: the distal keypoint's largest distance from its frame-0 position [m]."""
+    return np.linalg.norm(res.keypoints[:, :, 2] - res.keypoints[:, :1, 2], axis=-1).max(1)
+
+
+def _gap(a, b) -> np.ndarray:
+    """[B]: the largest distance between the two runs' keypoints over the frames [m]."""
+    return np.linalg.norm(a.keypoints - b.keypoints, axis=-1).max(axis=(1, 2))
+
+
 @pytest.mark.slow
 def test_production_settings_are_converged():
     """Production (4 BDF2 steps x 2 Newton iterations per frame) vs 4x finer step and 4x
@@ -27,13 +37,13 @@ def test_production_settings_are_converged():
     a = FingerSimulator(mesh, prod).run(e, nu, cable)
     np.testing.assert_array_equal(a.substeps, prod.substeps)  # too fast to take fewer steps
     b = FingerSimulator(mesh, fine).run(e, nu, cable)
-    travel = np.linalg.norm(b.keypoints[:, :, 2] - b.keypoints[:, :1, 2], axis=-1).max(1)
+    travel = _travel(b)
     assert np.all(travel > 0.03)
-    err = np.linalg.norm(a.keypoints - b.keypoints, axis=-1).max(axis=(1, 2))
+    err = _gap(a, b)
     assert np.all(err < 0.02 * travel), err / travel
     # an under-iterated step is measurably off: the check can fail
     one = FingerSimulator(mesh, SimSettings(iterations=1)).run(e, nu, cable)
-    err1 = np.linalg.norm(one.keypoints - b.keypoints, axis=-1).max(axis=(1, 2))
+    err1 = _gap(one, b)
     assert np.all(err1 > err)
 
 
@@ -73,11 +83,11 @@ def test_production_settings_are_converged_at_every_material_corner():
     cable = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 4)
     e, nu = [3e5, 6e5, 1.2e6, 1.2e6], [0.30, 0.45, 0.30, 0.49]
     fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
-    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
+    travel = _travel(fine)
 
     def error(settings: SimSettings) -> np.ndarray:
         res = FingerSimulator(mesh, settings).run(e, nu, cable)
-        return np.linalg.norm(res.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+        return _gap(res, fine) / travel
 
     assert np.all(error(SimSettings()) < 0.02)
     assert error(SimSettings(substeps=3, iterations=8, pull_per_step=0.0))[0] > 0.015
@@ -105,10 +115,10 @@ def test_newton_tolerance_keeps_babbling_trials_converged():
     np.testing.assert_array_equal(every.newton_iterations, 2 * steps)
     assert np.all(early.newton_iterations >= steps)
     assert np.all(early.newton_iterations < 1.5 * steps), early.newton_iterations / steps
-    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
+    travel = _travel(fine)
     assert np.all(travel > 0.01)
-    to_every = np.linalg.norm(early.keypoints - every.keypoints, axis=-1).max(axis=(1, 2))
-    to_fine = np.linalg.norm(early.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2))
+    to_every = _gap(early, every)
+    to_fine = _gap(early, fine)
     assert np.all(to_every > 0)  # the stop did change something
     assert np.all(to_every < 0.002 * travel), to_every / travel
     assert np.all(to_fine < 0.02 * travel), to_fine / travel
@@ -136,13 +146,13 @@ def test_fewer_steps_for_babbling_stay_converged():
     res = FingerSimulator(mesh, prod).run(e, nu, cable)
     np.testing.assert_array_equal(res.substeps, prod.min_substeps)
     fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
-    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
-    err = np.linalg.norm(res.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+    travel = _travel(fine)
+    err = _gap(res, fine) / travel
     assert np.all(err < 0.02), err
     # 2 x 2 is several times further off (measured 0.42 and 0.73 %)
     two = FingerSimulator(mesh, replace(prod, iterations=1)).run(e, nu, cable)
     np.testing.assert_array_equal(two.substeps, prod.min_substeps)
-    err2 = np.linalg.norm(two.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+    err2 = _gap(two, fine) / travel
     assert np.all(err2 > 2 * err), (err2, err)
 
 
@@ -163,7 +173,7 @@ def test_the_fastest_commands_at_fewer_steps_stay_converged(steps):
     res = FingerSimulator(mesh, prod).run(e, nu, cable)  # raises on NaN or inversion
     np.testing.assert_array_equal(res.substeps, steps)
     fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
-    travel = np.linalg.norm(fine.keypoints[:, :, 2] - fine.keypoints[:, :1, 2], axis=-1).max(1)
+    travel = _travel(fine)
     assert np.all(travel > 0.03)
-    err = np.linalg.norm(res.keypoints - fine.keypoints, axis=-1).max(axis=(1, 2)) / travel
+    err = _gap(res, fine) / travel
     assert np.all(err < 0.02), err
