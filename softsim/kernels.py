@@ -234,9 +234,9 @@ def gather_residual(
     external_force: wp.array(dtype=vec3),
     mass: wp.array(dtype=real),
     gravity: vec3,
-    corner_force: wp.array(dtype=vec3),
-    adj_offsets: wp.array(dtype=wp.int32),
-    adj_corners: wp.array(dtype=wp.int32),
+    forces: wp.array(dtype=vec3),
+    force_offsets: wp.array(dtype=wp.int32),
+    force_ids: wp.array(dtype=wp.int32),
     cable_grad: wp.array(dtype=vec3),
     cable_offsets: wp.array(dtype=wp.int32),
     cable_points: wp.array(dtype=wp.int32),
@@ -246,7 +246,7 @@ def gather_residual(
     inertia: real,
     velocity_coeff: real,
     mass_damping: real,
-    num_tets: int,
+    forces_per_finger: int,
     num_vertices: int,
     num_points: int,
     active: wp.array(dtype=wp.int32),
@@ -256,7 +256,12 @@ def gather_residual(
     """Residual g of the implicit step and the cable gradient at each free vertex.
 
     g = m (inertia (u - u_prev) - velocity_coeff v_prev) + m mass_damping (u - u_prev)
-        - sum of corner forces - m gravity - external + T dL/dx.
+        - elastic force - m gravity - external + T dL/dx.
+    The elastic force at vertex v of finger b is the sum of
+    ``forces[b forces_per_finger + force_ids[j]]`` over j in
+    ``force_offsets[v] .. force_offsets[v + 1]``: the corners' forces [B * E * 4] of
+    :func:`corotated_element_system` with the vertex -> corner table, or one summed
+    force per vertex [B * V] of :func:`corotated_element_system_cpu` with the identity.
     Writes g to ``rhs[b, 0, 3 f + k]`` and dL/dx to ``rhs[b, 1, 3 f + k]``
     (f: the vertex's free index). Fingers with ``active[b] == 0`` are skipped.
     """
@@ -270,10 +275,9 @@ def gather_residual(
     dx = u[tid] - u_prev[tid]
     g = m * (inertia * dx - velocity_coeff * v_prev[tid] + mass_damping * dx - gravity)
     g -= external_force[tid]
-    base = b * num_tets * 4
-    for j in range(adj_offsets[vtx], adj_offsets[vtx + 1]):
-        c = adj_corners[j]
-        g -= corner_force[base + c]
+    base = b * forces_per_finger
+    for j in range(force_offsets[vtx], force_offsets[vtx + 1]):
+        g -= forces[base + force_ids[j]]
     dl = vec3(real(0.0))
     for j in range(cable_offsets[vtx], cable_offsets[vtx + 1]):
         dl += cable_weights[j] * cable_grad[b * num_points + cable_points[j]]
@@ -985,18 +989,22 @@ LANE_LOOP {
         UNROLL for (int c = 0; c <= a; ++c, ++pair)
             UNROLL for (int k = 0; k < 9; ++k) blk[9 * pair + k][l] = kk[a][c][k];
 }
-// write the forces, flag inversions, add the lower band through the precomputed slots
-// (element_band_slots: in corotated_element_system's order, each entry once per tet)
-wp::vec_t<3, double>* out = corner_force.data;
+// add the forces to the corners' vertices, flag inversions, add the lower band through the
+// precomputed slots (element_band_slots: in corotated_element_system's order, each entry
+// once per tet)
+wp::vec_t<3, double>* out = vertex_force.data + (size_t)b * (size_t)num_vertices;
 double* bnd = band.data + (size_t)b * (size_t)n * (size_t)(bw + 1);
-// the finger's first thread clears its band (a CPU launch runs its threads in order):
-// the band is then in cache for the additions that follow, and needs no separate pass
-if (e0 == 0) memset(bnd, 0, sizeof(double) * (size_t)n * (size_t)(bw + 1));
+// the finger's first thread clears its band and forces (a CPU launch runs its threads in
+// order): they are then in cache for the additions that follow, and need no separate pass
+if (e0 == 0) {
+    memset(bnd, 0, sizeof(double) * (size_t)n * (size_t)(bw + 1));
+    memset(out, 0, sizeof(wp::vec_t<3, double>) * (size_t)num_vertices);
+}
 for (int l = 0; l < count; ++l) {
     const int e = e0 + l;
-    const size_t tid_e = (size_t)b * (size_t)num_tets + (size_t)e;
+    const int* t = tt + 4 * e;
     for (int k = 0; k < 4; ++k)
-        out[4 * tid_e + k] =
+        out[t[k]] +=
             wp::vec_t<3, double>(force[3 * k][l], force[3 * k + 1][l], force[3 * k + 2][l]);
     if (flip[l]) inverted.data[b] = 1;
     const int* dst = slots.data + 90 * e;
@@ -1054,7 +1062,7 @@ def _element_system_cpu(
     u: wp.array(dtype=vec3), u_prev: wp.array(dtype=vec3), tets: wp.array(dtype=wp.vec4i),
     dm_inv: wp.array(dtype=mat33), rest_volume: wp.array(dtype=real), mu: wp.array(dtype=real),
     lam: wp.array(dtype=real), stiffness_damping: real, slots: wp.array(dtype=wp.int32),
-    num_tets: int, num_vertices: int, n: int, bw: int, corner_force: wp.array(dtype=vec3),
+    num_tets: int, num_vertices: int, n: int, bw: int, vertex_force: wp.array(dtype=vec3),
     inverted: wp.array(dtype=wp.int32), band: wp.array(dtype=real), tid: int,
 ): ...  # fmt: skip
 
@@ -1076,7 +1084,7 @@ def corotated_element_system_cpu(
     bw: int,
     active: wp.array(dtype=wp.int32),
     # outputs
-    corner_force: wp.array(dtype=vec3),
+    vertex_force: wp.array(dtype=vec3),
     inverted: wp.array(dtype=wp.int32),
     # in/out
     band: wp.array(dtype=real),
@@ -1085,11 +1093,13 @@ def corotated_element_system_cpu(
     arrays). Launch with ``dim = B * ceil(num_tets / ELEMENT_LANES)``: thread
     ``b * chunks + k`` takes tets ``k L .. k L + L - 1`` of finger b (L = ELEMENT_LANES).
     ``slots`` [E * 90] are :func:`element_band_slots` (in place of ``free_index``).
-    Unlike the Warp kernel it overwrites the band (thread k = 0 clears finger b's first).
-    Fingers with ``active[b] == 0`` are skipped."""
+    Unlike the Warp kernel it writes each vertex's summed elastic force,
+    ``vertex_force[b V + v]`` [B * V] (tet by tet, corner by corner), instead of the
+    corners' forces, and overwrites the band and the forces (thread k = 0 clears finger
+    b's first). Fingers with ``active[b] == 0`` are skipped."""
     if active[wp.tid() // ((num_tets + ELEMENT_LANES - 1) // ELEMENT_LANES)] == 0:
         return
     _element_system_cpu(
         u, u_prev, tets, dm_inv, rest_volume, mu, lam, stiffness_damping, slots,
-        num_tets, num_vertices, n, bw, corner_force, inverted, band, wp.tid(),
+        num_tets, num_vertices, n, bw, vertex_force, inverted, band, wp.tid(),
     )  # fmt: skip

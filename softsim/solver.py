@@ -251,11 +251,14 @@ class FingerSimulator:
         free_index[free] = np.arange(free.sum(), dtype=np.int32)
         self.num_free = int(free.sum())
         self._free_dofs = (3 * np.flatnonzero(free)[:, None] + np.arange(3)).ravel()
-        # vertex -> (element corner) table
-        order = np.argsort(tets.ravel(), kind="stable")
-        counts = np.bincount(tets.ravel(), minlength=nv)
-        adj_offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-        adj_corners = order.astype(np.int32)  # flat index e * 4 + k
+        # vertex -> its elastic force entries: the element corners' forces (flat index
+        # e * 4 + k) from the Warp kernel, or the C++ kernel's one summed force per vertex
+        if self.element_kernel == "native":
+            force_offsets, force_ids = np.arange(nv + 1), np.arange(nv)
+        else:
+            counts = np.bincount(tets.ravel(), minlength=nv)
+            force_offsets = np.concatenate([[0], np.cumsum(counts)])
+            force_ids = np.argsort(tets.ravel(), kind="stable")
         # vertex -> (cable point, weight) table
         c = len(m.cable_tets)
         cv = tets[m.cable_tets].ravel()
@@ -273,8 +276,8 @@ class FingerSimulator:
             "vol": wp.array(vol.astype(np.float64), dtype=real, device=dev),
             "mass": wp.array(mass.astype(np.float64), dtype=real, device=dev),
             "free_index": wp.array(free_index, dtype=wp.int32, device=dev),
-            "adj_offsets": wp.array(adj_offsets, dtype=wp.int32, device=dev),
-            "adj_corners": wp.array(adj_corners, dtype=wp.int32, device=dev),
+            "force_offsets": wp.array(force_offsets.astype(np.int32), device=dev),
+            "force_ids": wp.array(force_ids.astype(np.int32), device=dev),
             "cable_offsets": wp.array(
                 np.concatenate([[0], np.cumsum(ccounts)]).astype(np.int32),
                 dtype=wp.int32,
@@ -334,6 +337,13 @@ class FingerSimulator:
             self._w["band_slots"] = wp.array(slots.ravel(), dtype=wp.int32, device=dev)
 
     @property
+    def _forces_per_finger(self) -> int:
+        """Elastic force entries per finger: a summed force per vertex from the C++ element
+        kernel, one per element corner from the Warp kernel."""
+        m = self.mesh
+        return m.num_vertices if self.element_kernel == "native" else 4 * m.num_tets
+
+    @property
     def _cpu_native(self) -> bool:
         """The factor and solve run as the eight-fingers-per-thread C++ kernels."""
         return self.band_solver == "native" and not self.device.is_cuda
@@ -350,7 +360,7 @@ class FingerSimulator:
 
     # --------------------------------------------------------------- the solve
     def _state(self, batch: int) -> dict:
-        dev, nv, ne = self.device, self.mesh.num_vertices, self.mesh.num_tets
+        dev, nv = self.device, self.mesh.num_vertices
         c = len(self.mesh.cable_tets)
         z3 = lambda size: wp.zeros(size, dtype=vec3, device=dev)  # noqa: E731
         zr = lambda size: wp.zeros(size, dtype=real, device=dev)  # noqa: E731
@@ -361,7 +371,7 @@ class FingerSimulator:
             "u_prev": z3(batch * nv),
             "v_prev": z3(batch * nv),
             "f_ext": z3(batch * nv),
-            "corner_force": z3(batch * ne * 4),
+            "forces": z3(batch * self._forces_per_finger),  # kernels.gather_residual's
             "band": zr(batch * band),
             "not_spd": wp.zeros(batch, dtype=wp.int32, device=dev),
             # CUDA native factor: L column-major (zero outside the envelope) and 1 / L[j, j]
@@ -452,7 +462,7 @@ class FingerSimulator:
                 stiffness_damping, w["band_slots"] if native_elements else w["free_index"],
                 ne, nv, n, bw, active,
             ],
-            outputs=[st["corner_force"], st["inverted"], band],
+            outputs=[st["forces"], st["inverted"], band],
             device=dev,
         )  # fmt: skip
         self._launch(
@@ -472,10 +482,10 @@ class FingerSimulator:
             dim=batch * nv,
             inputs=[
                 st["u"], st["u_prev"], st["v_prev"], st["f_ext"], w["mass"],
-                vec3(0.0, 0.0, -st["gravity"]), st["corner_force"],
-                w["adj_offsets"], w["adj_corners"], st["point_grad"], w["cable_offsets"],
+                vec3(0.0, 0.0, -st["gravity"]), st["forces"],
+                w["force_offsets"], w["force_ids"], st["point_grad"], w["cable_offsets"],
                 w["cable_points"], w["cable_weights"], st["tension"], w["free_index"],
-                inertia, velocity, mass_damping, ne, nv, c, active,
+                inertia, velocity, mass_damping, self._forces_per_finger, nv, c, active,
             ],
             outputs=[st["rhs"]],
             device=dev,

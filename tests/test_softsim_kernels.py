@@ -74,7 +74,7 @@ def test_fused_element_kernel_matches_separate_kernels(sim, bent, damping):
         inputs=[hessian, w["tets"], w["free_index"], ne, n, bw],
         outputs=[ref_band],
     )
-    ref_force = ref_force.numpy()
+    ref_force = _vertex_sums(sim, ref_force, ne)
     ref_band = ref_band.numpy().reshape(b, n, bw + 1)
     assert np.abs(ref_force).max() > 1e-3 and np.abs(ref_band).max() > 1.0  # not trivial
     np.testing.assert_allclose(force, ref_force, rtol=0, atol=1e-12 * np.abs(ref_force).max())
@@ -409,13 +409,24 @@ def test_band_solver_validation():
         FingerSimulator(mesh, band_solver="lapack")
 
 
+def _vertex_sums(sim, corner_forces, num_tets):
+    """The first ``num_tets`` tets' corner forces (a Warp array [B * num_tets * 4]) summed
+    at their vertices, tet by tet: [B, V, 3]."""
+    f = corner_forces.numpy().reshape(len(E), 4 * num_tets, 3)
+    summed = np.zeros((len(E), sim.mesh.num_vertices, 3))
+    for b in range(len(E)):
+        np.add.at(summed[b], sim.mesh.tets[:num_tets].ravel(), f[b])
+    return summed
+
+
 def _element_outputs(sim, st, damping, num_tets, native):
-    """(corner forces, band, inverted) over the first ``num_tets`` from the C++ element
-    kernel (``native``) or the Warp-language fused kernel (the reference)."""
+    """(each vertex's summed elastic force [B, V, 3], band, inverted) over the first
+    ``num_tets`` from the C++ element kernel (``native``, which sums them itself) or the
+    Warp-language fused kernel (the reference; its corners' forces summed here)."""
     w, b = sim._w, len(E)
     nv, n, bw = sim.mesh.num_vertices, 3 * sim.num_free, sim.bandwidth
+    forces = wp.zeros(b * (nv if native else 4 * num_tets), dtype=wp.vec3d)
     st["band"].zero_()
-    st["corner_force"].zero_()
     st["inverted"].zero_()
     chunks = -(-num_tets // kernels.ELEMENT_LANES)
     wp.launch(
@@ -426,10 +437,11 @@ def _element_outputs(sim, st, damping, num_tets, native):
             damping, w["band_slots"] if native else w["free_index"], num_tets, nv, n, bw,
             _all(b),
         ],
-        outputs=[st["corner_force"], st["inverted"], st["band"]],
+        outputs=[forces, st["inverted"], st["band"]],
     )  # fmt: skip
+    summed = forces.numpy().reshape(b, nv, 3) if native else _vertex_sums(sim, forces, num_tets)
     return (  # copies: on the CPU .numpy() is a view of the state's arrays
-        st["corner_force"].numpy()[: b * num_tets * 4].copy(),
+        summed.copy(),
         st["band"].numpy().reshape(b, n, bw + 1).copy(),
         st["inverted"].numpy().copy(),
     )
