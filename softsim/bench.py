@@ -50,7 +50,7 @@ import warp as wp
 
 from softsim import protocol
 from softsim.cable import MAX_PULL
-from softsim.generate import add_sim_argument, sim_settings
+from softsim.cli import add_sim_argument, settings_with
 from softsim.mesh import finger_mesh
 from softsim.solver import KERNEL_CHOICES, FingerSimulator
 
@@ -145,7 +145,7 @@ def benchmark(
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     mesh = finger_mesh(resolution=resolution)
-    settings = sim_settings(dict(sim_overrides or {}))
+    settings = settings_with(dict(sim_overrides or {}))
     if threads is not None:
         settings = replace(settings, cpu_threads=threads)
     sim = FingerSimulator(mesh, settings, device=device, band_solver=band_solver)

@@ -54,6 +54,7 @@ from softsim.chunks import (
     pack_chunks,
     simulate_fingers,
 )
+from softsim.cli import add_sim_argument, settings_with
 from softsim.hand import HandGeometry
 from softsim.protocol import (
     ELASTICITIES_TRAIN,
@@ -74,10 +75,8 @@ __all__ = [
     "GenerateConfig",
     "RunReport",
     "SplitReport",
-    "add_sim_argument",
     "generate",
     "main",
-    "parse_override",
     "run_summary",
     "sim_settings",
     "simulate_chunk",
@@ -168,15 +167,9 @@ def sim_settings(overrides: dict[str, Any], device: str = "cpu"):
     ``overrides``, and on CUDA every finger at ``substeps`` steps per frame unless
     ``pull_per_step`` is given (a latency-bound GPU runs the batches of different step
     counts one after another, so one batch at the most steps takes less time)."""
-    from softsim.solver import SimSettings
-
-    names = {f.name for f in dataclasses.fields(SimSettings)}
-    unknown = sorted(set(overrides) - names)
-    if unknown:
-        raise ValueError(f"unknown simulator settings {unknown}; SimSettings has {sorted(names)}")
     if device.startswith("cuda"):
         overrides = {"pull_per_step": 0.0, **overrides}
-    return SimSettings(**overrides)
+    return settings_with(overrides)
 
 
 def _jsonable(value: Any) -> Any:
@@ -481,33 +474,6 @@ def _default_device() -> str:
         return "cuda" if wp.is_cuda_available() else "cpu"
     except Exception:  # no usable warp runtime: the simulator will say why
         return "cpu"
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``"KEY=VALUE"`` -> (key, value as int, float, bool or str): a ``--sim`` argument."""
-    if text.count("=") != 1:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    key, raw = text.split("=")
-    for cast in (int, float):
-        try:
-            return key, cast(raw)
-        except ValueError:
-            pass
-    if raw.lower() in ("true", "false"):
-        return key, raw.lower() == "true"
-    return key, raw
-
-
-def add_sim_argument(parser: argparse.ArgumentParser) -> None:
-    """``--sim KEY=VALUE`` (repeatable): ``SimSettings`` overrides, as (key, value) pairs."""
-    parser.add_argument(
-        "--sim",
-        type=parse_override,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a SimSettings field (repeatable), e.g. pull_per_step=0",
-    )
 
 
 def build_parser() -> argparse.ArgumentParser:
