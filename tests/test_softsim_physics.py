@@ -6,21 +6,23 @@ import numpy as np
 import pytest
 
 from softsim.cable import MAX_PULL
+from softsim.convergence import keypoint_gap, reference_settings, tip_travel
 from softsim.mesh import bar_mesh, finger_mesh
 from softsim.solver import FingerSimulator, SimSettings
 
 # the reference: 4x the production steps and iterations, every step and iteration run
-FINE = SimSettings(substeps=16, iterations=8, newton_tolerance=0.0, pull_per_step=0.0)
+FINE = reference_settings(SimSettings())
+assert (FINE.substeps, FINE.iterations, FINE.newton_tolerance, FINE.pull_per_step) == (16, 8, 0, 0)
 
 
 def _travel(res) -> np.ndarray:
     """[B]: the distal keypoint's largest distance from its frame-0 position [m]."""
-    return np.linalg.norm(res.keypoints[:, :, 2] - res.keypoints[:, :1, 2], axis=-1).max(1)
+    return tip_travel(res.keypoints)
 
 
 def _gap(a, b) -> np.ndarray:
     """[B]: the largest distance between the two runs' keypoints over the frames [m]."""
-    return np.linalg.norm(a.keypoints - b.keypoints, axis=-1).max(axis=(1, 2))
+    return keypoint_gap(a.keypoints, b.keypoints).max(axis=1)
 
 
 @pytest.mark.slow
