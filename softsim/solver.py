@@ -25,7 +25,8 @@ import concurrent.futures
 import contextlib
 import functools
 import math
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -37,7 +38,7 @@ from softsim.kernels import mat33, real, vec3, vec4
 from softsim.material import Material
 from softsim.mesh import TetMesh
 
-__all__ = ["FingerSimulator", "SimResult", "SimSettings"]
+__all__ = ["FingerSimulator", "SimResult", "SimSettings", "available_cpus"]
 
 #: Band memory per CPU chunk of fingers (``FingerSimulator.cpu_chunk``; 24 fingers at
 #: resolution 1): bounds the per-iteration memory of large CPU batches. On a 2-core
@@ -57,6 +58,15 @@ def _check_choice(name: str, value: str) -> None:
     if value not in KERNEL_CHOICES:
         *head, last = (repr(c) for c in KERNEL_CHOICES)
         raise ValueError(f"{name} must be {', '.join(head)} or {last}, got {value!r}")
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask; ``os.cpu_count()`` where the
+    platform has none), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -88,8 +98,9 @@ class SimSettings:
     """Rayleigh stiffness damping beta [s]."""
     gravity: float = 9.81
     """Gravitational acceleration [m/s^2] along -z, >= 0."""
-    cpu_threads: int = 2
-    """On the CPU, split a batch into this many chunks simulated in parallel threads."""
+    cpu_threads: int = field(default_factory=available_cpus)
+    """On the CPU, split a batch into this many chunks simulated in parallel threads
+    (default :func:`available_cpus`; a finger's result does not depend on it)."""
     cuda_graph: bool = True
     """On CUDA, capture each frame's substeps as a graph and replay it."""
     settle_iterations: int = 200

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
+from softsim import solver
 from softsim.cable import MAX_PULL
 from softsim.mesh import finger_mesh
-from softsim.solver import PREDICTORS, FingerSimulator, SimResult, SimSettings
+from softsim.solver import PREDICTORS, FingerSimulator, SimResult, SimSettings, available_cpus
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +42,15 @@ def held_pulls(sim):
 def test_settings_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):
         SimSettings(**kwargs)
+
+
+def test_cpu_threads_default_to_the_cpus_the_process_may_use(monkeypatch):
+    monkeypatch.setattr(solver.os, "sched_getaffinity", lambda pid: {0, 3, 5}, raising=False)
+    assert available_cpus() == 3 and SimSettings().cpu_threads == 3
+    assert SimSettings(cpu_threads=1).cpu_threads == 1
+    monkeypatch.delattr(solver.os, "sched_getaffinity", raising=False)
+    monkeypatch.setattr(solver.os, "cpu_count", lambda: None)
+    assert available_cpus() == 1
 
 
 @pytest.mark.parametrize(
