@@ -1,7 +1,11 @@
 """FingerSimulator: API contract, input validation, cable behaviour, robustness, batching."""
 
+import hypothesis
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from softsim import solver
 from softsim.cable import MAX_PULL
@@ -187,6 +191,34 @@ def test_every_predictor_converges_on_a_smooth_pull(sim, smooth_trial, settings)
     travel = np.abs(fine.keypoints[:, :, -1] - fine.keypoints[:, :1, -1]).max()
     assert travel > 0.03  # the tip moves several centimetres
     assert np.abs(out.keypoints - fine.keypoints).max() < 0.02 * travel
+
+
+@hypothesis.settings(max_examples=200, deadline=None)
+@given(
+    cable=hnp.arrays(
+        np.float64,
+        hnp.array_shapes(min_dims=2, max_dims=2, min_side=1, max_side=6),
+        elements=st.floats(0.0, MAX_PULL),
+    ),
+    pull_per_step=st.floats(0.01, 0.5),
+    low=st.integers(1, 6),
+    high=st.integers(1, 6),
+)
+def test_steps_per_frame_are_the_fewest_that_keep_each_step_within_pull_per_step(
+    cable, pull_per_step, low, high
+):
+    """The defining property on arbitrary commands: the count lies in [min_substeps,
+    substeps]; below substeps every step's share of the largest frame change is within
+    pull_per_step (to rounding), and one step fewer would not be (unless at the floor)."""
+    s = SimSettings(substeps=high, min_substeps=low, pull_per_step=pull_per_step)
+    steps = s.steps_per_frame(cable)
+    change = np.abs(np.diff(cable, axis=1, prepend=0.0)).max(axis=1) / MAX_PULL
+    assert steps.shape == (len(cable),)
+    assert np.all(steps >= min(low, high)) and np.all(steps <= high)
+    ok = change <= pull_per_step * steps * (1 + 1e-6) + 1e-12
+    assert np.all(ok | (steps == high))
+    floor = steps == min(low, high)
+    assert np.all(floor | (change > pull_per_step * (steps - 1) * (1 - 1e-6)))
 
 
 def test_steps_per_frame_follow_the_largest_change_of_the_command():
