@@ -46,6 +46,11 @@ __all__ = ["FingerSimulator", "SimResult", "SimSettings", "available_cpus"]
 #: noise (0.94-1.18x), the chunks being balanced over the threads.
 _CPU_CHUNK_BYTES = 8 << 20
 
+#: Stack the CPU factor and solve may use per thread (``band_solver="native"``: two
+#: right-hand sides of eight fingers, 128 bytes a dof: 10 922 free vertices; the finger at
+#: resolution 4 has 7290 vertices). Threads get 8 MiB; larger meshes take the Warp kernels.
+_CPU_STACK_BYTES = 4 << 20
+
 #: Choices of ``FingerSimulator``'s ``band_solver`` and ``element_kernel``.
 KERNEL_CHOICES = ("auto", "native", "warp")
 
@@ -236,9 +241,18 @@ class FingerSimulator:
                 f"band_solver='native' on CUDA takes bands at most 63 wide; this mesh's is "
                 f"{self.bandwidth}: use 'warp' or 'auto'"
             )
-        self.band_solver = (
-            ("warp" if self.device.is_cuda else "native") if band_solver == "auto" else band_solver
-        )
+        # the CPU band kernels keep two right-hand sides of eight fingers on the stack
+        cpu_stack = 2 * 8 * 8 * 3 * self.num_free  # bytes
+        fits_cpu = cpu_stack <= _CPU_STACK_BYTES
+        if band_solver == "native" and not self.device.is_cuda and not fits_cpu:
+            raise ValueError(
+                f"band_solver='native' on the CPU takes meshes of at most "
+                f"{_CPU_STACK_BYTES // 384} free vertices; this mesh has {self.num_free}: "
+                f"use 'warp' or 'auto'"
+            )
+        if band_solver == "auto":
+            band_solver = "warp" if self.device.is_cuda or not fits_cpu else "native"
+        self.band_solver = band_solver
         self._settled: dict[tuple[float, float], np.ndarray] = {}
 
     # ------------------------------------------------------------------ set-up

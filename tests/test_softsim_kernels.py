@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from softsim import banded, kernels
+from softsim import banded, kernels, solver
 from softsim.cable import MAX_PULL, cable_length_kernel
 from softsim.mesh import finger_mesh
 from softsim.solver import FingerSimulator, SimSettings
@@ -403,10 +403,18 @@ def test_cpu_chunks_give_the_unchunked_result(sim):
         np.testing.assert_array_equal(res.tension, whole.tension)
 
 
-def test_band_solver_validation():
+def test_band_solver_validation(monkeypatch):
     mesh = finger_mesh(resolution=1)
     with pytest.raises(ValueError, match="band_solver"):
         FingerSimulator(mesh, band_solver="lapack")
+    # a mesh whose right-hand sides would not fit the CPU kernels' stack: "auto" takes the
+    # Warp kernels, "native" is refused with the limit
+    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", 384 * (FingerSimulator(mesh).num_free - 1))
+    assert FingerSimulator(mesh).band_solver == "warp"
+    with pytest.raises(ValueError, match=r"at most \d+ free vertices; this mesh has"):
+        FingerSimulator(mesh, band_solver="native")
+    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", 384 * FingerSimulator(mesh).num_free)
+    assert FingerSimulator(mesh).band_solver == "native"
 
 
 def _vertex_sums(sim, corner_forces, num_tets):
