@@ -330,8 +330,10 @@ by_width([&](auto zero) {
             const V* x = rj + (j - i) + 1;  // L[j, i - 1 - t]
             const V* y = l8 + (size_t)w * i + 1;  // L[i, i - 1 - t]
             const int count = i - (lo_j > start[i] ? lo_j : start[i]);
+            // t = 0 is L[j, i - 1], finished just before: its product goes in last, so the
+            // chain from one entry to the next is a multiply-add and a multiplication
             V s0 = {0.0}, s1 = {0.0}, s2 = {0.0}, s3 = {0.0};
-            int t = 0;
+            int t = 1;
             for (; t + 4 <= count; t += 4) {
                 s0 += x[t] * y[t];
                 s1 += x[t + 1] * y[t + 1];
@@ -339,7 +341,9 @@ by_width([&](auto zero) {
                 s3 += x[t + 3] * y[t + 3];
             }
             for (; t < count; ++t) s0 += x[t] * y[t];
-            rj[j - i] = (rj[j - i] - ((s0 + s1) + (s2 + s3))) * inv_diag[i];
+            V r = rj[j - i] - ((s0 + s1) + (s2 + s3));
+            if (count > 0) r -= x[0] * y[0];
+            rj[j - i] = r * inv_diag[i];
         }
         const int count = j - lo_j;
         V s0 = {0.0}, s1 = {0.0};
