@@ -50,6 +50,7 @@ _CPU_CHUNK_BYTES = 8 << 20
 #: right-hand sides of eight fingers, 128 bytes a dof: 10 922 free vertices; the finger at
 #: resolution 4 has 7290 vertices). Threads get 8 MiB; larger meshes take the Warp kernels.
 _CPU_STACK_BYTES = 4 << 20
+_CPU_STACK_PER_VERTEX = 2 * 8 * 8 * 3  # right-hand sides x lanes x bytes x dofs
 
 #: Choices of ``FingerSimulator``'s ``band_solver`` and ``element_kernel``.
 KERNEL_CHOICES = ("auto", "native", "warp")
@@ -242,13 +243,12 @@ class FingerSimulator:
                 f"{self.bandwidth}: use 'warp' or 'auto'"
             )
         # the CPU band kernels keep two right-hand sides of eight fingers on the stack
-        cpu_stack = 2 * 8 * 8 * 3 * self.num_free  # bytes
-        fits_cpu = cpu_stack <= _CPU_STACK_BYTES
+        most = _CPU_STACK_BYTES // _CPU_STACK_PER_VERTEX
+        fits_cpu = self.num_free <= most
         if band_solver == "native" and not self.device.is_cuda and not fits_cpu:
             raise ValueError(
-                f"band_solver='native' on the CPU takes meshes of at most "
-                f"{_CPU_STACK_BYTES // 384} free vertices; this mesh has {self.num_free}: "
-                f"use 'warp' or 'auto'"
+                f"band_solver='native' on the CPU takes meshes of at most {most} free "
+                f"vertices; this mesh has {self.num_free}: use 'warp' or 'auto'"
             )
         if band_solver == "auto":
             band_solver = "warp" if self.device.is_cuda or not fits_cpu else "native"

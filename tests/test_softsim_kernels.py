@@ -409,11 +409,12 @@ def test_band_solver_validation(monkeypatch):
         FingerSimulator(mesh, band_solver="lapack")
     # a mesh whose right-hand sides would not fit the CPU kernels' stack: "auto" takes the
     # Warp kernels, "native" is refused with the limit
-    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", 384 * (FingerSimulator(mesh).num_free - 1))
+    free, per = FingerSimulator(mesh).num_free, solver._CPU_STACK_PER_VERTEX
+    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", per * (free - 1))
     assert FingerSimulator(mesh).band_solver == "warp"
     with pytest.raises(ValueError, match=r"at most \d+ free vertices; this mesh has"):
         FingerSimulator(mesh, band_solver="native")
-    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", 384 * FingerSimulator(mesh).num_free)
+    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", per * free)
     assert FingerSimulator(mesh).band_solver == "native"
 
 
