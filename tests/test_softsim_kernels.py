@@ -15,6 +15,15 @@ E = np.array([4e5, 1.2e6, 8e5])
 NU = np.array([0.3, 0.49, 0.45])
 
 
+@pytest.fixture(autouse=True)
+def _cpu_by_default():
+    """Arrays and launches that name no device stay on the CPU (Warp's default device is a
+    GPU where there is one: CPU arrays launched there are an illegal memory access). The
+    CUDA tests name their device."""
+    with wp.ScopedDevice("cpu"):
+        yield
+
+
 @pytest.fixture(scope="module")
 def sim():
     return FingerSimulator(finger_mesh(resolution=1), SimSettings(), device="cpu")
