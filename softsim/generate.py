@@ -165,8 +165,10 @@ class GenerateConfig:
 def sim_settings(overrides: dict[str, Any], device: str = "cpu"):
     """The :class:`softsim.solver.SimSettings` a run on ``device`` uses: the defaults with
     ``overrides``, and on CUDA every finger at ``substeps`` steps per frame unless
-    ``pull_per_step`` is given (a latency-bound GPU runs the batches of different step
-    counts one after another, so one batch at the most steps takes less time)."""
+    ``pull_per_step`` is given: the GPU runs the batches of different step counts one
+    after another, and a small batch costs about as much as a large one there (measured
+    on an H100: the paper protocol in 28 s as one batch at 4 steps; the split into step
+    counts is not measured there)."""
     if device.startswith("cuda"):
         overrides = {"pull_per_step": 0.0, **overrides}
     return settings_with(overrides)

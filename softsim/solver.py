@@ -196,11 +196,11 @@ class FingerSimulator:
 
     ``device`` is a Warp device name ("cpu", "cuda", "cuda:0"); the same code
     runs on both. ``band_solver`` picks the kernels that factor and solve the
-    banded system: "native" (vectorised C++ on the CPU, one warp per finger in
-    CUDA on a GPU, for bands at most 63 wide), "warp" (Warp's kernel language,
-    one thread per finger, any device) or "auto" (native on the CPU, warp on
-    CUDA). They agree to rounding. ``element_kernel`` picks the element forces and stiffness
-    the same way: "native" (C++ vectorised across tets, CPU only,
+    banded system: "native" (vectorised C++ on the CPU, for meshes of up to 10 922 free
+    vertices; one warp per finger in CUDA on a GPU, for bands at most 63 wide), "warp"
+    (Warp's kernel language, one thread per finger, any device) or "auto" (native where
+    the mesh fits it, else warp). They agree to rounding. ``element_kernel`` picks the
+    element forces and stiffness the same way: "native" (C++ vectorised across tets, CPU only,
     :func:`softsim.kernels.corotated_element_system_cpu`), "warp"
     (:func:`softsim.kernels.corotated_element_system`) or "auto".
     """
@@ -237,7 +237,8 @@ class FingerSimulator:
         self.torch_device = wp.device_to_torch(self.device)
         self._setup_mesh()
         # the CUDA band kernels hold a row in two registers per lane of a warp
-        if band_solver == "native" and self.device.is_cuda and self.bandwidth + 1 > 64:
+        fits_cuda = self.bandwidth + 1 <= 64
+        if band_solver == "native" and self.device.is_cuda and not fits_cuda:
             raise ValueError(
                 f"band_solver='native' on CUDA takes bands at most 63 wide; this mesh's is "
                 f"{self.bandwidth}: use 'warp' or 'auto'"
@@ -251,7 +252,7 @@ class FingerSimulator:
                 f"vertices; this mesh has {self.num_free}: use 'warp' or 'auto'"
             )
         if band_solver == "auto":
-            band_solver = "warp" if self.device.is_cuda or not fits_cpu else "native"
+            band_solver = "native" if (fits_cuda if self.device.is_cuda else fits_cpu) else "warp"
         self.band_solver = band_solver
         self._settled: dict[tuple[float, float], np.ndarray] = {}
 

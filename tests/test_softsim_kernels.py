@@ -337,6 +337,7 @@ def test_cuda_band_solvers_give_the_cpu_trajectories():
     t = np.arange(4) / 8.0
     cable = MAX_PULL * np.stack([np.sin(np.pi * t), 0.5 * t])
     cpu = FingerSimulator(mesh, SimSettings(cpu_threads=1)).run(E[:2], NU[:2], cable)
+    assert FingerSimulator(mesh, device="cuda").band_solver == "native"  # the default there
     for k in ("native", "warp"):
         gpu = FingerSimulator(mesh, device="cuda", band_solver=k)
         assert gpu.band_solver == k
