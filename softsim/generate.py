@@ -166,9 +166,9 @@ def sim_settings(overrides: dict[str, Any], device: str = "cpu"):
     """The :class:`softsim.solver.SimSettings` a run on ``device`` uses: the defaults with
     ``overrides``, and on CUDA every finger at ``substeps`` steps per frame unless
     ``pull_per_step`` is given: the GPU runs the batches of different step counts one
-    after another, and a small batch costs about as much as a large one there (measured
-    on an H100: the paper protocol in 28 s as one batch at 4 steps; the split into step
-    counts is not measured there)."""
+    after another, and a small batch costs about as much as a large one there (the paper
+    protocol on one H100: 27.6 s as one batch at 4 steps, about 31 s split into batches
+    at 2, 3 and 4)."""
     if device.startswith("cuda"):
         overrides = {"pull_per_step": 0.0, **overrides}
     return settings_with(overrides)
