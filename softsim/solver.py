@@ -149,7 +149,10 @@ class SimSettings:
     def steps_per_frame(self, cable: np.ndarray) -> np.ndarray:
         """int64 [B]: the BDF2 steps per frame each finger of ``cable`` [B, T] (shortening
         [m] at the frames, from 0 before frame 0) takes under ``pull_per_step``."""
-        cmd = check_command(cable, len(np.asarray(cable)))
+        return self._steps_for(check_command(cable, len(np.asarray(cable))))
+
+    def _steps_for(self, cmd: np.ndarray) -> np.ndarray:
+        """:meth:`steps_per_frame` of a command ``check_command`` has validated."""
         if self.pull_per_step == 0.0:
             return np.full(cmd.shape[0], self.substeps, dtype=np.int64)
         change = np.abs(np.diff(cmd, axis=1, prepend=0.0)).max(axis=1) / MAX_PULL
@@ -825,7 +828,7 @@ class FingerSimulator:
         cable = check_command(cable, batch)
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be finite and > 0 Hz, got {fps!r}")
-        steps = self.settings.steps_per_frame(cable)
+        steps = self.settings._steps_for(cable)
         # CPU: Warp runs a launch on one core; independent chunks of the batch in
         # threads (launches release the GIL) use the others; chunks of at most
         # cpu_chunk fingers bound the memory. Results are per finger, bit for bit.
