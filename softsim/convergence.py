@@ -247,9 +247,9 @@ def _default_cases(frames: int, fps: float):
     largest command range) of the training split's first 8 hands, at its own material."""
     from softsim import protocol
     from softsim.cable import MAX_PULL
+    from softsim.realism import full_pull_signal
 
-    t = np.arange(frames) / fps
-    pull = MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * 1.0 * t))
+    pull = full_pull_signal(frames, fps, [1.0], MAX_PULL)[0]
     cfg = protocol.ProtocolConfig(frames=frames, fps=fps)
     hands = protocol.split_plan("train", cfg)[:8]
     commands = [
