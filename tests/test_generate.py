@@ -382,8 +382,9 @@ def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeyp
 
 
 def test_cuda_runs_every_finger_at_the_most_steps_unless_told():
-    """On a latency-bound GPU one batch at 4 steps beats a batch per step count: the
-    generator's CUDA default turns the adaptive step count off; an explicit value wins."""
+    """On a GPU one batch at 4 steps beats a batch per step count (measured on an H100:
+    27.6 against about 31 s for the paper protocol): the generator's CUDA default turns
+    the adaptive step count off; an explicit value wins."""
     default = SimSettings()
     assert sim_settings({}, "cpu") == default
     assert sim_settings({}, "cuda").pull_per_step == 0.0
