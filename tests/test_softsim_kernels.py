@@ -1,10 +1,12 @@
 """Fast kernels against their references: the fused element kernel (one Jacobi SVD) against
 the separate force and Hessian kernels (``wp.svd3``), the C++ band factor and solve against
-the Warp ones."""
+the Warp ones, and the CUDA factor and solve (on a GPU, and their source on the host with
+the warp emulated: ``cuda_on_host``) against the Warp ones."""
 
 import numpy as np
 import pytest
 import warp as wp
+from cuda_on_host import COMPILER, warp_snippet
 
 from softsim import banded, kernels, solver
 from softsim.cable import MAX_PULL, cable_length_kernel
@@ -283,6 +285,66 @@ def test_band_solvers_give_the_same_trajectories():
     assert np.abs(runs[0].keypoints[:, -1] - runs[0].keypoints[:, 0]).max() > 5e-3
 
 
+_FACTOR_CUDA_PARAMS = [
+    ("n", "int"), ("bw", "int"), ("row_start", "i32*"), ("band", "f64*"), ("lcol", "f64*"),
+    ("inv_diag", "f64*"), ("failed", "i32*"), ("b", "int"),
+]  # fmt: skip
+_SOLVE_CUDA_PARAMS = [
+    ("n", "int"), ("bw", "int"), ("band", "f64*"), ("lcol", "f64*"), ("inv_diag", "f64*"),
+    ("rhs", "f64*"), ("b", "int"),
+]  # fmt: skip
+
+
+def _check_cuda_factor(lr, ln, lc, inv):
+    """The CUDA factor's outputs ``ln`` (the band), ``lc`` (column-major copy) [B, n, w] and
+    ``inv`` [B, n] against the reference factor ``lr`` [B, n, w]."""
+    n, w = lr.shape[1:]
+    np.testing.assert_allclose(ln, lr, rtol=0, atol=1e-10 * np.abs(lr).max())
+    p = np.arange(n)
+    for d in range(w):  # lcol[w q + (p - q)] = L[p, q]
+        q = p[d:] - d
+        np.testing.assert_array_equal(lc[:, q, d], ln[:, p[d:], d])
+    np.testing.assert_allclose(inv, 1.0 / ln[:, :, 0], rtol=1e-15)
+
+
+@pytest.mark.skipif(COMPILER is None, reason="needs g++ for the host emulation of a warp")
+def test_cuda_factor_and_solve_source_on_host(sim, bent, tmp_path):
+    """The CUDA factor and solve's source run on the host, 32 threads as one warp with
+    barrier shuffles (``cuda_on_host``), against the one-thread Warp kernels on the CPU:
+    the same L, column-major copy, 1 / L[j, j] and solutions, and an indefinite finger
+    flagged alone. So the CUDA kernels' logic is checked on machines without a GPU."""
+    band = _system(sim, bent)[:2]
+    b, n, w = band.shape
+    ref, ref_failed = _factor(banded.band_cholesky, band, sim)
+    assert not ref_failed.any()
+    factor = warp_snippet(banded._CHOLESKY_CUDA, _FACTOR_CUDA_PARAMS, str(tmp_path / "factor"))
+    start = sim._row_start.astype(np.int32)
+
+    def run_factor(matrix):
+        out = [matrix.ravel().copy(), np.zeros(matrix.size), np.zeros(b * n)]
+        failed = np.zeros(b, dtype=np.int32)
+        for f in range(b):
+            factor(n, w - 1, start, out[0], out[1], out[2], failed, f)
+        return out, failed
+
+    (ln, lc, inv), failed = run_factor(band)
+    assert not failed.any()
+    lr = ref.numpy().reshape(b, n, w)
+    _check_cuda_factor(lr, ln.reshape(b, n, w), lc.reshape(b, n, w), inv.reshape(b, n))
+    rhs = np.random.default_rng(4).standard_normal((b, 2, n))
+    z_ref = wp.array(rhs, dtype=wp.float64)
+    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, sim._w["row_start"], 2, _all(b)],
+              outputs=[z_ref])  # fmt: skip
+    solve = warp_snippet(banded._SOLVE_CUDA, _SOLVE_CUDA_PARAMS, str(tmp_path / "solve"))
+    z = rhs.copy()
+    for f in range(b):
+        solve(n, w - 1, ln, lc, inv, z, f)
+    zr = z_ref.numpy()
+    np.testing.assert_allclose(z, zr, rtol=0, atol=1e-10 * np.abs(zr).max())
+    band[1, 100, 0] = -1.0
+    np.testing.assert_array_equal(run_factor(band)[1], [0, 1])
+
+
 CUDA = wp.is_cuda_available()
 
 
@@ -306,13 +368,7 @@ def test_cuda_factor_and_solve_match_warp(sim, bent):
               outputs=[arr, lcol, inv, failed], device="cuda")  # fmt: skip
     assert not ref_failed.numpy().any() and not failed.numpy().any()
     lr, ln = ref.numpy().reshape(b, n, w), arr.numpy().reshape(b, n, w)
-    np.testing.assert_allclose(ln, lr, rtol=0, atol=1e-10 * np.abs(lr).max())
-    lc = lcol.numpy().reshape(b, n, w)
-    p = np.arange(n)
-    for d in range(w):  # lcol[w q + (p - q)] = L[p, q]
-        q = p[d:] - d
-        np.testing.assert_array_equal(lc[:, q, d], ln[:, p[d:], d])
-    np.testing.assert_allclose(inv.numpy().reshape(b, n), 1.0 / ln[:, :, 0], rtol=1e-15)
+    _check_cuda_factor(lr, ln, lcol.numpy().reshape(b, n, w), inv.numpy().reshape(b, n))
     rhs = np.random.default_rng(4).standard_normal((b, 2, n))
     z_ref = wp.array(rhs, dtype=wp.float64, device="cuda")
     z = wp.array(rhs, dtype=wp.float64, device="cuda")
