@@ -81,6 +81,27 @@ def _bench_key(d: dict, row: dict) -> tuple[str, str]:
     return label, str(d.get("device", "?"))
 
 
+def _add_row(series: dict[str, Series], d: dict, row: dict) -> None:
+    label, device = _bench_key(d, row)
+    s = series.setdefault(label, Series(label, device))
+    s.batches.append(int(row["batch"]))
+    s.finger_seconds_per_s.append(float(row["finger_seconds_per_s"]))
+    s.element_iterations_per_s.append(float(row["element_iterations_per_s"]))
+
+
+def _protocol_run(d: dict) -> ProtocolRun:
+    device = str(d.get("device", "?"))
+    where = "CPU" if device.startswith("cpu") else "GPU"
+    wall_s = float(d["wall_s"])
+    return ProtocolRun(
+        label=f"paper protocol, {where}: {wall_s:.0f} s",
+        device=device,
+        batch=max(1, round(int(d["finger_trials"]) / max(1, int(d.get("calls") or 1)))),
+        finger_seconds_per_s=float(d["finger_seconds_per_second"]),
+        wall_s=wall_s,
+    )
+
+
 def load(paths: list[Path]) -> tuple[list[Series], list[ProtocolRun]]:
     """Benchmark lines and protocol runs from JSON files (either kind, told apart by
     their keys). Raises ``ValueError`` naming a file that is neither."""
@@ -91,30 +112,20 @@ def load(paths: list[Path]) -> tuple[list[Series], list[ProtocolRun]]:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: not a readable JSON file ({exc})") from exc
-        if isinstance(d, dict) and isinstance(d.get("results"), list):
-            for row in d["results"]:
-                label, device = _bench_key(d, row)
-                s = series.setdefault(label, Series(label, device))
-                s.batches.append(int(row["batch"]))
-                s.finger_seconds_per_s.append(float(row["finger_seconds_per_s"]))
-                s.element_iterations_per_s.append(float(row["element_iterations_per_s"]))
-        elif isinstance(d, dict) and "finger_seconds_per_second" in d and "splits" in d:
-            device = str(d.get("device", "?"))
-            where = "CPU" if device.startswith("cpu") else "GPU"
-            runs.append(
-                ProtocolRun(
-                    label=f"paper protocol, {where}: {d['wall_s']:.0f} s",
-                    device=device,
-                    batch=max(1, round(int(d["finger_trials"]) / max(1, int(d.get("calls") or 1)))),
-                    finger_seconds_per_s=float(d["finger_seconds_per_second"]),
-                    wall_s=float(d["wall_s"]),
+        try:
+            if isinstance(d, dict) and isinstance(d.get("results"), list):
+                for row in d["results"]:
+                    _add_row(series, d, row)
+            elif isinstance(d, dict) and "finger_seconds_per_second" in d and "splits" in d:
+                runs.append(_protocol_run(d))
+            else:
+                raise ValueError(
+                    "neither a softsim.bench result (no 'results' list) nor a "
+                    "softsim.generate report (no 'finger_seconds_per_second' and 'splits')"
                 )
-            )
-        else:
-            raise ValueError(
-                f"{path}: neither a softsim.bench result (no 'results' list) nor a "
-                "softsim.generate report (no 'finger_seconds_per_second' and 'splits')"
-            )
+        except (KeyError, TypeError, ValueError) as exc:
+            what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise ValueError(f"{path}: {what}") from exc
     for s in series.values():  # files may come in any order
         order = sorted(range(len(s.batches)), key=s.batches.__getitem__)
         s.batches = [s.batches[i] for i in order]

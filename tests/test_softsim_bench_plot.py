@@ -78,7 +78,11 @@ def test_bad_files_are_named(tmp_path, capsys):
     broken = tmp_path / "broken.json"
     broken.write_text("{")
     out = tmp_path / "x.png"
-    for bad in (other, broken, tmp_path / "missing.json"):
+    short_row = _bench(tmp_path / "short.json", "cpu", "CPU", [(8, 130.0, 1.5e6)])
+    d = json.loads(short_row.read_text())
+    del d["results"][0]["element_iterations_per_s"]
+    short_row.write_text(json.dumps(d))
+    for bad in (other, broken, tmp_path / "missing.json", short_row):
         assert bench_plot.main([str(bad), "--out", str(out)]) == 2
         assert str(bad) in capsys.readouterr().err
     assert not out.exists()
