@@ -1,17 +1,22 @@
 # shellcheck shell=bash
-# Sourced by scripts/main.sh and scripts/test.sh: find Python and cargo, create
-# the virtual environment if it is missing, install the project into it
-# (editable; the Rust extension is rebuilt incrementally), and activate it.
+# Sourced by scripts/main.sh and scripts/test.sh: find Python, cargo and uv,
+# create or update this checkout's virtual environment (.venv) from the lock
+# file uv.lock, and activate it. The project itself is installed editable; its
+# Rust extension is rebuilt when src/, Cargo.* or pyproject.toml change.
 #
-#   SMGRAPH_VENV   where the environment lives (default: ~/.cache/smgraph/venv,
-#                  outside the checkout so every clone reuses the few-GB torch)
-#   SMGRAPH_EXTRAS pip extras to install (default: none)
+#   SMGRAPH_EXTRAS  optional-dependency group to install as well (test: pytest,
+#                   hypothesis, ruff)
+#   UV_PROJECT_ENVIRONMENT  another place for the environment (default .venv)
+#   UV_CACHE_DIR    uv's cache (default ~/.cache/uv): every checkout's .venv
+#                   hard-links the large wheels (torch, CUDA libraries) from it,
+#                   so they are downloaded once per machine.
 set -euo pipefail
 
 die() { echo "error: $*" >&2; exit 1; }
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-VENV="${SMGRAPH_VENV:-$HOME/.cache/smgraph/venv}"
+# The uv release the lock was written with; any uv at least this new reads it.
+UV_VERSION="0.13.15"
 
 PYTHON="${PYTHON:-}"
 if [ -z "$PYTHON" ]; then
@@ -22,23 +27,34 @@ fi
 [ -n "$PYTHON" ] || die "Python 3.11 or newer is required and none was found on PATH (install python3.11 and python3.11-venv)."
 "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
     || die "$PYTHON is $("$PYTHON" -V 2>&1); smgraph needs Python 3.11 or newer (set PYTHON=/path/to/python3.11)."
+PYTHON="$(command -v "$PYTHON")"
 command -v cargo >/dev/null 2>&1 \
     || die "cargo (Rust) is required to build the extension smgraph._native and was not found on PATH (install it with rustup: https://rustup.rs)."
 
-if [ ! -x "$VENV/bin/python" ]; then
-    echo ">> creating virtual environment $VENV"
-    mkdir -p "$(dirname "$VENV")"
-    "$PYTHON" -m venv "$VENV" || die "could not create a virtual environment at $VENV (on Debian: apt-get install python3-venv)."
-    "$VENV/bin/python" -m pip install --quiet --upgrade pip
+# uv: the one on PATH, else a private copy under ~/.cache/smgraph (installed
+# once with pip into a small virtual environment of its own).
+UV="${UV:-}"
+if [ -z "$UV" ] && command -v uv >/dev/null 2>&1; then UV="$(command -v uv)"; fi
+if [ -z "$UV" ]; then
+    tools="${XDG_CACHE_HOME:-$HOME/.cache}/smgraph/uv-$UV_VERSION"
+    if [ ! -x "$tools/bin/uv" ]; then
+        echo ">> installing uv $UV_VERSION into $tools"
+        "$PYTHON" -m venv "$tools" \
+            || die "could not create $tools (on Debian: apt-get install python3-venv)."
+        "$tools/bin/python" -m pip install --quiet "uv==$UV_VERSION" \
+            || die "could not install uv from PyPI (see pip's output above)."
+    fi
+    UV="$tools/bin/uv"
 fi
+
+sync_args=(--locked --python "$PYTHON")
+[ -z "${SMGRAPH_EXTRAS:-}" ] || sync_args+=(--extra "$SMGRAPH_EXTRAS")
+# Keep packages the other script installed (main.sh must not remove pytest).
+[ -n "${SMGRAPH_EXTRAS:-}" ] || sync_args+=(--inexact)
+echo ">> syncing $ROOT/.venv with uv.lock (large wheels come from uv's cache after the first time)"
+(cd "$ROOT" && "$UV" sync "${sync_args[@]}") \
+    || die "uv sync failed (see above). If pyproject.toml changed, refresh the lock: scripts/lock.sh"
+VENV="${UV_PROJECT_ENVIRONMENT:-$ROOT/.venv}"
 # shellcheck disable=SC1091
 source "$VENV/bin/activate"
-
-extras="${SMGRAPH_EXTRAS:-}"
-spec="."
-[ -z "$extras" ] || spec=".[$extras]"
-echo ">> installing smgraph ($spec) into $VENV (torch is downloaded only the first time)"
-python -m pip install --quiet "maturin>=1.9,<2"
-(cd "$ROOT" && python -m pip install --quiet --no-build-isolation -e "$spec") \
-    || die "installing smgraph failed (see the pip/maturin output above)."
 cd "$ROOT"

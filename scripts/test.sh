@@ -5,6 +5,9 @@
 set -euo pipefail
 SMGRAPH_EXTRAS=test source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 
+echo ">> uv.lock agrees with pyproject.toml"
+"$UV" lock --check || die "uv.lock is out of date with pyproject.toml: run scripts/lock.sh"
+
 echo ">> ruff"
 ruff check . && ruff format --check .
 
