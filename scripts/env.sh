@@ -27,7 +27,8 @@ fi
 [ -n "$PYTHON" ] || die "Python 3.11 or newer is required and none was found on PATH (install python3.11 and python3.11-venv)."
 "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
     || die "$PYTHON is $("$PYTHON" -V 2>&1); smgraph needs Python 3.11 or newer (set PYTHON=/path/to/python3.11)."
-PYTHON="$(command -v "$PYTHON")"
+# The interpreter itself, not a shim (pyenv): uv keys the environment on it.
+PYTHON="$("$PYTHON" -c 'import sys; print(sys.executable)')"
 command -v cargo >/dev/null 2>&1 \
     || die "cargo (Rust) is required to build the extension smgraph._native and was not found on PATH (install it with rustup: https://rustup.rs)."
 
