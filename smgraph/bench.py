@@ -47,7 +47,7 @@ import torch
 
 from smgraph import _native
 from smgraph.models import ModelConfig, ModelInput, build_model
-from smgraph.models.nri_inference import PRECISIONS, bf16_supported, script_module
+from smgraph.models.nri_inference import PRECISIONS, bf16_supported
 
 __all__ = [
     "PAPER_TABLE_VII_MS",
@@ -473,7 +473,7 @@ def run_inference(
     """nri-rnn (default config) as the float32 model and through ``for_inference``.
 
     Per edge source (inferred end to end, given edges decoder-only) and variant (each
-    precision; int8 with the int8 encoder too; eager loops; with ``against``, a copy of
+    precision; int8 with the int8 encoder too; the native rollout; with ``against``, a copy of
     another revision's ``nri_inference.py``, in each precision): median wall / CPU ms,
     the CPU ratio against the float32 model timed in the same loop, the relative
     difference of the predictions and, end to end, the fraction of inferred edge types
@@ -491,7 +491,6 @@ def run_inference(
     try:
         model = random_model(cfg, bc.seed).eval()
         fast = _fast_variants(model, precisions)
-        fast |= {f"{p} eager": model.for_inference(p, script=False) for p in precisions}
         variants = {f"for_inference {p}": f for p, f in fast.items()}
         if against is not None:
             old = _load_module(against, "_nri_inference_reference", "--inference-against", "")
@@ -575,8 +574,8 @@ def run_inference(
                 for key in (FASTEST, NATIVE)
             }
         if batch_sizes:
-            scripted = {p: f for p, f in fast.items() if p in (*precisions, NATIVE)}
-            report["batched_decoder_only"] = _batched_rows(model, scripted, bc, batch_sizes)
+            chosen = {p: f for p, f in fast.items() if p in (*precisions, NATIVE)}
+            report["batched_decoder_only"] = _batched_rows(model, chosen, bc, batch_sizes)
         if compile:
             report["compile"] = _compile_rows(model, cfg, bc)
     finally:
@@ -620,8 +619,7 @@ def products_floor(model, precision: str, bc: BenchConfig) -> dict[str, Any]:
     from smgraph.graph import edges_to_labels, fully_connected
 
     fast = model.for_inference(precision)
-    eager = model.for_inference(precision, script=False)
-    products = script_module(_ProductsOnly(eager.decoder))
+    products = _ProductsOnly(fast.decoder)
     inp = _bench_input(model, model.cfg, "true", bc)
     n, h = bc.n_nodes, model.cfg.decoder_hidden
     labels = edges_to_labels(inp.edges, *fully_connected(n)).reshape(-1)

@@ -1,7 +1,6 @@
 """NRIModel.for_inference: the fused fp32 rollout is the model's function; bf16 / int8 are close."""
 
 import dataclasses
-import warnings
 
 import pytest
 import torch
@@ -9,7 +8,12 @@ import torch
 from smgraph.bench import random_input, random_model
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.models.nri import NRIModel
-from smgraph.models.nri_inference import PRECISIONS, bf16_supported, packed_linear
+from smgraph.models.nri_inference import (
+    PRECISIONS,
+    bf16_supported,
+    int8_full_range,
+    packed_linear,
+)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -17,6 +21,10 @@ SMALL = {"encoder_hidden": 16, "decoder_hidden": 24, "encoder_frames": 6}
 B, N, STEPS = 2, 5, 4
 # largest |fast - fp32 model| / max |fp32 model| over the predictions
 TOLERANCE = {"fp32": 1e-5, "bf16": 2e-2, "int8": 3e-2}
+# the int8 encoder's logits (8 small layers in a row): 3e-2 with 8-bit activations (VNNI);
+# 7-bit ones (CPUs without VNNI, where fbgemm's int16 pair sums would saturate) have twice
+# the step (measured 4.0e-2 and 6.4e-2 at the test sizes)
+ENCODER_TOLERANCE = {**TOLERANCE, "int8": 3e-2 if int8_full_range() else 8e-2}
 LOW = [
     pytest.param(
         "bf16", marks=pytest.mark.skipif(not bf16_supported(), reason="no oneDNN bf16 here")
@@ -50,8 +58,8 @@ def _input(model: NRIModel, seed: int = 1) -> ModelInput:
     return random_input(model, B, N, STEPS, seed)
 
 
-def _fast(model: NRIModel, precision: str, script: bool = True):
-    return model.for_inference(precision, script=script)
+def _fast(model: NRIModel, precision: str):
+    return model.for_inference(precision)
 
 
 def _permuted(inp: ModelInput, perm: torch.Tensor) -> ModelInput:
@@ -106,19 +114,6 @@ def test_low_precision_rollout_is_close_to_fp32(precision, kw):
 
 
 @pytest.mark.parametrize("precision", ["fp32", *LOW])
-@pytest.mark.parametrize("kw", [CONFIGS[0], CONFIGS[2]])
-def test_scripted_loop_equals_the_eager_one(precision, kw):
-    model = _model(**kw)
-    inp = _input(model)
-    scripted, eager = _fast(model, precision), _fast(model, precision, script=False)
-    assert scripted.scripted and not eager.scripted
-    for source in ("inferred", "true"):
-        a = scripted(inp, STEPS, source).predictions
-        b = eager(inp, STEPS, source).predictions
-        assert _rel_diff(a, b) < 1e-6
-
-
-@pytest.mark.parametrize("precision", ["fp32", *LOW])
 def test_fast_rollout_is_permutation_equivariant(precision):
     model = _model()
     fast = _fast(model, precision)
@@ -142,7 +137,7 @@ def test_low_precision_encoder_is_close_to_fp32(precision, batchnorm):
     logits = fast(inp, STEPS).edge_logits
     exact = _fast(model, "fp32")(inp, STEPS).edge_logits
     assert _rel_diff(exact, ref) < TOLERANCE["fp32"]
-    assert 0 < _rel_diff(logits, ref) < TOLERANCE[precision]
+    assert 0 < _rel_diff(logits, ref) < ENCODER_TOLERANCE[precision]
     # given edges: the encoder's precision does not touch the rollout
     a = fast(inp, STEPS, "true").predictions
     b = _fast(model, "fp32")(inp, STEPS, "true").predictions
@@ -196,21 +191,40 @@ def test_for_inference_errors():
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_packed_linear_matches_addmm(precision):
-    """Each precision's linear module against x W + b, also through TorchScript."""
+    """Each precision's linear module against act(x W + b), for every activation (each is
+    1-Lipschitz: bounded by the pre-activation's scale); a snapshot of the weights, the same
+    output with and without inference mode."""
     if precision == "bf16" and not bf16_supported():
         pytest.skip("no oneDNN bf16 here")
     g = torch.Generator().manual_seed(0)
     w, b, x = (torch.randn(*s, generator=g) for s in ((40, 24), (24,), (7, 40)))
-    with warnings.catch_warnings():  # torch.jit.script is marked deprecated
-        warnings.simplefilter("ignore", FutureWarning)
-        lin = packed_linear(w, b, precision, act="relu")
-        scripted = torch.jit.script(lin)
+    acts = {"none": lambda y: y, "relu": torch.relu, "tanh": torch.tanh}
+    for act, f in acts.items():
+        lin = packed_linear(w, b, precision, act=act)
+        with torch.inference_mode():
+            y = lin(x).float()
+        with torch.no_grad():
+            y_grad_mode = lin(x).float()
+        pre = x @ w + b
+        assert y.shape == (7, 24)
+        assert float((y - f(pre)).abs().max() / pre.abs().max()) < TOLERANCE[precision], act
+        assert torch.equal(y, y_grad_mode)
+    w_before = w.clone()
+    lin = packed_linear(w, b, precision)
+    w.mul_(2.0)  # the module holds its own copy
     with torch.inference_mode():
-        y, ys = lin(x).float(), scripted(x).float()
-    ref = torch.relu(x @ w + b)
-    assert y.shape == (7, 24)
-    assert _rel_diff(y, ref) < TOLERANCE[precision]
-    assert torch.equal(y, ys)
+        assert _rel_diff(lin(x).float(), x @ w_before + b) < TOLERANCE[precision]
+
+
+def test_int8_linear_does_not_saturate():
+    """Large positive activations against full-scale weights: where the CPU lacks VNNI, 8-bit
+    activations would overflow fbgemm's int16 pair sums (measured 17% off); 7 bits do not."""
+    g = torch.Generator().manual_seed(0)
+    w = torch.randn(256, 400, generator=g)
+    x = torch.randn(132, 256, generator=g) * 3 + 1
+    lin = packed_linear(w, None, "int8")
+    with torch.inference_mode():
+        assert _rel_diff(lin(x), x @ w) < 2e-2
 
 
 @pytest.fixture(scope="module")
@@ -258,7 +272,6 @@ def test_bench_inference_section(tmp_path):
     variants = {(r["model"], r["variant"]) for r in inference["results"]}
     precisions = [f"for_inference {p}" for p in PRECISIONS if p != "bf16" or bf16_supported()]
     assert ("nri-rnn decoder-only", "for_inference int8") in variants
-    assert ("nri-rnn", "for_inference fp32 eager") in variants
     assert ("nri-rnn", "for_inference int8 encoder int8") in variants
     assert ("nri-rnn decoder-only", "for_inference native") in variants
     assert plain["nri-rnn for_inference native"]["cpu_median_ms"] > 0
@@ -300,10 +313,8 @@ def test_bench_inference_section(tmp_path):
 NATIVE_TOLERANCE = 3e-2  # int8 products, as the int8 precision
 
 
-def _native(model: NRIModel, script: bool = True, encoder_precision: str = "fp32"):
-    return model.for_inference(
-        "int8", script=script, encoder_precision=encoder_precision, backend="native"
-    )
+def _native(model: NRIModel, encoder_precision: str = "fp32"):
+    return model.for_inference("int8", encoder_precision=encoder_precision, backend="native")
 
 
 @pytest.mark.parametrize("kw", CONFIGS)
@@ -330,15 +341,15 @@ def test_native_rollout_at_the_default_size(default_size):
         assert 0 < _rel_diff(out, ref) < 1e-2
 
 
-def test_native_rollout_is_permutation_equivariant_and_eager_equals_scripted():
+def test_native_rollout_is_permutation_equivariant_and_repeatable():
     model = _model(use_velocity=True)
-    fast, eager = _native(model), _native(model, script=False)
+    fast, again = _native(model), _native(model)
     inp = _input(model)
     perm = torch.tensor([3, 0, 4, 1, 2])
     permuted = _permuted(inp, perm)
     for source in ("inferred", "true"):
         a = fast(inp, STEPS, source).predictions
-        assert torch.equal(a, eager(inp, STEPS, source).predictions)
+        assert torch.equal(a, again(inp, STEPS, source).predictions)
         b = fast(permuted, STEPS, source).predictions
         assert _rel_diff(b, a[:, perm]) < 1e-5  # the sums at the receivers in another order
 

@@ -19,6 +19,7 @@ After Kipf et al. (2018), with these differences:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
@@ -34,7 +35,9 @@ from smgraph.models.base import (
     step_actions,
     zero_output_layer,
 )
-from smgraph.models.nri_inference import RNNInference
+
+if TYPE_CHECKING:  # nri_inference builds on this module: imported when first used
+    from smgraph.models.nri_inference import RNNInference
 
 __all__ = [
     "EdgeGroups",
@@ -516,7 +519,6 @@ class NRIModel(DynamicsModel):
     def for_inference(
         self,
         precision: str = "fp32",
-        script: bool = True,
         encoder_precision: str = "fp32",
         backend: str = "torch",
     ) -> RNNInference:
@@ -530,7 +532,9 @@ class NRIModel(DynamicsModel):
         Call it like the model: ``fast(inp, steps, edge_source) -> ModelOutput``.
         Rebuild after training further.
         """
-        return RNNInference(self, precision, script, encoder_precision, backend)
+        from smgraph.models.nri_inference import RNNInference
+
+        return RNNInference(self, precision, encoder_precision, backend)
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)

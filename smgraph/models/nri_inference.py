@@ -19,9 +19,9 @@ What it changes (all exact in float32):
 * the input gates: the action part is one row per step (the actions are the same for
   every node), the state part of the burn-in frames one product before the loop;
 * the edges are sorted by type once per call (one ``argsort``);
-* the rollout (its preparation and the GRU loop) and the encoder are TorchScript modules
-  (:class:`RolloutDecoder`, :class:`FastEncoder`), so their ops run without the Python
-  interpreter between them (``script=False`` keeps them eager).
+* the rollout (its preparation and the GRU loop, :class:`RolloutDecoder`) and the encoder
+  (:class:`FastEncoder`) are plain eager modules of torch ops (torch 2.16 has no
+  TorchScript).
 
 Precisions (``PRECISIONS``), chosen separately for the decoder (``precision``) and the
 encoder (``encoder_precision``, float32 by default so that the inferred graph is the
@@ -33,7 +33,7 @@ position update, the encoder's last layer) stays float32. ``"int8"`` quantises t
 weights per output channel, activations dynamically per tensor (the kernels behind
 ``torch.ao.quantization.quantize_dynamic``).
 
-Backends (``BACKENDS``) of the decoder: ``"torch"`` (the TorchScript loop above, any
+Backends (``BACKENDS``) of the decoder: ``"torch"`` (the eager loop above, any
 precision) and ``"native"`` (:class:`NativeRollout`, with ``precision="int8"``): the
 inputs are prepared by the same :class:`RolloutInputs`, then the whole loop runs in
 one call of the Rust core (``smgraph._native.Int8GruRollout``, ``src/gru_rollout.rs``):
@@ -44,7 +44,7 @@ int8 weights per output channel, activations per row, on AMX tiles
 
 import copy
 import warnings
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import torch
 from torch import Tensor, nn
@@ -52,9 +52,7 @@ from torch import Tensor, nn
 from smgraph import _native
 from smgraph.graph import edges_to_labels, fully_connected
 from smgraph.models.base import ModelInput, ModelOutput
-
-if TYPE_CHECKING:
-    from smgraph.models.nri import NRIModel
+from smgraph.models.nri import NRIModel, RNNDecoder
 
 __all__ = [
     "BACKENDS",
@@ -66,30 +64,41 @@ __all__ = [
     "RolloutDecoder",
     "RolloutInputs",
     "bf16_supported",
+    "int8_full_range",
+    "int8_supported",
     "packed_linear",
-    "script_module",
 ]
 
 Precision = Literal["fp32", "bf16", "int8"]
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "int8")
-#: Where the decoder's rollout runs: TorchScript ops, or one call of the Rust core.
+#: Where the decoder's rollout runs: torch ops, or one call of the Rust core.
 BACKENDS: tuple[str, ...] = ("torch", "native")
 ACTIVATIONS: tuple[str, ...] = ("none", "relu", "tanh")
 
 
-def script_module(module: nn.Module) -> nn.Module:
-    """``torch.jit.script(module)``, without the deprecation warning of torch 2.15."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        return torch.jit.script(module)
-
-
 def bf16_supported() -> bool:
-    """Whether oneDNN's prepacked bfloat16 linear runs on this CPU."""
+    """Whether oneDNN's prepacked bfloat16 linear (``torch.ops.mkldnn._reorder_linear_weight``,
+    ``_linear_pointwise``) exists in this torch build and runs on this CPU."""
     try:
+        mkldnn = torch.ops.mkldnn
         return bool(
-            torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+            torch.backends.mkldnn.is_available()
+            and mkldnn._is_mkldnn_bf16_supported()
+            and hasattr(mkldnn, "_reorder_linear_weight")
+            and hasattr(mkldnn, "_linear_pointwise")
         )
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def int8_supported() -> bool:
+    """Whether torch's dynamic int8 linear (``torch.ops.quantized.linear_prepack``,
+    ``linear_dynamic``, ``linear_relu_dynamic``) exists in this build with a CPU engine."""
+    try:
+        quantized = torch.ops.quantized
+        ops = ("linear_prepack", "linear_dynamic", "linear_relu_dynamic")
+        engines = set(torch.backends.quantized.supported_engines) - {"none"}
+        return bool(engines) and all(hasattr(quantized, op) for op in ops)
     except (AttributeError, RuntimeError):
         return False
 
@@ -127,16 +136,34 @@ class _LinearBF16(nn.Module):
         self.act = act
 
     def forward(self, x: Tensor) -> Tensor:
-        scalars: list[int | float | complex | None] = []  # TorchScript's Scalar?[]
         return torch.ops.mkldnn._linear_pointwise(
-            x.to(torch.bfloat16), self.packed, self.bias, self.act, scalars, ""
+            x.to(torch.bfloat16), self.packed, self.bias, self.act, [], ""
         )
 
 
+def int8_full_range() -> bool:
+    """Whether torch's int8 kernels may quantise activations to the full 8 bits here.
+
+    fbgemm multiplies uint8 activations by int8 weights with VNNI where the CPU has it
+    (exact int32 sums); without it (AVX2, AVX-512 without VNNI) it uses ``vpmaddubsw``,
+    whose int16 pair sums saturate for 8-bit activations, so there they are quantised to
+    7 bits (``reduce_range``, as ``torch.ao.quantization.quantize_dynamic`` does).
+    """
+    vnni = getattr(torch.cpu, "_is_vnni_supported", None)  # avx512_vnni
+    try:
+        return bool(vnni is not None and vnni())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 class _LinearInt8(nn.Module):
-    """act(x W + b) with W int8 per output channel, x quantised per call: float32 in and out."""
+    """act(x W + b) with W int8 per output channel, x quantised per call: float32 in and out.
+
+    The activations get 8 bits on CPUs with VNNI, 7 elsewhere (:func:`int8_full_range`).
+    """
 
     act: str
+    reduce_range: bool
 
     def __init__(self, weight: Tensor, bias: Tensor, act: str) -> None:
         super().__init__()
@@ -148,11 +175,12 @@ class _LinearInt8(nn.Module):
             qw = torch.quantize_per_channel(weight.T.contiguous(), scale, zero, 0, torch.qint8)
         self.packed = torch.ops.quantized.linear_prepack(qw, bias)
         self.act = act
+        self.reduce_range = not int8_full_range()
 
     def forward(self, x: Tensor) -> Tensor:
         if self.act == "relu":
-            return torch.ops.quantized.linear_relu_dynamic(x, self.packed, False)
-        y = torch.ops.quantized.linear_dynamic(x, self.packed, False)
+            return torch.ops.quantized.linear_relu_dynamic(x, self.packed, self.reduce_range)
+        y = torch.ops.quantized.linear_dynamic(x, self.packed, self.reduce_range)
         if self.act == "tanh":
             return y.tanh_()
         return y
@@ -178,8 +206,16 @@ def packed_linear(
         return _LinearFP32(w, b, act)
     if precision == "bf16":
         if not bf16_supported():
-            raise ValueError("precision='bf16' needs oneDNN bfloat16 support on this CPU")
+            raise ValueError(
+                "precision='bf16' needs oneDNN's prepacked bfloat16 linear "
+                "(torch.ops.mkldnn._linear_pointwise) and a CPU with bfloat16 support"
+            )
         return _LinearBF16(w, b, act, rows_hint)
+    if not int8_supported():
+        raise ValueError(
+            "precision='int8' needs torch's dynamic int8 linear (torch.ops.quantized."
+            "linear_dynamic) with a quantized CPU engine, missing from this torch build"
+        )
     return _LinearInt8(w, b, act)
 
 
@@ -198,7 +234,7 @@ def _folded(weight: Tensor, bias: Tensor, scale: Tensor, shift: Tensor) -> tuple
 
 
 class FastEncoder(nn.Module):
-    """The eval-mode :class:`MLPEncoder` on node-major flat tensors, batch norm folded, scriptable.
+    """The eval-mode :class:`MLPEncoder` on node-major flat tensors, batch norm folded.
 
     ``forward(x [BN, n_in], pairs [2 BE] rows (sender, receiver) of the pair products viewed
     [2 BN, H] per edge, offsets [BE] = 0, 2, 4, ..., recv [BE] receivers, inv_in: 1 /
@@ -278,7 +314,7 @@ class FastEncoder(nn.Module):
 
 
 class RolloutInputs(nn.Module):
-    """What every rollout step reads, prepared once per call, scriptable.
+    """What every rollout step reads, prepared once per call.
 
     ``forward(pos [B, N, L, D], actions [B, L, F], labels [B, E] edge types, fs, fr [B E]
     flat sender / receiver nodes, steps) -> (frames [bi, BN, D], gi_act [S, B, 3H],
@@ -325,9 +361,7 @@ class RolloutInputs(nn.Module):
         bn = b * n
         keys = labels.reshape(-1)
         order = torch.argsort(keys, stable=True)
-        counts = torch.jit.annotate(
-            list[int], torch.bincount(keys, minlength=self.edge_types).tolist()
-        )
+        counts: list[int] = torch.bincount(keys, minlength=self.edge_types).tolist()
         skipped = 0
         for c in counts[:first]:
             skipped += c
@@ -352,7 +386,7 @@ class RolloutInputs(nn.Module):
 
 
 class RolloutDecoder(nn.Module):
-    """Burn-in + rollout of the GRU decoder on node-major flat tensors, scriptable.
+    """Burn-in + rollout of the GRU decoder on node-major flat tensors.
 
     ``forward(pos [B, N, L, D], actions [B, L, F], labels [B, E] edge types, fs, fr [B E]
     flat sender / receiver nodes, steps) -> predictions [B, N, steps, D]``: the inputs
@@ -479,7 +513,7 @@ class RolloutDecoder(nn.Module):
 class NativeRollout(nn.Module):
     """The GRU rollout in one call of the Rust core (``smgraph._native.Int8GruRollout``).
 
-    Same signature as :class:`RolloutDecoder`; the inputs are prepared by a scripted
+    Same signature as :class:`RolloutDecoder`; the inputs are prepared by
     :class:`RolloutInputs`, then the whole loop runs natively: every product but the
     two small ones (state part of the input gates, the output layer) in int8, weights
     per output channel, activations per row, on the CPU's AMX tile unit where it has
@@ -490,11 +524,9 @@ class NativeRollout(nn.Module):
     one thread.
     """
 
-    def __init__(
-        self, inputs: RolloutInputs, rollout: "_native.Int8GruRollout", script: bool = True
-    ) -> None:
+    def __init__(self, inputs: RolloutInputs, rollout: "_native.Int8GruRollout") -> None:
         super().__init__()
-        self.inputs: nn.Module = script_module(inputs) if script else inputs
+        self.inputs = inputs
         self.rollout = rollout
 
     def forward(
@@ -533,14 +565,11 @@ class RNNInference:
 
     def __init__(
         self,
-        model: "NRIModel",
+        model: NRIModel,
         precision: str = "fp32",
-        script: bool = True,
         encoder_precision: str = "fp32",
         backend: str = "torch",
     ) -> None:
-        from smgraph.models.nri import RNNDecoder
-
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         if encoder_precision not in PRECISIONS:
@@ -615,7 +644,7 @@ class RNNInference:
                 }
                 arrays = {k: w.detach().float().contiguous().numpy() for k, w in weights.items()}
                 rollout = _native.Int8GruRollout(**arrays, velocity=cfg.use_velocity)
-                decoder = NativeRollout(inputs, rollout, script=script)
+                decoder = NativeRollout(inputs, rollout)
             else:
                 decoder = RolloutDecoder(
                     inputs,
@@ -633,13 +662,8 @@ class RNNInference:
                     vel=cfg.use_velocity,
                 )
             encoder = FastEncoder(model.encoder, encoder_precision)
-        self.scripted = script
         self.decoder: nn.Module = decoder
         self.encoder: nn.Module = encoder
-        if script:
-            if backend == "torch":  # the native one scripts its input preparation itself
-                self.decoder = script_module(decoder)
-            self.encoder = script_module(encoder)
         self._flat_edges: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
         self._encoder_pairs: dict[tuple[int, int], tuple[Tensor, Tensor]] = {}
 
