@@ -299,12 +299,12 @@ class FastEncoder(nn.Module):
         bn = x.shape[0]
         x = self._elu(self.l1b(self._elu(self.l1a(x))))
         rows = self._f32(self.l2(x)).view(-1, h)
-        e = torch.nn.functional.embedding_bag(pairs, rows, offsets, mode="sum")  # sender + receiver
+        e = torch.embedding_bag(rows, pairs, offsets, False, 0)[0]  # sender + receiver
         e = self._elu_edges(self.l2b(self._elu_edges(e)))  # [BE, H]; its batch norm is in l3a, l4e
         x = torch.zeros(bn, h, dtype=e.dtype).index_add_(0, recv, e, alpha=inv_in)
         x = self._elu(self.l3b(self._elu(self.l3a(x))))
         rows = self._f32(self.l4(x)).view(-1, h)
-        pre = torch.nn.functional.embedding_bag(pairs, rows, offsets, mode="sum")
+        pre = torch.embedding_bag(rows, pairs, offsets, False, 0)[0]
         if self.fp32_skip:
             pre = torch.addmm(pre, e, self.w4e)
         else:
@@ -427,9 +427,6 @@ class RolloutDecoder(nn.Module):
         self.bf16 = bf16
         self.vel = vel
 
-    def _f32(self, y: Tensor) -> Tensor:
-        return y.float() if self.bf16 else y
-
     def forward(
         self, pos: Tensor, actions: Tensor, labels: Tensor, fs: Tensor, fr: Tensor, steps: int
     ) -> Tensor:
@@ -461,18 +458,35 @@ class RolloutDecoder(nn.Module):
         input gates, agg0 [BN, H] the zero state's messages, pairs [M, 2] rows (sender,
         receiver) of the fused product per message edge, recv [t] receivers of each type's
         edges, starts [t + 1] type offsets, total = S steps -> predictions [BN, steps, D]."""
-        hid, stride, vel = self.hid, self.stride, self.vel
+        # eager Python: every op is dispatched from here, so the loop keeps their count low
+        # (module forwards and buffers bound to locals once, gate slices by one split)
+        hid, stride, vel, bf16 = self.hid, self.stride, self.vel, self.bf16
+        w_state, fc3_w, fc3_b = self.w_state, self.fc3_w, self.fc3_b
+        fused_fn, head_fn, gates_fn, fc2_fn = (
+            self.fused.forward,
+            self.head.forward,
+            self.gates.forward,
+            self.fc2.forward,
+        )
+        # (layer, receivers, rows of the type's edges) of every type that has edges
+        second = [
+            (layer.forward, recv[k], starts[k], starts[k + 1])
+            for k, layer in enumerate(self.second)
+            if starts[k + 1] > starts[k]
+        ]
         bi, bn = frames.shape[0], frames.shape[1]
         # the burn-in frames are given: their state part of the input gates in one product
         st = frames
         if vel:  # v = 0 at the first frame
             st = torch.cat([frames, frames - torch.cat([frames[:1], frames[:-1]])], dim=2)
-        gi_burn = torch.mm(st.reshape(bi * bn, -1), self.w_state).view(bi, bn, -1)
+        gi_burn = torch.mm(st.reshape(bi * bn, -1), w_state).view(bi, bn, -1)
         gi_burn = gi_burn.add_(gi_act[:bi])
         hidden = torch.zeros(bn, hid, dtype=frames.dtype)
+        no_msgs = torch.zeros(bn, hid, dtype=frames.dtype)  # read only: index_add, not _
         agg = agg0
-        fused = torch.empty(0, dtype=frames.dtype)
-        # embedding_bag with 1-D indices and given offsets (2-D ones build offsets per call)
+        fused = no_msgs
+        # embedding_bag with 1-D indices and given offsets (2-D ones build offsets per call);
+        # torch.embedding_bag itself, without the argument checks of F.embedding_bag
         flat = pairs.reshape(-1)
         offsets = torch.arange(0, flat.shape[0], 2)
         preds: list[Tensor] = []
@@ -484,28 +498,34 @@ class RolloutDecoder(nn.Module):
             else:
                 x = preds[-1]
                 st = torch.cat([x, x - prev], dim=1) if vel else x
-                gi = torch.addmm(gi_act[s], st, self.w_state)
+                gi = torch.addmm(gi_act[s], st, w_state)
             if s > 0:  # messages of the hidden state; step 0's are agg0 (zero state)
-                agg = torch.zeros(bn, hid, dtype=frames.dtype)
-                if pairs.shape[0] > 0:  # tanh of (sender row + receiver row) per edge
-                    rows = self._f32(fused).view(-1, hid)
-                    a = torch.nn.functional.embedding_bag(flat, rows, offsets, mode="sum").tanh_()
-                    for k, layer in enumerate(self.second):
-                        lo, hi = starts[k], starts[k + 1]
-                        if hi > lo:
-                            agg.index_add_(0, recv[k], self._f32(layer(a[lo:hi])))
-            g = self._f32(self.gates(agg))
-            rz = g[:, : 2 * hid].add_(gi[:, : 2 * hid]).sigmoid_()
-            cand = torch.addcmul(gi[:, 2 * hid :], rz[:, :hid], g[:, 2 * hid :]).tanh_()
-            hidden = torch.lerp(cand, hidden, rz[:, hid:])
+                agg = no_msgs
+                if second:  # tanh of (sender row + receiver row) per edge
+                    rows = (fused.float() if bf16 else fused).view(-1, hid)
+                    a = torch.embedding_bag(rows, flat, offsets, False, 0)[0].tanh_()
+                    for j, (layer, rk, lo, hi) in enumerate(second):
+                        m = layer(a[lo:hi])
+                        if bf16:
+                            m = m.float()
+                        agg = no_msgs.index_add(0, rk, m) if j == 0 else agg.index_add_(0, rk, m)
+            g = gates_fn(agg)
+            if bf16:
+                g = g.float()
+            g_rz, g_n = g.split((2 * hid, hid), 1)
+            i_rz, i_n = gi.split((2 * hid, hid), 1)
+            r, z = g_rz.add_(i_rz).sigmoid_().split(hid, 1)
+            hidden = torch.lerp(torch.addcmul(i_n, r, g_n).tanh_(), hidden, z)
             if s + 1 < total:  # message node products of the next step | Wo1 h
-                fused = self.fused(hidden)
+                fused = fused_fn(hidden)
                 o = fused.view(-1, hid)[stride - 1 :: stride]
             else:  # the last step needs only the output MLP
-                o = self.head(hidden)
+                o = head_fn(hidden)
             if s >= bi - 1:
-                y = self._f32(self.fc2(self._f32(o).relu()))
-                preds.append(torch.addmm(self.fc3_b, y, self.fc3_w).add_(x))
+                y = fc2_fn((o.float() if bf16 else o).relu())
+                if bf16:
+                    y = y.float()
+                preds.append(torch.addmm(fc3_b, y, fc3_w).add_(x))
             prev = x
         return torch.stack(preds, dim=1)
 
