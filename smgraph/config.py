@@ -5,6 +5,16 @@ Every run writes its :class:`TrainConfig` as ``config.json`` beside its checkpoi
 The defaults follow the authors' setup (NRI: batch 32, Adam at 5e-4 halved every
 200 of 500 epochs, 256 encoder / 400 decoder hidden units, Gumbel temperature 0.5,
 output variance 5e-5), with the step decay scaled to our default of 100 epochs.
+
+Two training protocols (``protocol``):
+
+- ``"dense"``: every window of every training hand once per epoch (36 windows a
+  hand at stride 1), shuffled; validation on windows at ``eval_t0, eval_t0 +
+  valid_stride, ...``; stop after ``patience`` epochs without a lower validation MSE.
+- ``"paper"``: the budget of the authors' code (``joaodalmeida/SMG``, see
+  :data:`PAPER_BUDGETS` and :func:`paper_defaults`): one window per training hand
+  per epoch at fixed frames, in store order; validation on the whole rest of every
+  validation hand; SMG's early-stopping rule (:func:`smgraph.train.paper_should_stop`).
 """
 
 from __future__ import annotations
@@ -16,15 +26,78 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+#: The authors' baselines (``joaodalmeida/SMG``, ``models/linear_baseline.py`` and
+#: ``models/lstm_baseline.py``), see :mod:`smgraph.models.paper_baselines`.
+PAPER_MODEL_NAMES = ("linear-paper", "mlp-paper", "lstm-paper")
 #: Model names :func:`smgraph.models.build_model` knows.
-MODEL_NAMES = ("last", "linear", "mlp", "lstm", "nri-mlp", "nri-rnn")
+MODEL_NAMES = ("last", "linear", "mlp", "lstm", "nri-mlp", "nri-rnn", *PAPER_MODEL_NAMES)
 #: Models with an edge encoder (and so edge losses and edge metrics).
 NRI_MODELS = ("nri-mlp", "nri-rnn")
+#: Models whose input is the flattened vector of all nodes: they take only their N.
+FIXED_NODE_MODELS = ("linear", "mlp", "lstm", *PAPER_MODEL_NAMES)
+#: Models with SMG's recurrent burn-in loop (``step <= burn_in_steps``), where
+#: ``smg_burn_in`` applies.
+SMG_BURN_IN_MODELS = ("nri-rnn", "lstm-paper")
 #: Burn-in (frames of ground truth before the first prediction) when not given.
-DEFAULT_BURN_IN = {"lstm": 50}
+DEFAULT_BURN_IN = {"lstm": 50, "lstm-paper": 50}
 EDGE_MODES = ("supervised", "unsupervised")
-NORMALISATIONS = ("minmax", "standard")
+NORMALISATIONS = ("minmax", "standard", "scalar")
 DEVICES = ("auto", "cpu", "cuda")
+PROTOCOLS = ("dense", "paper")
+
+
+@dataclass(frozen=True)
+class PaperBudget:
+    """The training budget of one family of the authors' scripts (``joaodalmeida/SMG``).
+
+    epochs, patience, lr_decay_every: the scripts' ``--epochs``, ``--patience`` and
+    ``--lr-decay`` defaults (``None`` patience: the rule can never fire within
+    ``epochs``); to_end: training rolls out to the last frame (the linear and MLP
+    baselines) instead of the ``pred_train`` window. Every script: batch 32, Adam at
+    lr 5e-4, the rate times 0.5 every ``lr_decay_every`` epochs.
+    """
+
+    epochs: int
+    patience: int | None
+    lr_decay_every: int
+    to_end: bool = False
+    source: str = ""
+
+
+#: SMG's budgets: ``models/train.py`` lines 33-96 for the NRI (epochs 220, patience 5,
+#: lr decay 100), ``models/linear_baseline.py`` lines 33-78 (epochs 200, patience 200
+#: which cannot fire in 200 epochs, lr decay 200, 49-step rollouts in training) and
+#: ``models/lstm_baseline.py`` lines 32-77 (epochs 200, patience 40, lr decay 200).
+#: Our own baselines under the paper protocol get the NRI's budget.
+PAPER_BUDGETS = {
+    "nri": PaperBudget(220, 5, 100, source="models/train.py:33,72,88"),
+    "linear-paper": PaperBudget(200, None, 200, True, "models/linear_baseline.py:33,62,74"),
+    "mlp-paper": PaperBudget(200, None, 200, True, "models/linear_baseline.py:33,62,74"),
+    "lstm-paper": PaperBudget(200, 40, 200, source="models/lstm_baseline.py:32,61,73"),
+}
+
+
+def paper_budget(model: str) -> PaperBudget:
+    """The :class:`PaperBudget` of ``model`` (the NRI's for every model but the
+    authors' baselines)."""
+    _check_choice("model", model, MODEL_NAMES)
+    return PAPER_BUDGETS.get(model, PAPER_BUDGETS["nri"])
+
+
+def paper_defaults(model: str, encoder_frames: int = 50) -> dict[str, Any]:
+    """TrainConfig values of the paper protocol for ``model``: its budget, batch 32,
+    lr 5e-4, and the first predicted frame ``encoder_frames + 1`` (SMG: frame 51)."""
+    b = paper_budget(model)
+    return {
+        "protocol": "paper",
+        "epochs": b.epochs,
+        "patience": b.patience,
+        "lr_decay_every": b.lr_decay_every,
+        "lr_gamma": 0.5,
+        "lr": 5e-4,
+        "batch_size": 32,
+        "eval_t0": encoder_frames + 1,
+    }
 
 
 @dataclass
@@ -63,9 +136,13 @@ class TrainConfig:
         valid_stride: validation uses first predicted frames ``eval_t0, eval_t0 +
             valid_stride, ...`` that leave ``prediction_steps`` frames.
         patience: stop after this many epochs without a better validation loss
-            (``None``: never stop early). The best epoch is kept either way.
-        normalisation: ``"minmax"`` (per coordinate to [-1, 1], as NRI) or
-            ``"standard"`` (per coordinate zero mean, unit standard deviation).
+            (``None``: never stop early). The best epoch is kept either way. Under the
+            paper protocol SMG's rule: stop when ``epoch > best_epoch + patience`` or
+            the validation loss rose in ``patience / 2`` epochs in a row.
+        normalisation: ``"minmax"`` (per coordinate to [-1, 1]), ``"standard"`` (per
+            coordinate zero mean, unit standard deviation) or ``"scalar"`` (one offset
+            and scale over all coordinates to [-1, 1], as SMG's ``utils.load_data``).
+        protocol: ``"dense"`` or ``"paper"`` (see the module docstring).
         permute_nodes: shuffle the node order of every training sample (augmentation;
             edges are permuted to match).
         seed: seeds the model initialisation, the loader shuffles and the Gumbel noise.
@@ -73,6 +150,19 @@ class TrainConfig:
         max_train_batches, max_valid_batches: cap the batches per epoch (``None``: all).
         threads: torch intra-op CPU threads (``None``: torch's default, one per core).
             On a small, busy machine 1 can be several times faster than the default.
+        train_subset: train on the first ``train_subset`` hands of the training store
+            only (``None``: all), the normaliser fitted on them; for same-data
+            comparisons between budgets.
+        smg_burn_in: the recurrent decoder is fed the ground truth while ``step <=
+            burn_in`` as in SMG's ``RNNDecoder`` (``models/modules.py``): one true frame
+            more than the burn-in, the first target included (``nri-rnn``,
+            ``lstm-paper`` only).
+        max_steps: stop after this many gradient steps in all (``None``: no limit); the
+            epoch in progress is cut there, validated and checkpointed.
+        max_seconds: stop once the training time (resumes included) exceeds this many
+            seconds, checked after every batch, validated as ``max_steps``.
+        tf32: on CUDA, float32 matrix products in TF32 (``torch.set_float32_matmul_
+            precision("high")``); a setting of how, not what, is trained.
         extra: further :class:`~smgraph.models.base.ModelConfig` options passed to the
             model as they are (e.g. ``{"baseline_hidden": 64, "action_frames": 2}``); see
             :func:`extra_model_fields`.
@@ -111,6 +201,12 @@ class TrainConfig:
     max_train_batches: int | None = None
     max_valid_batches: int | None = None
     threads: int | None = None
+    protocol: str = "dense"
+    train_subset: int | None = None
+    smg_burn_in: bool = False
+    max_steps: int | None = None
+    max_seconds: float | None = None
+    tf32: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -135,9 +231,25 @@ class TrainConfig:
         return DEFAULT_BURN_IN.get(self.model, 5)
 
     @property
+    def train_steps(self) -> int:
+        """Predicted frames per training window: ``prediction_steps`` (dense); under the
+        paper protocol SMG's slice ``data[:, :, E-B+1 : E+P]`` (``models/train.py``
+        line 241, E = 50 encoder frames, B = burn-in, P = ``pred_train``) holds
+        ``P - 1`` targets after the burn-in, and the authors' linear and MLP baselines
+        roll out to the last frame (``frames - eval_t0``, known once the data is)."""
+        if self.protocol == "paper":
+            return self.prediction_steps - 1
+        return self.prediction_steps
+
+    @property
+    def paper_to_end(self) -> bool:
+        """Under the paper protocol, whether training rolls out to the last frame."""
+        return self.protocol == "paper" and paper_budget(self.model).to_end
+
+    @property
     def window(self) -> int:
-        """Frames per training window: burn-in + prediction steps."""
-        return self.resolved_burn_in + self.prediction_steps
+        """Frames per training window: burn-in + predicted steps (``train_steps``)."""
+        return self.resolved_burn_in + self.train_steps
 
     # -- validation -----------------------------------------------------------------
 
@@ -147,7 +259,8 @@ class TrainConfig:
         _check_choice("edges", self.edges, EDGE_MODES)
         _check_choice("normalisation", self.normalisation, NORMALISATIONS)
         _check_choice("device", self.device, DEVICES)
-        for name in ("skip_first", "use_velocity", "permute_nodes"):
+        _check_choice("protocol", self.protocol, PROTOCOLS)
+        for name in ("skip_first", "use_velocity", "permute_nodes", "smg_burn_in", "tf32"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.edge_types not in (2, 3) or isinstance(self.edge_types, bool):
@@ -169,9 +282,33 @@ class TrainConfig:
             ("seed", 0),
         ):
             _check_int(name, getattr(self, name), low)
-        for name in ("burn_in", "patience", "max_train_batches", "max_valid_batches", "threads"):
+        for name in (
+            "burn_in",
+            "patience",
+            "max_train_batches",
+            "max_valid_batches",
+            "threads",
+            "train_subset",
+            "max_steps",
+        ):
             if getattr(self, name) is not None:
                 _check_int(name, getattr(self, name), 1)
+        if self.max_seconds is not None and (
+            not _is_real(self.max_seconds)
+            or not math.isfinite(self.max_seconds)
+            or self.max_seconds <= 0
+        ):
+            raise ValueError(f"max_seconds must be a finite number > 0, got {self.max_seconds!r}")
+        if self.smg_burn_in and self.model not in SMG_BURN_IN_MODELS:
+            raise ValueError(
+                f"smg_burn_in applies to {list(SMG_BURN_IN_MODELS)} only (SMG's recurrent "
+                f"burn-in loop), model is {self.model!r}"
+            )
+        if self.protocol == "paper" and self.prediction_steps < 2:
+            raise ValueError(
+                "the paper protocol trains on prediction_steps - 1 targets (SMG's window); "
+                f"prediction_steps must be >= 2, got {self.prediction_steps}"
+            )
         for name in ("lr", "tau", "variance"):
             value = getattr(self, name)
             if not _is_real(value) or not math.isfinite(value) or value <= 0:

@@ -6,7 +6,9 @@ applied to every split at evaluation, whatever its number of nodes or fingers.
 
 - Positions: per coordinate (x, y, z), pooled over samples, frames and nodes, so the
   statistics fit any N. ``"minmax"`` maps each coordinate's training range to
-  [-1, 1] (as NRI does per dataset); ``"standard"`` gives zero mean, unit variance.
+  [-1, 1]; ``"standard"`` gives zero mean, unit variance; ``"scalar"`` maps the range
+  of all coordinates together to [-1, 1] with one offset and one scale, as the
+  authors' ``utils.load_data`` (``loc_max = loc_train.max()``).
 - Actions: one offset and one scale pooled over every finger (all cables are the
   same kind of actuator), so they fit any F.
 - A store with fewer fingers than the model has action channels (``test_fingers``:
@@ -20,6 +22,11 @@ Training windows of ``burn_in + prediction_steps`` frames start anywhere in
 burn-in 50) starts anywhere in ``[0, T - window]``. Validation and evaluation are
 deterministic: the first predicted frame is ``t0`` (55) for every model, so every
 model is scored on the same target frames.
+
+Node slots (:func:`pad_node_slots`): a hand with fewer nodes than a fixed-size model
+takes (``test_fingers``: 9 of 12) is padded to the model's slots as the authors'
+data kept 12 slots: the missing finger's nodes sit still at the hand frame's origin
+(0 mm), with no edges, and its cable is not pulled.
 """
 
 from __future__ import annotations
@@ -90,7 +97,15 @@ class Normaliser:
             raise ValueError(f"actions must be [S, T, F], got {actions.shape}")
         pos = positions.reshape(-1, positions.shape[-1]).astype(np.float64)
         act = actions.reshape(-1).astype(np.float64)
-        if mode == "minmax":
+        if mode == "scalar":
+            lo, hi = pos.min(), pos.max()
+            pos_offset = np.full(pos.shape[1], (hi + lo) / 2)
+            pos_scale = np.full(pos.shape[1], (hi - lo) / 2)
+            if act.size:
+                act_offset, act_scale = (act.max() + act.min()) / 2, (act.max() - act.min()) / 2
+            else:
+                act_offset, act_scale = 0.0, 1.0
+        elif mode == "minmax":
             lo, hi = pos.min(axis=0), pos.max(axis=0)
             pos_offset, pos_scale = (hi + lo) / 2, (hi - lo) / 2
             if act.size:
@@ -151,6 +166,59 @@ class Normaliser:
     def load_json(cls, path: str | Path) -> Normaliser:
         """Read statistics written by :meth:`save_json`."""
         return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+#: The normalisations every run is scored in, whatever it was trained with: ours
+#: (per coordinate) and the authors' (one scalar).
+SCORING_MODES = ("minmax", "scalar")
+
+
+def scoring_normalisers(positions: np.ndarray, actions: np.ndarray) -> dict[str, Normaliser]:
+    """The :data:`SCORING_MODES` normalisers of raw training arrays [S, T, N, D], [S, T, F]."""
+    return {mode: Normaliser.fit(positions, actions, mode) for mode in SCORING_MODES}
+
+
+def subset_raw(raw: dict[str, np.ndarray | None], k: int | None) -> dict[str, np.ndarray | None]:
+    """The first ``k`` samples of raw split arrays (all of them for ``None``)."""
+    if k is None:
+        return raw
+    n = raw["positions"].shape[0]  # type: ignore[union-attr]
+    if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= n:
+        raise ValueError(f"train_subset must be an int in [1, {n}] (the store's hands), got {k!r}")
+    return {key: (None if v is None else v[:k]) for key, v in raw.items()}
+
+
+def pad_node_slots(
+    raw: dict[str, np.ndarray | None], slots: int
+) -> tuple[dict[str, np.ndarray | None], int]:
+    """Raw split arrays with the node axis padded to ``slots`` (the authors' 12).
+
+    Padded nodes sit at 0 mm on every frame, have no edges and belong to finger ids
+    after the store's own (``node_finger``); they are appended after the real nodes.
+    Returns (padded arrays, real node count N). Errors: more nodes than ``slots``.
+    """
+    pos = raw["positions"]
+    assert pos is not None
+    s, t, n, d = pos.shape
+    if not isinstance(slots, int) or isinstance(slots, bool) or slots < n:
+        raise ValueError(f"cannot pad {n} nodes to {slots!r} slots (slots must be >= {n})")
+    if slots == n:
+        return raw, n
+    out = dict(raw)
+    out["positions"] = np.concatenate([pos, np.zeros((s, t, slots - n, d), pos.dtype)], axis=2)
+    edges = raw.get("edges")
+    if edges is not None:
+        padded = np.zeros((s, slots, slots), dtype=edges.dtype)
+        padded[:, :n, :n] = edges
+        out["edges"] = padded
+    finger = raw.get("node_finger")
+    if finger is not None:
+        first = int(np.max(finger)) + 1 if finger.size else 0
+        extra = first + np.arange(slots - n) // 3
+        out["node_finger"] = np.concatenate(
+            [finger, np.broadcast_to(extra, (s, slots - n)).astype(finger.dtype)], axis=1
+        )
+    return out, n
 
 
 def match_actions(actions: np.ndarray, n_actions: int) -> tuple[np.ndarray, int]:

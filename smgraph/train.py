@@ -13,6 +13,15 @@ Validation (early stopping, best checkpoint) scores every model the way evaluati
 does: deterministic windows whose first predicted frame is ``eval_t0``, edges
 inferred by the encoder (hard), the MSE of ``prediction_steps`` predicted frames.
 
+Under ``protocol="paper"`` (the authors' ``models/train.py``) an epoch visits each
+training hand once, in store order, through one window at fixed frames (burn-in
+frames ``eval_t0 - burn_in .. eval_t0 - 1``, then ``prediction_steps - 1`` targets;
+to the last frame for the authors' linear and MLP baselines); validation rolls out
+one window per hand from ``eval_t0`` to the last frame, supervised NRI decoding
+along the true edges as SMG does, and its criterion is SMG's: the Gaussian NLL,
+averaged over batches of ``batch_size``; training stops by
+:func:`paper_should_stop`.
+
 A run directory holds ``config.json`` (the :class:`TrainConfig`), ``normaliser.json``,
 ``checkpoint.pt`` (the best epoch on ``valid``), ``last.pt`` (the last completed
 epoch, written atomically each epoch; ``--resume`` continues from it) and
@@ -39,7 +48,13 @@ from smgraph.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from smgraph.config import TrainConfig, differing_fields
+from smgraph.config import (
+    FIXED_NODE_MODELS,
+    PROTOCOLS,
+    TrainConfig,
+    differing_fields,
+    paper_defaults,
+)
 from smgraph.data import (
     Normaliser,
     SplitData,
@@ -50,6 +65,8 @@ from smgraph.data import (
     prepare_split,
     read_raw,
     resolve_device,
+    scoring_normalisers,
+    subset_raw,
     train_window_range,
 )
 from smgraph.models.base import DynamicsModel, ModelConfig, ModelInput, ModelOutput
@@ -62,16 +79,16 @@ RESUMABLE_FIELDS = (
     "max_train_batches",
     "max_valid_batches",
     "threads",
+    "tf32",
 )
-
-#: Models whose input is the flattened vector of all nodes: they take only their N.
-FIXED_NODE_MODELS = ("linear", "mlp", "lstm")
 
 CONFIG_FILE = "config.json"
 BEST_FILE = "checkpoint.pt"
 LAST_FILE = "last.pt"
 METRICS_FILE = "metrics.jsonl"
 NORMALISER_FILE = "normaliser.json"
+#: The training data's statistics in every scoring normalisation (ours and SMG's).
+SCORING_FILE = "scoring.json"
 
 
 class TrainingDiverged(RuntimeError):
@@ -98,11 +115,16 @@ def model_config_for(cfg: TrainConfig, n_nodes: int, n_actions: int, n_dims: int
         "use_velocity": cfg.use_velocity,
         "encoder_frames": cfg.encoder_frames,
     }
-    if cfg.model == "lstm":
+    if cfg.model in ("lstm", "lstm-paper"):
         values["lstm_burn_in"] = burn_in
     else:
         values["burn_in"] = burn_in
         values["history"] = min(5, burn_in)
+    if cfg.model == "lstm-paper":
+        from smgraph.models.paper_baselines import PAPER_LSTM_LAYERS
+
+        values["lstm_layers"] = PAPER_LSTM_LAYERS
+    values["smg_burn_in"] = cfg.smg_burn_in
     values.update(cfg.extra)
     return ModelConfig(**values)
 
@@ -137,13 +159,18 @@ def edge_targets(inp: ModelInput) -> torch.Tensor:
 
 
 def loss_terms(
-    cfg: TrainConfig, model: DynamicsModel, inp: ModelInput, prior: torch.Tensor | None
+    cfg: TrainConfig,
+    model: DynamicsModel,
+    inp: ModelInput,
+    prior: torch.Tensor | None,
+    steps: int | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], ModelOutput]:
-    """The training objective of one batch and its parts (detached scalar tensors, for
-    logging; read with ``.item()`` once per epoch so a GPU is not synchronised per part)."""
+    """The training objective of one batch of ``steps`` predicted frames (default
+    ``cfg.train_steps``) and its parts (detached scalar tensors, for logging; read with
+    ``.item()`` once per epoch so a GPU is not synchronised per part)."""
     from smgraph.losses import edge_cross_entropy, kl_categorical, nll_gaussian
 
-    steps = cfg.prediction_steps
+    steps = cfg.train_steps if steps is None else steps
     burn = model.burn_in
     target = inp.positions[:, :, burn : burn + steps]
     if cfg.is_nri and cfg.edges == "supervised":
@@ -170,7 +197,46 @@ def loss_terms(
 # -- data ------------------------------------------------------------------------------
 
 
+def train_steps_for(cfg: TrainConfig, frames: int) -> int:
+    """Predicted frames per training window on trajectories of ``frames`` frames."""
+    if cfg.paper_to_end:
+        return frames - cfg.eval_t0
+    return cfg.train_steps
+
+
+def valid_steps_for(cfg: TrainConfig, frames: int) -> int:
+    """Predicted frames per validation window: ``prediction_steps`` (dense), the whole
+    rest of the trajectory from ``eval_t0`` (paper, as SMG's 49-step validation)."""
+    return frames - cfg.eval_t0 if cfg.protocol == "paper" else cfg.prediction_steps
+
+
+def _paper_loaders(
+    cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int
+) -> tuple[Any, Any]:
+    """One window per hand at fixed frames, store order (SMG's unshuffled DataLoader)."""
+    loaders = []
+    for split, is_train in ((train, True), (valid, False)):
+        frames = split.n_frames
+        steps = train_steps_for(cfg, frames) if is_train else valid_steps_for(cfg, frames)
+        start = eval_start(frames, burn_in, steps, cfg.eval_t0)
+        loaders.append(
+            make_loader(
+                split,
+                window=burn_in + steps,
+                batch_size=cfg.batch_size,
+                start_min=start,
+                start_max=start,
+                context=context_window(cfg, frames),
+                shuffle=False,
+                with_edges=split.edges is not None,
+            )
+        )
+    return loaders[0], loaders[1]
+
+
 def _loaders(cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int) -> tuple[Any, Any]:
+    if cfg.protocol == "paper":
+        return _paper_loaders(cfg, train, valid, burn_in)
     frames = train.n_frames
     lo, hi = train_window_range(frames, burn_in, cfg.prediction_steps, cfg.decoder_start)
     train_loader = make_loader(
@@ -212,35 +278,76 @@ def _prior_tensor(cfg: TrainConfig, device: torch.device) -> torch.Tensor | None
 # -- the loop --------------------------------------------------------------------------
 
 
+def valid_edge_source(cfg: TrainConfig) -> str:
+    """The edges the decoder uses in validation: the true ones for supervised NRI under
+    the paper protocol (SMG overwrites the logits with the truth there too)."""
+    if cfg.protocol == "paper" and cfg.is_nri and cfg.edges == "supervised":
+        return "true"
+    return "inferred"
+
+
+#: The early-stopping criterion of each protocol (a key of :func:`validate`'s result).
+CRITERION = {"dense": "valid_mse", "paper": "valid_nll"}
+
+
+def paper_should_stop(epoch: int, best_epoch: int, rises: int, patience: int | None) -> str | None:
+    """SMG's early-stopping rule after ``epoch`` (``models/train.py`` lines 818-833).
+
+    ``rises``: epochs in a row whose validation loss exceeded the previous epoch's (the
+    loss before epoch 0 counts as 0, so epoch 0 is a rise). Stop when ``epoch >
+    best_epoch + patience`` or ``rises >= patience / 2``; never with ``patience=None``.
+    Returns the reason, or None to go on.
+    """
+    if patience is None:
+        return None
+    if epoch > best_epoch + patience:
+        return f"no improvement since epoch {best_epoch} (patience {patience})"
+    if rises >= patience / 2:
+        return f"validation loss rose {rises} epochs in a row (patience {patience} / 2)"
+    return None
+
+
 @torch.no_grad()
 def validate(
-    cfg: TrainConfig, model: DynamicsModel, loader: Any, device: torch.device
+    cfg: TrainConfig,
+    model: DynamicsModel,
+    loader: Any,
+    device: torch.device,
+    steps: int | None = None,
 ) -> dict[str, float]:
-    """Validation MSE (the early-stopping criterion) and, for NRI, edge accuracy over all
-    validation windows (one relabelling for the whole split when unsupervised)."""
+    """Validation MSE and Gaussian NLL over ``steps`` predicted frames (default
+    ``prediction_steps``) and, for NRI, edge accuracy over all validation windows (one
+    relabelling for the whole split when unsupervised). ``valid_nll`` is SMG's: the
+    NLL of each batch (summed over nodes' steps and coordinates, / (B N)), averaged over
+    batches."""
+    from smgraph.losses import nll_gaussian
     from smgraph.metrics import edge_accuracy
 
     model.eval()
-    steps = cfg.prediction_steps
+    steps = cfg.prediction_steps if steps is None else steps
+    source = valid_edge_source(cfg)
     burn = model.burn_in
     sq = torch.zeros((), dtype=torch.float64, device=device)  # read once, after the loop
-    count = 0
+    nll = torch.zeros((), dtype=torch.float64, device=device)
+    count = batches = 0
     pred_edges: list[torch.Tensor] = []
     true_edges: list[torch.Tensor] = []
     for i, batch in enumerate(loader.epoch(0)):
         if cfg.max_valid_batches is not None and i >= cfg.max_valid_batches:
             break
         inp = batch_to_input(batch, cfg.edge_types, device)
-        out = model(inp, steps, edge_source="inferred")
+        out = model(inp, steps, edge_source=source)
         target = inp.positions[:, :, burn : burn + steps]
         sq += torch.sum((out.predictions - target) ** 2).double()
+        nll += nll_gaussian(out.predictions, target, cfg.variance).double()
         count += target.numel()
+        batches += 1
         if cfg.is_nri and inp.edges is not None and out.edge_prob is not None:
             pred_edges.append(out.edge_prob.argmax(-1).cpu())
             true_edges.append(edge_targets(inp).cpu())
     if count == 0:
         raise ValueError("the validation split yields no windows")
-    result = {"valid_mse": sq.item() / count}
+    result = {"valid_mse": sq.item() / count, "valid_nll": nll.item() / batches}
     if pred_edges:
         result["valid_edge_accuracy"] = float(
             edge_accuracy(
@@ -311,13 +418,16 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     run_dir.mkdir(parents=True, exist_ok=True)
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
+    if cfg.tf32 and device.type == "cuda":
+        torch.set_float32_matmul_precision("high")
     _seed_everything(cfg.seed)
 
-    raw_train = read_raw(cfg.data, "train")
+    raw_train = subset_raw(read_raw(cfg.data, "train"), cfg.train_subset)
     if state is None:
         normaliser = Normaliser.fit(raw_train["positions"], raw_train["actions"], cfg.normalisation)
     else:
         normaliser = Normaliser.from_dict(state["normaliser"])
+    scoring = scoring_normalisers(raw_train["positions"], raw_train["actions"])
     train_data = prepare_split("train", raw_train, normaliser)
     n_actions = train_data.actions.shape[-1]
     valid_data = prepare_split("valid", read_raw(cfg.data, "valid"), normaliser, n_actions)
@@ -343,9 +453,15 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         else None
     )
     train_loader, valid_loader = _loaders(cfg, train_data, valid_data, model.burn_in)
+    steps_train = train_steps_for(cfg, train_data.n_frames)
+    steps_valid = valid_steps_for(cfg, valid_data.n_frames)
+    criterion = CRITERION[cfg.protocol]
     prior = _prior_tensor(cfg, device)
 
     start_epoch, best_valid, best_epoch, bad_epochs = 0, math.inf, -1, 0
+    # SMG's rule: epochs of rising loss in a row, the previous loss (0 before epoch 0)
+    rises, previous = 0, 0.0
+    total_steps, total_seconds, stopped = 0, 0.0, None
     if state is not None:
         model.load_state_dict(state["model"])
         if optimizer is not None and state["optimizer"] is not None:
@@ -355,6 +471,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         start_epoch = state["epoch"] + 1
         best_valid, best_epoch = state["best_valid"], state["best_epoch"]
         bad_epochs = state["bad_epochs"]
+        last = state.get("metrics") or {}
+        rises, previous = int(last.get("valid_rises", 0)), float(last.get(criterion, 0.0))
+        total_steps = int(last.get("steps", 0))
+        total_seconds = float(last.get("train_seconds_total", 0.0))
+        stopped = last.get("stop")
         set_rng_state(state["rng"])
         _trim_metrics(metrics_path, state["epoch"])
     else:
@@ -362,6 +483,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             metrics_path.unlink()
     cfg.to_json(run_dir / CONFIG_FILE)
     normaliser.save_json(run_dir / NORMALISER_FILE)
+    atomic_write_text(
+        json.dumps({k: v.to_dict() for k, v in scoring.items()}, indent=2) + "\n",
+        run_dir / SCORING_FILE,
+    )
 
     def save(path: Path, epoch: int, metrics: dict[str, Any]) -> None:
         save_checkpoint(
@@ -388,8 +513,17 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     if cfg.max_train_batches is not None:
         n_batches = min(n_batches, cfg.max_train_batches)
 
+    def budget_left(running: float = 0.0) -> bool:
+        """Whether max_steps / max_seconds allow another batch (``running``: seconds of
+        the epoch in progress)."""
+        if cfg.max_steps is not None and total_steps >= cfg.max_steps:
+            return False
+        return cfg.max_seconds is None or total_seconds + running < cfg.max_seconds
+
     for epoch in range(start_epoch, epochs):
-        if cfg.patience is not None and bad_epochs >= cfg.patience:
+        if stopped or not budget_left():
+            break
+        if cfg.protocol == "dense" and cfg.patience is not None and bad_epochs >= cfg.patience:
             break
         tic = time.perf_counter()
         model.train()
@@ -403,10 +537,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             file=sys.stderr,
         )
         for i, batch in enumerate(train_loader.epoch(epoch)):
-            if i >= n_batches:
+            if i >= n_batches or (i > 0 and not budget_left(time.perf_counter() - tic)):
                 break
             inp = batch_to_input(batch, cfg.edge_types, device)
-            loss, parts, _ = loss_terms(cfg, model, inp, prior)
+            loss, parts, _ = loss_terms(cfg, model, inp, prior, steps_train)
             value = loss.item()
             if not math.isfinite(value):
                 bar.close()
@@ -421,6 +555,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
+                total_steps += 1
             b = inp.positions.shape[0]
             seen += b
             parts["loss"] = loss.detach()
@@ -433,18 +568,31 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             scheduler.step()
         record: dict[str, Any] = {"epoch": epoch}
         record.update({f"train_{k}": float(v) / max(seen, 1) for k, v in sums.items()})
-        record.update(validate(cfg, model, valid_loader, device))
-        improved = record["valid_mse"] < best_valid
+        record.update(validate(cfg, model, valid_loader, device, steps_valid))
+        value = record[criterion]
+        improved = value < best_valid
+        rises = rises + 1 if value > previous else 0
+        previous = value
         if improved:
-            best_valid, best_epoch, bad_epochs = record["valid_mse"], epoch, 0
+            best_valid, best_epoch, bad_epochs = value, epoch, 0
         else:
             bad_epochs += 1
+        seconds = time.perf_counter() - tic
+        total_seconds += seconds
+        if cfg.protocol == "paper":
+            stopped = paper_should_stop(epoch, best_epoch, rises, cfg.patience)
+        if stopped is None and not budget_left():
+            stopped = "training budget spent (max_steps / max_seconds)"
         record.update(
             {
                 "lr": optimizer.param_groups[0]["lr"] if optimizer is not None else 0.0,
                 "best_epoch": best_epoch,
-                "best_valid_mse": best_valid,
-                "seconds": time.perf_counter() - tic,
+                f"best_{criterion}": best_valid,
+                "valid_rises": rises,
+                "steps": total_steps,
+                "seconds": seconds,
+                "train_seconds_total": total_seconds,
+                "stop": stopped,
             }
         )
         if improved:
@@ -455,7 +603,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         if progress:
             print(
                 f"epoch {epoch + 1}/{epochs}: train loss {record.get('train_loss', 0.0):.4g} "
-                f"valid mse {record['valid_mse']:.4g} (best {best_valid:.4g} @ {best_epoch + 1})",
+                f"{criterion} {value:.4g} (best {best_valid:.4g} @ {best_epoch + 1})"
+                + (f"; stopping: {stopped}" if stopped else ""),
                 file=sys.stderr,
             )
     return run_dir
@@ -519,6 +668,24 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-valid-batches", type=int)
     p.add_argument("--threads", type=int, help="torch CPU threads (default: one per core)")
     p.add_argument(
+        "--protocol",
+        choices=PROTOCOLS,
+        help="dense (every window, the default) | paper (the authors' budget: one window a "
+        "hand at fixed frames, their epochs, lr decay and early-stopping rule; the flags "
+        "given still override)",
+    )
+    p.add_argument("--train-subset", type=int, help="train on the first K hands only")
+    p.add_argument(
+        "--smg-burn-in",
+        action="store_true",
+        default=None,
+        help="feed the truth while step <= burn-in, as SMG's recurrent decoders (nri-rnn, "
+        "lstm-paper)",
+    )
+    p.add_argument("--max-steps", type=int, help="stop after this many gradient steps")
+    p.add_argument("--max-seconds", type=float, help="stop after this much training time")
+    p.add_argument("--tf32", action="store_true", default=None, help="TF32 matrix products on CUDA")
+    p.add_argument(
         "--extra", type=json.loads, help="model options as JSON, e.g. '{\"baseline_hidden\": 64}'"
     )
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -535,6 +702,10 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         base = TrainConfig.from_json(Path(args.out) / CONFIG_FILE).to_dict()
     else:
         base = TrainConfig().to_dict()
+        if args.protocol == "paper":
+            model = args.model or base["model"]
+            frames = args.encoder_frames or base["encoder_frames"]
+            base.update(paper_defaults(model, frames))
     skip = {"config", "resume", "no_progress"}
     for key, value in vars(args).items():
         if key not in skip and value is not None:

@@ -227,8 +227,8 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(
     real = train_mod.loss_terms
     calls = {"n": 0}
 
-    def poisoned(cfg, model, inp, prior):
-        loss, parts, out = real(cfg, model, inp, prior)
+    def poisoned(cfg, model, inp, prior, steps=None):
+        loss, parts, out = real(cfg, model, inp, prior, steps)
         calls["n"] += 1
         if calls["n"] > 3:  # the first epoch (3 batches) is clean
             loss = loss * float("nan")

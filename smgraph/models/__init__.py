@@ -1,10 +1,12 @@
 """Dynamics models: the NRI (encoder + MLP/GRU decoders) and the baselines.
 
-``build_model(ModelConfig(name=...))`` builds any of ``MODEL_NAMES``.
+``build_model(ModelConfig(name=...))`` builds any of ``MODEL_NAMES`` and of the
+authors' baselines ``PAPER_MODEL_NAMES``.
 """
 
 from smgraph.models.base import (
     MODEL_NAMES,
+    PAPER_MODEL_NAMES,
     DynamicsModel,
     ModelConfig,
     ModelInput,
@@ -12,14 +14,19 @@ from smgraph.models.base import (
 )
 from smgraph.models.baselines import LastPosition, LinearBaseline, LSTMBaseline, MLPBaseline
 from smgraph.models.nri import NRIModel
+from smgraph.models.paper_baselines import LinearPaper, LSTMPaper, MLPPaper
 
 __all__ = [
     "MODEL_NAMES",
+    "PAPER_MODEL_NAMES",
     "DynamicsModel",
     "LSTMBaseline",
+    "LSTMPaper",
     "LastPosition",
     "LinearBaseline",
+    "LinearPaper",
     "MLPBaseline",
+    "MLPPaper",
     "ModelConfig",
     "ModelInput",
     "ModelOutput",
@@ -34,6 +41,9 @@ _BUILDERS: dict[str, type[DynamicsModel]] = {
     "lstm": LSTMBaseline,
     "nri-mlp": NRIModel,
     "nri-rnn": NRIModel,
+    "linear-paper": LinearPaper,
+    "mlp-paper": MLPPaper,
+    "lstm-paper": LSTMPaper,
 }
 
 
@@ -42,5 +52,7 @@ def build_model(cfg: ModelConfig) -> DynamicsModel:
     if not isinstance(cfg, ModelConfig):
         raise TypeError(f"cfg must be a ModelConfig, got {type(cfg).__name__}")
     if cfg.name not in _BUILDERS:
-        raise ValueError(f"unknown model name {cfg.name!r}; choose one of {MODEL_NAMES}")
+        raise ValueError(
+            f"unknown model name {cfg.name!r}; choose one of {MODEL_NAMES + PAPER_MODEL_NAMES}"
+        )
     return _BUILDERS[cfg.name](cfg)

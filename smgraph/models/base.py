@@ -19,6 +19,7 @@ from torch import Tensor, nn
 __all__ = [
     "EDGE_SOURCES",
     "MODEL_NAMES",
+    "PAPER_MODEL_NAMES",
     "DynamicsModel",
     "ModelConfig",
     "ModelInput",
@@ -26,6 +27,10 @@ __all__ = [
 ]
 
 MODEL_NAMES: tuple[str, ...] = ("last", "linear", "mlp", "lstm", "nri-mlp", "nri-rnn")
+#: The authors' baselines as they built them (:mod:`smgraph.models.paper_baselines`).
+PAPER_MODEL_NAMES: tuple[str, ...] = ("linear-paper", "mlp-paper", "lstm-paper")
+_ALL_NAMES = MODEL_NAMES + PAPER_MODEL_NAMES
+_FIXED_N = ("linear", "mlp", "lstm", *PAPER_MODEL_NAMES)
 EDGE_SOURCES: tuple[str, ...] = ("inferred", "true")
 
 
@@ -99,7 +104,11 @@ class ModelConfig:
     action_frames: 1 = the step t -> t+1 reads actions[:, t+1]; 2 = actions[:, t] and [:, t+1].
     history: frames of recent history fed to ``linear`` and ``mlp`` (<= burn_in).
     baseline_hidden: hidden width of the ``mlp`` and ``lstm`` baselines.
-    lstm_layers: stacked LSTM layers. lstm_burn_in: burn-in of the ``lstm`` baseline.
+    lstm_layers: stacked LSTM layers. lstm_burn_in: burn-in of the ``lstm`` and
+    ``lstm-paper`` baselines.
+    smg_burn_in: feed the ground truth while ``step <= burn_in`` as SMG's recurrent
+    decoders do (``nri-rnn`` and ``lstm-paper`` only): the first target frame is
+    input to the second prediction, which is therefore one step ahead too.
     """
 
     name: str
@@ -122,13 +131,23 @@ class ModelConfig:
     baseline_hidden: int = 256
     lstm_layers: int = 1
     lstm_burn_in: int = 50
+    smg_burn_in: bool = False
 
     def __post_init__(self) -> None:
-        if self.name not in MODEL_NAMES:
-            raise ValueError(f"ModelConfig.name must be one of {MODEL_NAMES}, got {self.name!r}")
+        if self.name not in _ALL_NAMES:
+            raise ValueError(f"ModelConfig.name must be one of {_ALL_NAMES}, got {self.name!r}")
         if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or self.n_nodes < 2):
             raise ValueError(f"ModelConfig.n_nodes must be None or an int >= 2, got {self.n_nodes}")
-        if self.name in ("linear", "mlp", "lstm") and self.n_nodes is None:
+        if self.smg_burn_in and self.name not in ("nri-rnn", "lstm-paper"):
+            raise ValueError(
+                f"ModelConfig.smg_burn_in applies to nri-rnn and lstm-paper, not {self.name!r}"
+            )
+        if self.name in PAPER_MODEL_NAMES and (self.use_velocity or self.action_frames != 1):
+            raise ValueError(
+                f"{self.name!r} is the authors' baseline as built: use_velocity and "
+                "action_frames do not apply"
+            )
+        if self.name in _FIXED_N and self.n_nodes is None:
             raise ValueError(f"ModelConfig.n_nodes is required (int >= 2) for {self.name!r}")
         for field, lo in (
             ("n_dims", 1),
@@ -154,7 +173,9 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout}")
         if self.action_frames not in (1, 2):
             raise ValueError(f"ModelConfig.action_frames must be 1 or 2, got {self.action_frames}")
-        if self.name in ("linear", "mlp") and self.history > self.burn_in:
+        if self.name in ("linear", "mlp", "linear-paper", "mlp-paper") and (
+            self.history > self.burn_in
+        ):
             raise ValueError(
                 f"ModelConfig.history must be in [1, burn_in={self.burn_in}], got {self.history}"
             )

@@ -532,6 +532,8 @@ class NRIModel(DynamicsModel):
         Call it like the model: ``fast(inp, steps, edge_source) -> ModelOutput``.
         Rebuild after training further.
         """
+        if self.cfg.smg_burn_in:
+            raise ValueError("the fast rollout does not implement smg_burn_in; call the model")
         from smgraph.models.nri_inference import RNNInference
 
         return RNNInference(self, precision, encoder_precision, backend)
@@ -588,7 +590,14 @@ class NRIModel(DynamicsModel):
         """Burn-in + autoregressive rollout on node-major flat tensors -> [B, N, steps, D]."""
         bi, vel = self.burn_in, self.cfg.use_velocity
         b, n, _, d = pos.shape
-        frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, b * n, d)  # [bi, B*N, D]
+        # SMG's RNNDecoder feeds the truth while step <= burn_in_steps: one frame more
+        truth = bi + 1 if self.cfg.smg_burn_in and steps > 1 else bi
+        if truth > pos.shape[2]:
+            raise ValueError(
+                f"smg_burn_in feeds frame burn_in={bi} as truth: positions must hold "
+                f">= {truth} frames, got {pos.shape[2]}"
+            )
+        frames = pos[:, :, :truth].permute(2, 0, 1, 3).reshape(truth, b * n, d)  # [., B*N, D]
         dec = self.decoder
         preds = []
         if isinstance(dec, RNNDecoder):
@@ -602,7 +611,7 @@ class NRIModel(DynamicsModel):
             hidden = pos.new_zeros(b * n, dec.n_hid)
             prev = None
             for t in range(bi - 1 + steps):
-                x = frames[t] if t < bi else preds[-1]
+                x = frames[t] if t < truth else preds[-1]
                 if vel:
                     v = x - prev if prev is not None else torch.zeros_like(x)
                     st = torch.cat([x, v], dim=1)
