@@ -6,12 +6,24 @@ Deterministic: one window per sample whose first predicted frame is the run's
 inferred by the encoder (hard, eval mode); supervised models do not see the true edges
 (``edge_source="true"`` is an oracle option).
 
-Metrics (normalised units, see :mod:`smgraph.data`): ``mse[k-1]`` = MSE_k, the mean
-squared error over the first k predicted steps, nodes and coordinates;
-``msen[k-1]`` = MSEn_k, MSE_k divided by the motion of the points over those steps;
-``mse_per_step``; ``mse_mm2_per_step`` (the same in millimetres squared); edge
-accuracy and F1 over the directed pairs, maximised over relabellings of the edge
-types for unsupervised models, ``None`` for models without edges.
+Metrics (ours: per-coordinate min-max units of the training data, see
+:mod:`smgraph.data`): ``mse[k-1]`` = MSE_k, the mean squared error over the first k
+predicted steps, nodes and coordinates; ``msen[k-1]`` = MSEn_k, MSE_k divided by the
+motion of the points over those steps; ``mse_per_step``; ``mse_mm2_per_step`` (the
+same in millimetres squared); edge accuracy and F1 over the directed pairs,
+maximised over relabellings of the edge types for unsupervised models, ``None`` for
+models without edges.
+
+``result["paper"]`` scores the same model as the authors' test loop does
+(:mod:`smgraph.paper_scoring`): supervised NRI decoding along the true edges (SMG
+overwrites the logits with the truth), MSE in SMG's one-scalar min-max units, the
+paper's MSEn (the length-normalised list, summed), SMG's distance- and
+displacement-normalised lists, and edge accuracy / F1 per hand without relabelling.
+
+Node slots (``pad_nodes``, the authors' 12): a split with fewer nodes is padded
+(:func:`smgraph.data.pad_node_slots`) for the paper-scored pass, and for a
+fixed-size model's own pass too; our metrics cover the real nodes only, the paper's
+every slot, as SMG's loop did.
 """
 
 from __future__ import annotations
@@ -26,18 +38,29 @@ import numpy as np
 import torch
 
 from smgraph.checkpoint import load_checkpoint
-from smgraph.config import TrainConfig, differing_fields
+from smgraph.config import FIXED_NODE_MODELS, TrainConfig, differing_fields
 from smgraph.data import (
     Normaliser,
     batch_to_input,
     context_window,
     eval_start,
-    load_split,
     make_loader,
+    pad_node_slots,
+    prepare_split,
+    read_raw,
     resolve_device,
+    scoring_normalisers,
+    subset_raw,
 )
 from smgraph.models.base import ModelConfig
-from smgraph.train import BEST_FILE, CONFIG_FILE, RESUMABLE_FIELDS, build, check_nodes
+from smgraph.train import (
+    BEST_FILE,
+    CONFIG_FILE,
+    RESUMABLE_FIELDS,
+    SCORING_FILE,
+    build,
+    check_nodes,
+)
 
 
 def load_run(
@@ -119,6 +142,101 @@ def predict(
     return {k: (None if v is None else v[order]) for k, v in result.items()}
 
 
+def paper_edge_source(cfg: TrainConfig, edge_source: str = "inferred") -> str:
+    """The edges of the paper-scored pass: the true ones for supervised NRI (SMG's
+    ``args.supervised`` overwrites the logits with 0/10 in training, validation and
+    test), else ``edge_source``."""
+    if cfg.is_nri and cfg.edges == "supervised":
+        return "true"
+    return edge_source
+
+
+def scoring_for(run_dir: Path, cfg: TrainConfig) -> dict[str, Normaliser]:
+    """The run's :data:`smgraph.data.SCORING_MODES` normalisers: ``RUN/scoring.json``,
+    else fitted on ``cfg.data``'s training store (its ``train_subset``)."""
+    path = Path(run_dir) / SCORING_FILE
+    if path.is_file():
+        return {k: Normaliser.from_dict(v) for k, v in json.loads(path.read_text()).items()}
+    raw = subset_raw(read_raw(cfg.data, "train"), cfg.train_subset)
+    return scoring_normalisers(raw["positions"], raw["actions"])
+
+
+def _units(model_norm: Normaliser, target: Normaliser, x: Any) -> np.ndarray:
+    """Positions [..., D] from the model's normalised units into ``target``'s."""
+    x = x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+    if model_norm.mode == target.mode and np.array_equal(model_norm.pos_scale, target.pos_scale):
+        return np.asarray(x, dtype=np.float32)
+    return target.positions(model_norm.unnormalise_positions(x))
+
+
+def _real_pairs(slots: int, n_real: int) -> np.ndarray:
+    """Indices of the pairs of ``graph.fully_connected(slots)`` between real nodes."""
+    from smgraph.graph import fully_connected
+
+    s, r = fully_connected(slots)
+    return ((s < n_real) & (r < n_real)).numpy()
+
+
+def _predict_split(
+    cfg: TrainConfig,
+    model: torch.nn.Module,
+    split_data: Any,
+    steps: int,
+    device: torch.device,
+    edge_source: str,
+    batch_size: int,
+) -> dict[str, np.ndarray | None]:
+    """:func:`predict` over the one evaluation window of every hand of ``split_data``."""
+    frames = split_data.n_frames
+    start = eval_start(frames, model.burn_in, steps, cfg.eval_t0)
+    loader = make_loader(
+        split_data,
+        window=model.burn_in + steps,
+        batch_size=batch_size,
+        start_min=start,
+        start_max=start,
+        context=context_window(cfg, frames),
+        shuffle=False,
+        with_edges=split_data.edges is not None,
+    )
+    return predict(cfg, model, loader, steps, device, edge_source)
+
+
+def paper_scores(
+    cfg: TrainConfig,
+    normaliser: Normaliser,
+    scalar: Normaliser,
+    arrays: dict[str, np.ndarray | None],
+    edge_source: str,
+    slots: int,
+) -> dict[str, Any]:
+    """The paper-scored metrics of one pass (see the module docstring); arrays from
+    :func:`predict`, in the model's units."""
+    from smgraph import paper_scoring as S
+
+    pred = _units(normaliser, scalar, arrays["prediction"])
+    truth = _units(normaliser, scalar, arrays["truth"])
+    history = _units(normaliser, scalar, arrays["history"])
+    offset = min(5, history.shape[2])
+    acc = f1 = None
+    if arrays["edge_pred"] is not None and arrays["edge_true"] is not None:
+        acc, f1 = S.edge_scores(arrays["edge_pred"], arrays["edge_true"])
+    per_step = S.mse_per_step(pred, truth)
+    return {
+        "units": "scalar min-max of the training positions to [-1, 1] (SMG)",
+        "edge_source": edge_source,
+        "node_slots": slots,
+        "mse": np.cumsum(per_step) / np.arange(1, per_step.size + 1),
+        "mse_per_step": per_step,
+        "msen": S.msen_length(pred, truth),
+        "msen_distance": S.msen_distance(pred, truth, history, offset),
+        "msen_displacement": S.msen_displacement(pred, truth, history, offset),
+        "edge_accuracy": acc,
+        "edge_f1": f1,
+        "edge_relabel": False if acc is not None else None,
+    }
+
+
 def evaluate(
     run_dir: str | Path,
     data: str | Path = "data",
@@ -132,14 +250,17 @@ def evaluate(
     edge_source: str = "inferred",
     batch_size: int = 64,
     plots_dir: str | Path | None = None,
+    pad_nodes: int | None = None,
+    paper: bool = True,
 ) -> dict[str, Any]:
     """Score a run's model on ``data/<split>.zarr``; see the module docstring.
 
     Returns ``{"model", "split", "steps", "t0", "mse", "msen", "mse_per_step",
     "mse_mm2_per_step", "edge_accuracy", "edge_f1", "n_samples", "n_nodes",
-    "padded_actions", "edge_source", "checkpoint_epoch", "plots"}``; written to
-    ``json_path`` when given; ``plots=True`` writes PNGs to ``plots_dir`` (default
-    ``RUN/plots/<split>``).
+    "node_slots", "padded_actions", "edge_source", "checkpoint_epoch", "plots",
+    "paper"}`` (``"paper"``: :func:`paper_scores`, left out with ``paper=False``);
+    written to ``json_path`` when given; ``plots=True`` writes PNGs to ``plots_dir``
+    (default ``RUN/plots/<split>``). ``pad_nodes``: see the module docstring.
     """
     from smgraph.metrics import edge_accuracy, edge_f1, mse_k, msen_k
 
@@ -153,38 +274,44 @@ def evaluate(
     dev = resolve_device(device)
     cfg, model_cfg, normaliser, model, state = load_run(run_dir, checkpoint, str(dev))
 
-    split_data = load_split(data, split, normaliser, n_actions=model_cfg.n_actions)
+    raw = read_raw(data, split)
+    n_real = int(raw["positions"].shape[2])
+    padded_raw = raw
+    if pad_nodes is not None and n_real < pad_nodes:
+        padded_raw, _ = pad_node_slots(raw, pad_nodes)
+    fixed = model_cfg.name in FIXED_NODE_MODELS
+    own_raw = padded_raw if fixed else raw  # a graph model's own pass takes the real nodes
+    split_data = prepare_split(split, own_raw, normaliser, n_actions=model_cfg.n_actions)
     check_nodes(model_cfg, split_data.n_nodes, f"split {split!r}")
     frames = split_data.n_frames
     t0 = cfg.eval_t0
     burn = model.burn_in
-    start = eval_start(frames, burn, steps, t0)  # checks steps <= frames - t0
+    eval_start(frames, burn, steps, t0)  # checks steps <= frames - t0
     with_edges = split_data.edges is not None
     if edge_source == "true" and not with_edges:
         raise ValueError(f"edge_source='true' but split {split!r} has no edges")
-    loader = make_loader(
-        split_data,
-        window=burn + steps,
-        batch_size=batch_size,
-        start_min=start,
-        start_max=start,
-        context=context_window(cfg, frames),
-        shuffle=False,
-        with_edges=with_edges,
-    )
-    arrays = predict(cfg, model, loader, steps, dev, edge_source)
-    pred = torch.from_numpy(arrays["prediction"])
-    truth = torch.from_numpy(arrays["truth"])
-    last_observed = torch.from_numpy(arrays["history"][:, :, -1])
+    arrays = _predict_split(cfg, model, split_data, steps, dev, edge_source, batch_size)
+    real = slice(0, n_real)
+    pred = torch.from_numpy(arrays["prediction"][:, real])
+    truth = torch.from_numpy(arrays["truth"][:, real])
+    history = arrays["history"][:, real]
+    scales = scoring_for(run_dir, cfg)
+    if normaliser.mode != "minmax":  # ours: per-coordinate min-max units of the training data
+        pred, truth = (
+            torch.from_numpy(_units(normaliser, scales["minmax"], x)) for x in (pred, truth)
+        )
+        history = _units(normaliser, scales["minmax"], history)
+    last_observed = torch.from_numpy(np.ascontiguousarray(history[:, :, -1]))
     per_step = torch.mean((pred - truth) ** 2, dim=(0, 1, 3))
-    pred_mm = normaliser.unnormalise_positions(arrays["prediction"])
-    truth_mm = normaliser.unnormalise_positions(arrays["truth"])
+    pred_mm = normaliser.unnormalise_positions(arrays["prediction"][:, real])
+    truth_mm = normaliser.unnormalise_positions(arrays["truth"][:, real])
     per_step_mm = np.mean((pred_mm - truth_mm) ** 2, axis=(0, 1, 3))
     acc = f1 = None
     relabel = cfg.edges == "unsupervised"
     if arrays["edge_pred"] is not None and arrays["edge_true"] is not None:
-        ep = torch.from_numpy(arrays["edge_pred"])
-        et = torch.from_numpy(arrays["edge_true"])
+        keep = _real_pairs(split_data.n_nodes, n_real)
+        ep = torch.from_numpy(arrays["edge_pred"][:, keep])
+        et = torch.from_numpy(arrays["edge_true"][:, keep])
         acc = float(edge_accuracy(ep, et, cfg.edge_types, relabel=relabel))
         f1 = float(edge_f1(ep, et, cfg.edge_types, relabel=relabel))
     result: dict[str, Any] = {
@@ -202,13 +329,28 @@ def evaluate(
         "edge_f1": f1,
         "edge_relabel": relabel if acc is not None else None,
         "n_samples": int(pred.shape[0]),
-        "n_nodes": split_data.n_nodes,
+        "n_nodes": n_real,
+        "node_slots": split_data.n_nodes,
         "padded_actions": split_data.padded_actions,
         "edge_source": edge_source,
         "checkpoint": str(run_dir / checkpoint),
         "checkpoint_epoch": int(state["epoch"]),
         "plots": [],
     }
+    if paper:
+        source = paper_edge_source(cfg, edge_source)
+        if (padded_raw is own_raw) and source == edge_source:
+            paper_arrays, paper_split = arrays, split_data
+        else:
+            paper_split = prepare_split(split, padded_raw, normaliser, model_cfg.n_actions)
+            if source == "true" and paper_split.edges is None:
+                raise ValueError(f"the paper scoring decodes split {split!r} along true edges")
+            paper_arrays = _predict_split(cfg, model, paper_split, steps, dev, source, batch_size)
+        result["paper"] = _plain(
+            paper_scores(
+                cfg, normaliser, scales["scalar"], paper_arrays, source, paper_split.n_nodes
+            )
+        )
     if plots:
         result["plots"] = [
             str(p)
@@ -216,8 +358,19 @@ def evaluate(
         ]
     if json_path is not None:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(result, indent=2) + "\n")
+        Path(json_path).write_text(json.dumps(_plain(result), indent=2) + "\n")
     return result
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with numpy arrays and scalars as lists and floats (JSON-ready)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return [None if not np.isfinite(x) else float(x) for x in value.reshape(-1)]
+    if isinstance(value, np.floating):
+        return float(value)
+    return value
 
 
 def _plots(
@@ -268,6 +421,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--edge-source", default="inferred", help="inferred | true (oracle)")
     p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument(
+        "--pad-nodes",
+        type=int,
+        help="pad a split with fewer nodes to this many slots (the authors' 12): the paper "
+        "scoring runs on the slots, a fixed-size model too",
+    )
+    p.add_argument("--no-paper", action="store_true", help="leave out the paper-scored pass")
     return p
 
 
@@ -287,6 +447,8 @@ def main(argv: list[str] | None = None) -> int:
             edge_source=args.edge_source,
             batch_size=args.batch_size,
             plots_dir=args.plots_dir,
+            pad_nodes=args.pad_nodes,
+            paper=not args.no_paper,
         )
     except (ValueError, TypeError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
