@@ -11,21 +11,19 @@ Displacement mode, as SOFA's ``CableConstraint`` with ``minForce = 0``: the
 command ``delta`` [m] is how much the cable is shortened from its length in
 the settled rest state ``L_0``; the solver enforces ``L(x) <= L_0 - delta``
 with a tension ``T >= 0`` (a cable can only pull). The cable's force on the
-mesh is ``-T dL/dx``.
+mesh is ``-T dL/dx``. The solver's kernel of the same length and its gradient is
+:func:`softsim.kernels.cable_length_kernel`.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import warp as wp
 
-from softsim.kernels import real, vec3, vec4
 from softsim.mesh import TetMesh
 
 __all__ = [
     "MAX_PULL",
     "cable_length",
-    "cable_length_kernel",
     "check_command",
 ]
 
@@ -58,49 +56,3 @@ def check_command(cable: np.ndarray, num_fingers: int) -> np.ndarray:
             f"cable shortening must be >= 0 m (a cable can only pull), got min {arr.min()!r}"
         )
     return arr
-
-
-@wp.kernel
-def cable_length_kernel(
-    u: wp.array(dtype=vec3),
-    rest: wp.array(dtype=vec3),
-    tets: wp.array(dtype=wp.vec4i),
-    cable_tets: wp.array(dtype=wp.int32),
-    cable_bary: wp.array(dtype=vec4),
-    cable_exit: vec3,
-    num_points: int,
-    num_vertices: int,
-    # outputs
-    length: wp.array(dtype=real),
-    point_grad: wp.array(dtype=vec3),
-    points: wp.array(dtype=vec3),
-):
-    """Per finger b: cable length ``length[b]``, points and dL/dp_i at ``[b * C + i]``.
-
-    ``u`` holds the displacements from the rest positions ``rest``.
-    """
-    b = wp.tid()
-    off = b * num_vertices
-    prev = vec3(cable_exit)
-    total = real(0.0)
-    prev_dir = vec3(real(0.0))
-    for i in range(num_points):
-        t = tets[cable_tets[i]]
-        w = cable_bary[i]
-        p = vec3(real(0.0))
-        for k in range(4):
-            p += w[k] * (rest[t[k]] + u[off + t[k]])
-        seg = p - prev
-        n = wp.length(seg)
-        d = vec3(real(0.0))
-        if n > real(1.0e-12):
-            d = seg / n
-        total += n
-        points[b * num_points + i] = p
-        # dL/dp_i = dir(i-1 -> i) - dir(i -> i+1); the second term is added next round.
-        point_grad[b * num_points + i] = d
-        if i > 0:
-            point_grad[b * num_points + i - 1] = prev_dir - d
-        prev_dir = d
-        prev = p
-    length[b] = total

@@ -1,6 +1,5 @@
-"""Command-line pieces shared by ``softsim.generate`` and ``softsim.bench``: the
-repeatable ``--sim KEY=VALUE`` argument and the :class:`softsim.solver.SimSettings` it
-makes.
+"""Command-line pieces shared by the softsim commands: the repeatable ``--sim KEY=VALUE``
+argument and the :class:`softsim.settings.SimSettings` it makes.
 
     p = argparse.ArgumentParser(); add_sim_argument(p)
     a = p.parse_args(["--sim", "pull_per_step=0", "--sim", "iterations=3"])
@@ -12,6 +11,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from typing import Any
+
+from softsim.settings import SimSettings
 
 __all__ = ["add_sim_argument", "parse_override", "settings_with"]
 
@@ -43,12 +44,10 @@ def add_sim_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def settings_with(overrides: dict[str, Any]):
-    """:class:`softsim.solver.SimSettings` with ``overrides`` replacing its defaults.
+def settings_with(overrides: dict[str, Any]) -> SimSettings:
+    """:class:`softsim.settings.SimSettings` with ``overrides`` replacing its defaults.
     Raises ``ValueError`` naming any key that is not a field (and the fields), and the
     settings' own ``ValueError`` for a bad value."""
-    from softsim.solver import SimSettings  # warp loads only when settings are made
-
     names = {f.name for f in dataclasses.fields(SimSettings)}
     unknown = sorted(set(overrides) - names)
     if unknown:

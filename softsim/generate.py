@@ -18,6 +18,14 @@ started again with the same arguments computes only the missing chunks, and the
 result equals an uninterrupted run. Arguments that differ from an existing
 store's attributes are refused (``--overwrite`` starts afresh).
 
+The settings alone decide the physics (``--sim KEY=VALUE``, the same defaults on every
+device): a store records them under ``attrs["simulator"]`` and the device under
+``attrs["execution"]``, which a resume does not compare.
+
+One file for one command: its configuration, the run over all splits (store set-up,
+packing, the worker threads, the reports) and its command line; the work units
+themselves are in :mod:`softsim.chunks`.
+
 Example (the full protocol; a tiny one for a smoke test)::
 
     python -m softsim.generate --out data/
@@ -68,7 +76,8 @@ from softsim.protocol import (
     split_plan,
     split_spec,
 )
-from softsim.store import StoreError, completed, create_store, write_samples
+from softsim.settings import EXECUTION_FIELDS
+from softsim.store import StoreError, completed, create_store, jsonable, write_samples
 
 __all__ = [
     "CUDA_FINGERS_PER_CALL",
@@ -78,16 +87,11 @@ __all__ = [
     "generate",
     "main",
     "run_summary",
-    "sim_settings",
     "simulate_chunk",
     "split_attrs",
 ]
 
 OPTIONAL = ("tension", "config_index", "elasticity_index", "draw", "noise_std")
-EXECUTION_SETTINGS = ("cpu_threads", "cuda_graph")
-"""SimSettings fields that change how fast, not what, is simulated (stored under
-``attrs["execution"]`` with the device, band solver, workers and batch size, which a
-resume does not compare: CUDA and CPU runs agree to about 1e-14 m)."""
 CUDA_FINGERS_PER_CALL = 16384
 """Default finger trials per simulator call on CUDA: the paper's 11 068 in one call
 (a CUDA frame costs about the same for any batch up to thousands of fingers)."""
@@ -162,32 +166,6 @@ class GenerateConfig:
         return CUDA_FINGERS_PER_CALL if self.device.startswith("cuda") else 0
 
 
-def sim_settings(overrides: dict[str, Any], device: str = "cpu"):
-    """The :class:`softsim.solver.SimSettings` a run on ``device`` uses: the defaults with
-    ``overrides``, and on CUDA every finger at ``substeps`` steps per frame unless
-    ``pull_per_step`` is given: the GPU runs the batches of different step counts one
-    after another, and a small batch costs about as much as a large one there (the paper
-    protocol on one H100: 27.6 s as one batch at 4 steps, about 31 s split into batches
-    at 2, 3 and 4)."""
-    if device.startswith("cuda"):
-        overrides = {"pull_per_step": 0.0, **overrides}
-    return settings_with(overrides)
-
-
-def _jsonable(value: Any) -> Any:
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float | int | str | bool) or value is None:
-        return value
-    return repr(value)
-
-
 class _Simulators:
     """One simulator per thread (the mesh and settings shared by all)."""
 
@@ -208,7 +186,7 @@ class _Simulators:
                 f"band_solver must be 'auto', 'native' or 'warp', got {cfg.band_solver!r}"
             )
         self.band_solver = cfg.band_solver
-        self.settings = sim_settings(cfg.sim_overrides, cfg.device)
+        self.settings = settings_with(cfg.sim_overrides)
         self.geometry = FingerGeometry()
         self.mesh = finger_mesh(self.geometry, resolution=cfg.resolution)
         self.device = cfg.device
@@ -230,7 +208,7 @@ def split_attrs(split: str, cfg: GenerateConfig, sims: _Simulators) -> dict[str,
     """The attributes a split's store records (everything its content depends on)."""
     spec = split_spec(split, cfg.protocol)
     train_c, unseen_c = configuration_split()
-    return _jsonable(
+    return jsonable(
         {
             "split": split,
             "fps": float(cfg.protocol.fps),
@@ -257,14 +235,14 @@ def split_attrs(split: str, cfg: GenerateConfig, sims: _Simulators) -> dict[str,
                 "tets": int(sims.mesh.num_tets),
             },
             "simulator": {
-                k: v for k, v in _jsonable(sims.settings).items() if k not in EXECUTION_SETTINGS
+                k: v for k, v in jsonable(sims.settings).items() if k not in EXECUTION_FIELDS
             },
             "execution": {
                 "device": cfg.device,
                 "workers": cfg.workers,
                 "batch_fingers": cfg.fingers_per_call,
                 "band_solver": cfg.band_solver,
-                **{k: v for k, v in _jsonable(sims.settings).items() if k in EXECUTION_SETTINGS},
+                **{k: v for k, v in jsonable(sims.settings).items() if k in EXECUTION_FIELDS},
             },
         }
     )

@@ -38,10 +38,15 @@ and the like.
 Writes are crash safe: zarr's local store writes every chunk file atomically, and
 :func:`write_samples` writes the ``complete`` mask after all data arrays, so a
 sample interrupted half-way is never seen as complete.
+
+One file because it is the contract: the schema (:data:`ARRAY_SPECS`), the writers
+that follow it and the validating reader that checks it stand side by side, so that
+none of them can change without the others in view.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import tempfile
@@ -67,6 +72,7 @@ __all__ = [
     "completed",
     "create_store",
     "default_arrays",
+    "jsonable",
     "open_store",
     "validate_store",
     "write_samples",
@@ -105,172 +111,58 @@ class ArraySpec:
 
 
 def _spec(name, dtype, shape, dims, units, description, fill_value=0) -> ArraySpec:
-    return ArraySpec(name, np.dtype(dtype), shape, dims, units, description, fill_value)
+    """An :class:`ArraySpec`; ``shape`` and ``dims`` as space-separated words."""
+    return ArraySpec(
+        name, np.dtype(dtype), tuple(shape.split()), tuple(dims.split()), units, description,
+        fill_value,
+    )  # fmt: skip
 
 
+# name, dtype, shape, dimension names, units; description (and fill value)
 ARRAY_SPECS: dict[str, ArraySpec] = {
     s.name: s
     for s in (
-        _spec(
-            "positions",
-            "float32",
-            ("S", "T", "N", "3"),
-            ("sample", "frame", "node", "xyz"),
-            "mm",
-            "keypoint positions in the hand frame",
-        ),
-        _spec(
-            "actions",
-            "float32",
-            ("S", "T", "F"),
-            ("sample", "frame", "finger"),
-            "mm",
-            "cable shortening per finger; actions[:, t] is the command at frame t",
-        ),
-        _spec(
-            "edges",
-            "uint8",
-            ("S", "N", "N"),
-            ("sample", "sender", "receiver"),
-            "1",
-            "edge labels: 0 none, 1 proximal-to-distal, 2 distal-to-proximal; [s, i, j] is i -> j",
-        ),
-        _spec(
-            "node_finger",
-            "int16",
-            ("S", "N"),
-            ("sample", "node"),
-            "1",
-            "finger index of each node",
-        ),
-        _spec(
-            "node_phalanx",
-            "int8",
-            ("S", "N"),
-            ("sample", "node"),
-            "1",
-            "phalanx of each node: 0 proximal, 1 middle, 2 distal",
-        ),
-        _spec(
-            "node_permutation",
-            "int16",
-            ("S", "N"),
-            ("sample", "node"),
-            "1",
-            "node order applied to the sample: new[:, i] = old[:, p[i]]",
-        ),
-        _spec(
-            "slots",
-            "int16",
-            ("S", "F"),
-            ("sample", "finger"),
-            "1",
-            "dodecagon slot (0..11) of each finger, -1 unknown",
-            -1,
-        ),
-        _spec(
-            "youngs_modulus",
-            "float32",
-            ("S",),
-            ("sample",),
-            "Pa",
-            "Young's modulus of the fingers, 0 unknown",
-        ),
-        _spec(
-            "poisson_ratio",
-            "float32",
-            ("S",),
-            ("sample",),
-            "1",
-            "Poisson ratio of the fingers, 0 unknown",
-        ),
-        _spec(
-            "motion_family",
-            "int16",
-            ("S",),
-            ("sample",),
-            "1",
-            "index into attrs['motion_families'], -1 unknown",
-            -1,
-        ),
-        _spec(
-            "amplitude",
-            "float32",
-            ("S", "F"),
-            ("sample", "finger"),
-            "mm",
-            "peak cable shortening of each finger's motion",
-        ),
-        _spec(
-            "frequency",
-            "float32",
-            ("S", "F"),
-            ("sample", "finger"),
-            "Hz",
-            "base frequency of each finger's motion",
-        ),
-        _spec(
-            "phase",
-            "float32",
-            ("S", "F"),
-            ("sample", "finger"),
-            "rad",
-            "phase of each finger's motion",
-        ),
-        _spec(
-            "complete",
-            "bool",
-            ("S",),
-            ("sample",),
-            "1",
-            "sample fully written",
-            False,
-        ),
-        _spec(
-            "tension",
-            "float32",
-            ("S", "T", "F"),
-            ("sample", "frame", "finger"),
-            "N",
-            "cable tension per finger",
-        ),
-        _spec(
-            "config_index",
-            "int16",
-            ("S",),
-            ("sample",),
-            "1",
-            "index of the hand configuration in attrs['configurations']",
-            -1,
-        ),
-        _spec(
-            "elasticity_index",
-            "int16",
-            ("S",),
-            ("sample",),
-            "1",
-            "index of the elasticity in attrs['elasticities']",
-            -1,
-        ),
-        _spec(
-            "draw",
-            "int16",
-            ("S",),
-            ("sample",),
-            "1",
-            "index of the random draw of motion parameters",
-            -1,
-        ),
-        _spec(
-            "noise_std",
-            "float32",
-            ("S",),
-            ("sample",),
-            "mm",
-            "standard deviation of the Gaussian noise added to positions",
-        ),
+        _spec("positions", "float32", "S T N 3", "sample frame node xyz", "mm",
+              "keypoint positions in the hand frame"),
+        _spec("actions", "float32", "S T F", "sample frame finger", "mm",
+              "cable shortening per finger; actions[:, t] is the command at frame t"),
+        _spec("edges", "uint8", "S N N", "sample sender receiver", "1",
+              "edge labels: 0 none, 1 proximal-to-distal, 2 distal-to-proximal; "
+              "[s, i, j] is i -> j"),
+        _spec("node_finger", "int16", "S N", "sample node", "1",
+              "finger index of each node"),
+        _spec("node_phalanx", "int8", "S N", "sample node", "1",
+              "phalanx of each node: 0 proximal, 1 middle, 2 distal"),
+        _spec("node_permutation", "int16", "S N", "sample node", "1",
+              "node order applied to the sample: new[:, i] = old[:, p[i]]"),
+        _spec("slots", "int16", "S F", "sample finger", "1",
+              "dodecagon slot (0..11) of each finger, -1 unknown", -1),
+        _spec("youngs_modulus", "float32", "S", "sample", "Pa",
+              "Young's modulus of the fingers, 0 unknown"),
+        _spec("poisson_ratio", "float32", "S", "sample", "1",
+              "Poisson ratio of the fingers, 0 unknown"),
+        _spec("motion_family", "int16", "S", "sample", "1",
+              "index into attrs['motion_families'], -1 unknown", -1),
+        _spec("amplitude", "float32", "S F", "sample finger", "mm",
+              "peak cable shortening of each finger's motion"),
+        _spec("frequency", "float32", "S F", "sample finger", "Hz",
+              "base frequency of each finger's motion"),
+        _spec("phase", "float32", "S F", "sample finger", "rad",
+              "phase of each finger's motion"),
+        _spec("complete", "bool", "S", "sample", "1",
+              "sample fully written", False),
+        _spec("tension", "float32", "S T F", "sample frame finger", "N",
+              "cable tension per finger"),
+        _spec("config_index", "int16", "S", "sample", "1",
+              "index of the hand configuration in attrs['configurations']", -1),
+        _spec("elasticity_index", "int16", "S", "sample", "1",
+              "index of the elasticity in attrs['elasticities']", -1),
+        _spec("draw", "int16", "S", "sample", "1",
+              "index of the random draw of motion parameters", -1),
+        _spec("noise_std", "float32", "S", "sample", "mm",
+              "standard deviation of the Gaussian noise added to positions"),
     )
-}
+}  # fmt: skip
 
 REQUIRED_ARRAYS: tuple[str, ...] = (
     "positions",
@@ -482,17 +374,21 @@ def _full_attrs(attrs: Mapping[str, Any], n_frames: int) -> dict[str, Any]:
     full["frames"] = int(n_frames)
     full["units"] = dict(UNITS)
     full["package_version"] = _package_version()
-    return _jsonable(full)
+    return jsonable(full)
 
 
-def _jsonable(value: Any) -> Any:
-    """Attributes as plain JSON types (tuples -> lists, numpy scalars -> python)."""
+def jsonable(value: Any) -> Any:
+    """Attributes as plain JSON types: dataclass instances -> dicts of their fields,
+    mappings -> dicts with string keys, tuples and arrays -> lists, numpy scalars ->
+    python; anything else as it is."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist())
     if isinstance(value, np.generic):
         return value.item()
     return value

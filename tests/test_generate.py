@@ -6,10 +6,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+import types
 
 import numpy as np
 import pytest
@@ -17,18 +19,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from softsim.chunks import Chunk, calls_per_chunk, locate_finger, pack_chunks
+from softsim.cli import settings_with
 from softsim.generate import (
     CUDA_FINGERS_PER_CALL,
     GenerateConfig,
+    _open_split,
     _Simulators,
     generate,
     main,
-    sim_settings,
     simulate_chunk,
+    split_attrs,
 )
 from softsim.hand import hand_edges
+from softsim.mesh import FingerGeometry, finger_mesh
 from softsim.protocol import SPLITS, ProtocolConfig, split_plan
-from softsim.solver import SimSettings
+from softsim.settings import EXECUTION_FIELDS, SimSettings
 from softsim.store import ARRAY_SPECS, completed, open_store, validate_store
 
 FRAMES = 6
@@ -381,14 +386,30 @@ def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeyp
     assert "pack of train samples 2..2, valid samples 0..0: finger 0 (...)" in err, err
 
 
-def test_cuda_runs_every_finger_at_the_most_steps_unless_told():
-    """On a GPU one batch at 4 steps beats a batch per step count (measured on an H100:
-    27.6 against about 31 s for the paper protocol): the generator's CUDA default turns
-    the adaptive step count off; an explicit value wins."""
-    default = SimSettings()
-    assert sim_settings({}, "cpu") == default
-    assert sim_settings({}, "cuda").pull_per_step == 0.0
-    assert sim_settings({}, "cuda:0") == dataclasses.replace(default, pull_per_step=0.0)
-    assert sim_settings({"pull_per_step": 0.05}, "cuda").pull_per_step == 0.05
-    with pytest.raises(ValueError, match="unknown simulator settings"):
-        sim_settings({"substep": 3}, "cuda")
+def test_the_device_does_not_change_the_data(tiny, tmp_path):
+    """The settings alone decide the physics: a run on CUDA takes the same SimSettings as one
+    on the CPU (none of them depends on the device), so its store records the same
+    ``simulator`` attributes, the device only under ``execution`` (which a resume does not
+    compare): a CPU-made store is resumed by a CUDA run without complaint."""
+    ref, _ = tiny
+    attrs = {}
+    for device in ("cpu", "cuda"):
+        cfg = dataclasses.replace(ref, device=device)
+        sims = types.SimpleNamespace(
+            settings=settings_with(cfg.sim_overrides),
+            geometry=FingerGeometry(),
+            mesh=finger_mesh(FingerGeometry(), resolution=cfg.resolution),
+        )
+        attrs[device] = split_attrs("train", cfg, sims)
+    assert attrs["cpu"]["simulator"] == attrs["cuda"]["simulator"]
+    assert attrs["cpu"]["simulator"]["pull_per_step"] == SimSettings().pull_per_step
+    assert attrs["cpu"]["execution"]["device"] == "cpu"
+    assert attrs["cuda"]["execution"]["device"] == "cuda"
+    explicit = dataclasses.replace(ref, device="cuda", sim_overrides={"pull_per_step": 0.0})
+    sims.settings = settings_with(explicit.sim_overrides)
+    assert split_attrs("train", explicit, sims)["simulator"]["pull_per_step"] == 0.0
+    assert not [k for k in EXECUTION_FIELDS if k in attrs["cpu"]["simulator"]]
+    shutil.copytree(ref.out / "train.zarr", tmp_path / "train.zarr")
+    sims.settings = settings_with({})
+    resumed = _open_split("train", dataclasses.replace(ref, out=tmp_path, device="cuda"), sims)
+    assert resumed.report.computed == 0 and not resumed.chunks  # accepted, and complete

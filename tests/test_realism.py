@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from softsim.hand import HandGeometry, hand_edges, hand_nodes, node_finger, node_phalanx
-from softsim.realism import (
+from softsim.tools.realism import (
     ORIGINAL,
     Reference,
     axis_distance,

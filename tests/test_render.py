@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from softsim.hand import place_fingers
-from softsim.render import (
+from softsim.tools.render import (
     RenderStyle,
     embedded_points,
     hand_trial_signals,

@@ -1,12 +1,12 @@
-"""softsim.bench: the JSON it writes and the arguments it refuses."""
+"""softsim.tools.bench: the JSON it writes and the arguments it refuses."""
 
 import json
 
 import numpy as np
 import pytest
 
-from softsim import bench
 from softsim.solver import SimSettings
+from softsim.tools import bench
 
 
 def test_benchmark_rows_and_profile(tmp_path):

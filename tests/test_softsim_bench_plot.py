@@ -1,11 +1,11 @@
-"""softsim.bench_plot: which JSON rows become which lines, the figure, bad input."""
+"""softsim.tools.bench_plot: which JSON rows become which lines, the figure, bad input."""
 
 import json
 
 import matplotlib.image
 import pytest
 
-from softsim import bench_plot
+from softsim.tools import bench_plot
 
 
 def _bench(path, device, name, rows, solver="native", steps=4.0, threads=2):

@@ -1,4 +1,4 @@
-"""softsim.cli: the --sim KEY=VALUE argument shared by softsim.generate and softsim.bench."""
+"""softsim.cli: the --sim KEY=VALUE argument shared by softsim.generate and softsim.tools.bench."""
 
 import argparse
 

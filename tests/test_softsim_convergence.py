@@ -1,13 +1,14 @@
-"""softsim.convergence: the accuracy check against a finer reference, as a tool."""
+"""softsim.tools.convergence: the accuracy check against a finer reference, as a tool."""
 
 import json
 
 import numpy as np
 import pytest
 
-from softsim import convergence
 from softsim.cable import MAX_PULL
-from softsim.convergence import (
+from softsim.solver import SimSettings
+from softsim.tools import convergence
+from softsim.tools.convergence import (
     BOUND,
     check_convergence,
     keypoint_gap,
@@ -15,7 +16,6 @@ from softsim.convergence import (
     reference_settings,
     tip_travel,
 )
-from softsim.solver import SimSettings
 
 
 def test_reference_settings_refine_steps_and_iterations_and_run_them_all():

@@ -7,9 +7,15 @@ import numpy as np
 import pytest
 import warp as wp
 from cuda_on_host import COMPILER, warp_snippet
+from reference_kernels import (
+    add_element_hessians,
+    corotated_element_forces,
+    corotated_element_hessian,
+    unpack_interleaved,
+)
 
-from softsim import banded, kernels, solver
-from softsim.cable import MAX_PULL, cable_length_kernel
+from softsim import banded, elements, integrator, kernels
+from softsim.cable import MAX_PULL, cable_length
 from softsim.mesh import finger_mesh
 from softsim.solver import FingerSimulator, SimSettings
 
@@ -44,45 +50,47 @@ def bent(sim):
 
 
 def _state(sim, u, u_prev):
-    st = sim._state(len(E))
-    sim._load(st, [sim.settings.material(a, b) for a, b in zip(E, NU, strict=True)])
-    st["u"].assign(wp.array(u, dtype=wp.vec3d))
-    st["u_prev"].assign(wp.array(u_prev, dtype=wp.vec3d))
+    st = sim.integrator.new_state(len(E))
+    sim.integrator.load_materials(
+        st, [sim.settings.material(a, b) for a, b in zip(E, NU, strict=True)]
+    )
+    st.u.assign(wp.array(u, dtype=wp.vec3d))
+    st.u_ref.assign(wp.array(u_prev, dtype=wp.vec3d))
     return st
 
 
 @pytest.mark.parametrize("damping", [0.0, 0.1 / (2 / 3 / 32)])
 def test_fused_element_kernel_matches_separate_kernels(sim, bent, damping):
-    w, b = sim._w, len(E)
+    w, b = sim.model.arrays, len(E)
     nv, ne, n, bw = sim.mesh.num_vertices, sim.mesh.num_tets, 3 * sim.num_free, sim.bandwidth
     st = _state(sim, *bent)
     force, band, _ = _element_outputs(sim, st, damping, sim.mesh.num_tets, native=False)
-    inverted = st["inverted"].numpy()
+    inverted = st.inverted.numpy()
     ref_force = wp.zeros(b * ne * 4, dtype=wp.vec3d)
     ref_inverted = wp.zeros(b, dtype=wp.int32)
     wp.launch(
-        kernels.corotated_element_forces,
+        corotated_element_forces,
         dim=b * ne,
         inputs=[
-            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
+            st.u, st.u_ref, w.tets, w.dm_inv, w.vol, st.mu, st.lam,
             damping, ne, nv,
         ],
         outputs=[ref_force, ref_inverted],
     )  # fmt: skip
     hessian = wp.zeros(b * ne * 144, dtype=wp.float64)
     wp.launch(
-        kernels.corotated_element_hessian,
+        corotated_element_hessian,
         dim=b * ne,
         inputs=[
-            st["u"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"], damping, ne, nv,
+            st.u, w.tets, w.dm_inv, w.vol, st.mu, st.lam, damping, ne, nv,
         ],
         outputs=[hessian],
     )  # fmt: skip
     ref_band = wp.zeros(b * n * (bw + 1), dtype=wp.float64)
     wp.launch(
-        banded.add_element_hessians,
+        add_element_hessians,
         dim=b * ne,
-        inputs=[hessian, w["tets"], w["free_index"], ne, n, bw],
+        inputs=[hessian, w.tets, w.free_index, ne, n, bw],
         outputs=[ref_band],
     )
     ref_force = _vertex_sums(sim, ref_force, ne)
@@ -96,44 +104,44 @@ def test_fused_element_kernel_matches_separate_kernels(sim, bent, damping):
 def _system(sim, bent, tension=3.0):
     """The full step matrix (elements, mass, cable with ``tension`` N) [B, n, bw + 1]."""
     st = _state(sim, *bent)
-    w, m, b = sim._w, sim.mesh, len(E)
+    w, m, b = sim.model.arrays, sim.mesh, len(E)
     nv, n, bw = m.num_vertices, 3 * sim.num_free, sim.bandwidth
     _element_outputs(sim, st, 4.8, m.num_tets, native=False)
-    st["tension"].fill_(tension)
+    st.tension.fill_(tension)
     wp.launch(
-        cable_length_kernel,
+        kernels.cable_length_kernel,
         dim=b,
         inputs=[
-            st["u"], w["rest"], w["tets"], w["cable_tets"], w["cable_bary"],
+            st.u, w.rest, w.tets, w.cable_tets, w.cable_bary,
             wp.vec3d(*m.cable_exit), len(m.cable_tets), nv,
         ],
-        outputs=[st["length"], st["point_grad"], st["points"]],
+        outputs=[st.length, st.point_grad, st.points],
     )  # fmt: skip
-    one = wp.clone(st["band"])
+    one = wp.clone(st.band)
     wp.launch(
         banded.add_diagonal,
         dim=b * n,
-        inputs=[w["mass_dofs"], 2304.0, n, bw, 1, _all(b)],
+        inputs=[w.mass_dofs, 2304.0, n, bw, 1, _all(b)],
         outputs=[one],
     )
     wp.launch(  # 7 entries per thread: whole and partial chunks give the same band
         banded.add_diagonal,
         dim=b * (-(-n // 7)),
-        inputs=[w["mass_dofs"], 2304.0, n, bw, 7, _all(b)],
-        outputs=[st["band"]],
+        inputs=[w.mass_dofs, 2304.0, n, bw, 7, _all(b)],
+        outputs=[st.band],
     )
-    np.testing.assert_array_equal(st["band"].numpy(), one.numpy())
-    before = st["band"].numpy().copy()
+    np.testing.assert_array_equal(st.band.numpy(), one.numpy())
+    before = st.band.numpy().copy()
     wp.launch(
         banded.add_cable_stiffness,
         dim=b,
         inputs=[
-            st["points"], wp.vec3d(*m.cable_exit), st["tension"], w["tets"], w["cable_tets"],
-            w["cable_bary"], w["free_index"], len(m.cable_tets), n, bw, _all(b),
+            st.points, wp.vec3d(*m.cable_exit), st.tension, w.tets, w.cable_tets,
+            w.cable_bary, w.free_index, len(m.cable_tets), n, bw, _all(b),
         ],
-        outputs=[st["band"]],
+        outputs=[st.band],
     )  # fmt: skip
-    band = st["band"].numpy().reshape(b, n, bw + 1)
+    band = st.band.numpy().reshape(b, n, bw + 1)
     assert not np.array_equal(before, band.ravel())  # the cable added something
     return band
 
@@ -144,7 +152,7 @@ def test_envelope_holds_every_coupling(sim, bent):
     band = _system(sim, bent)
     n, bw = band.shape[1:]
     bw -= 1
-    start = sim._row_start
+    start = sim.model.row_start
     p = np.arange(n)
     assert np.all(start <= p) and np.all(start >= p - bw)
     outside = (np.arange(bw + 1)[None, :] > (p - start)[:, None]) & (
@@ -161,7 +169,7 @@ def _factor(kernel, band, sim):
     b, n, w = band.shape
     arr = wp.array(band.ravel(), dtype=wp.float64)
     failed = wp.zeros(b, dtype=wp.int32)
-    wp.launch(kernel, dim=b, inputs=[n, w - 1, sim._w["row_start"], _all(b)],
+    wp.launch(kernel, dim=b, inputs=[n, w - 1, sim.model.arrays.row_start, _all(b)],
               outputs=[arr, failed])  # fmt: skip
     return arr, failed.numpy()
 
@@ -186,7 +194,7 @@ def _factor_cpu(band, sim, fingers=None):
     failed = wp.zeros(b, dtype=wp.int32)
     ids, count = _list(np.arange(b) if fingers is None else fingers)
     wp.launch(banded.band_cholesky_cpu, dim=-(-b // 8),
-              inputs=[n, w - 1, sim._w["row_start"], ids, count, arr],
+              inputs=[n, w - 1, sim.model.arrays.row_start, ids, count, arr],
               outputs=[l8, failed])  # fmt: skip
     np.testing.assert_array_equal(arr.numpy(), band.ravel())  # the band is only read
     return l8, failed.numpy()
@@ -204,7 +212,7 @@ def test_native_factor_and_solve_match_warp(sim, bent, fingers):
     l8, nat_failed = _factor_cpu(band, sim)
     assert not ref_failed.any() and not nat_failed.any()
     lr = ref.numpy().reshape(b, n, w)
-    ln = banded.unpack_interleaved(l8, b, n, w - 1)
+    ln = unpack_interleaved(l8, b, n, w - 1)
     np.testing.assert_allclose(ln, lr, rtol=0, atol=1e-10 * np.abs(lr).max())
     # L L^T reproduces the matrix (the reference is right, not merely equal)
     lower = np.zeros((n, n))
@@ -219,7 +227,7 @@ def test_native_factor_and_solve_match_warp(sim, bent, fingers):
     rhs = rng.standard_normal((b, 2, n))
     z_ref = wp.array(rhs, dtype=wp.float64)
     z_nat = wp.array(rhs, dtype=wp.float64)
-    start = sim._w["row_start"]
+    start = sim.model.arrays.row_start
     wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, start, 2, _all(b)],
               outputs=[z_ref])  # fmt: skip
     wp.launch(banded.band_solve_cpu, dim=-(-b // 8), inputs=[l8, n, w - 1, start, *_list(range(b))],
@@ -239,11 +247,11 @@ def test_native_factor_and_solve_take_a_list_of_fingers(sim, bent):
     band[1, 100, 0] = -1.0  # finger 1 is indefinite but not listed: not flagged
     part, failed = _factor_cpu(band, sim, fingers=[2, 0])
     np.testing.assert_array_equal(failed, [0, 0, 0])
-    lf = banded.unpack_interleaved(full, b, n, w - 1)
-    lp = banded.unpack_interleaved(part, 2, n, w - 1)
+    lf = unpack_interleaved(full, b, n, w - 1)
+    lp = unpack_interleaved(part, 2, n, w - 1)
     np.testing.assert_array_equal(lp, lf[[2, 0]])
     rhs = np.random.default_rng(5).standard_normal((b, 2, n))
-    start = sim._w["row_start"]
+    start = sim.model.arrays.row_start
     z_full = wp.array(rhs, dtype=wp.float64)
     z_part = wp.array(rhs, dtype=wp.float64)
     wp.launch(banded.band_solve_cpu, dim=1, inputs=[full, n, w - 1, start, *_list(range(b))],
@@ -318,7 +326,7 @@ def test_cuda_factor_and_solve_source_on_host(sim, bent, tmp_path):
     ref, ref_failed = _factor(banded.band_cholesky, band, sim)
     assert not ref_failed.any()
     factor = warp_snippet(banded._CHOLESKY_CUDA, _FACTOR_CUDA_PARAMS, str(tmp_path / "factor"))
-    start = sim._row_start.astype(np.int32)
+    start = sim.model.row_start.astype(np.int32)
 
     def run_factor(matrix):
         out = [matrix.ravel().copy(), np.zeros(matrix.size), np.zeros(b * n)]
@@ -333,7 +341,8 @@ def test_cuda_factor_and_solve_source_on_host(sim, bent, tmp_path):
     _check_cuda_factor(lr, ln.reshape(b, n, w), lc.reshape(b, n, w), inv.reshape(b, n))
     rhs = np.random.default_rng(4).standard_normal((b, 2, n))
     z_ref = wp.array(rhs, dtype=wp.float64)
-    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, sim._w["row_start"], 2, _all(b)],
+    starts = sim.model.arrays.row_start
+    wp.launch(banded.band_solve, dim=b * 2, inputs=[ref, n, w - 1, starts, 2, _all(b)],
               outputs=[z_ref])  # fmt: skip
     solve = warp_snippet(banded._SOLVE_CUDA, _SOLVE_CUDA_PARAMS, str(tmp_path / "solve"))
     z = rhs.copy()
@@ -355,7 +364,7 @@ def test_cuda_factor_and_solve_match_warp(sim, bent):
     the same solutions; and an indefinite finger is flagged alone."""
     band = _system(sim, bent)
     b, n, w = band.shape
-    start = wp.array(sim._row_start.astype(np.int32), dtype=wp.int32, device="cuda")
+    start = wp.array(sim.model.row_start.astype(np.int32), dtype=wp.int32, device="cuda")
     ref = wp.array(band.ravel(), dtype=wp.float64, device="cuda")
     ref_failed = wp.zeros(b, dtype=wp.int32, device="cuda")
     wp.launch(banded.band_cholesky, dim=b, inputs=[n, w - 1, start, _all(b, "cuda")],
@@ -406,7 +415,7 @@ def test_cuda_band_solvers_give_the_cpu_trajectories():
 def _svd(f: wp.array(dtype=wp.mat33d), u: wp.array(dtype=wp.mat33d),
          s: wp.array(dtype=wp.vec3d), v: wp.array(dtype=wp.mat33d)):  # fmt: skip
     i = wp.tid()
-    a, b, c = kernels.jacobi_svd3(f[i])
+    a, b, c = elements.jacobi_svd3(f[i])
     u[i] = a
     s[i] = b
     v[i] = c
@@ -459,7 +468,7 @@ def test_cpu_chunks_give_the_unchunked_result(sim):
     e, nu = rng.uniform(3e5, 1.2e6, b), rng.uniform(0.3, 0.49, b)
     cable = rng.uniform(0, MAX_PULL / 2, (b, 2))
     steps = sim.settings.substeps  # the whole batch at once, at one step count
-    whole = sim._run(sim._prepare(e, nu), cable, 8.0, steps, False, np.arange(b))
+    whole = sim._run(sim.materials(e, nu), cable, 8.0, steps, False, np.arange(b))
     for threads in (1, 2):
         fixed = SimSettings(cpu_threads=threads, pull_per_step=0.0)
         chunked = FingerSimulator(sim.mesh, fixed, band_solver=sim.band_solver)
@@ -475,12 +484,12 @@ def test_band_solver_validation(monkeypatch):
         FingerSimulator(mesh, band_solver="lapack")
     # a mesh whose right-hand sides would not fit the CPU kernels' stack: "auto" takes the
     # Warp kernels, "native" is refused with the limit
-    free, per = FingerSimulator(mesh).num_free, solver._CPU_STACK_PER_VERTEX
-    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", per * (free - 1))
+    free, per = FingerSimulator(mesh).num_free, integrator._CPU_STACK_PER_VERTEX
+    monkeypatch.setattr(integrator, "_CPU_STACK_BYTES", per * (free - 1))
     assert FingerSimulator(mesh).band_solver == "warp"
     with pytest.raises(ValueError, match=r"at most \d+ free vertices; this mesh has"):
         FingerSimulator(mesh, band_solver="native")
-    monkeypatch.setattr(solver, "_CPU_STACK_BYTES", per * free)
+    monkeypatch.setattr(integrator, "_CPU_STACK_BYTES", per * free)
     assert FingerSimulator(mesh).band_solver == "native"
 
 
@@ -498,27 +507,27 @@ def _element_outputs(sim, st, damping, num_tets, native):
     """(each vertex's summed elastic force [B, V, 3], band, inverted) over the first
     ``num_tets`` from the C++ element kernel (``native``, which sums them itself) or the
     Warp-language fused kernel (the reference; its corners' forces summed here)."""
-    w, b = sim._w, len(E)
+    w, b = sim.model.arrays, len(E)
     nv, n, bw = sim.mesh.num_vertices, 3 * sim.num_free, sim.bandwidth
     forces = wp.zeros(b * (nv if native else 4 * num_tets), dtype=wp.vec3d)
-    st["band"].zero_()
-    st["inverted"].zero_()
-    chunks = -(-num_tets // kernels.ELEMENT_LANES)
+    st.band.zero_()
+    st.inverted.zero_()
+    chunks = -(-num_tets // elements.ELEMENT_LANES)
     wp.launch(
-        kernels.corotated_element_system_cpu if native else kernels.corotated_element_system,
+        elements.corotated_element_system_cpu if native else elements.corotated_element_system,
         dim=b * chunks if native else b * num_tets,
         inputs=[
-            st["u"], st["u_prev"], w["tets"], w["dm_inv"], w["vol"], st["mu"], st["lam"],
-            damping, w["band_slots"] if native else w["free_index"], num_tets, nv, n, bw,
+            st.u, st.u_ref, w.tets, w.dm_inv, w.vol, st.mu, st.lam,
+            damping, sim.model.band_slots if native else w.free_index, num_tets, nv, n, bw,
             _all(b),
         ],
-        outputs=[forces, st["inverted"], st["band"]],
+        outputs=[forces, st.inverted, st.band],
     )  # fmt: skip
     summed = forces.numpy().reshape(b, nv, 3) if native else _vertex_sums(sim, forces, num_tets)
     return (  # copies: on the CPU .numpy() is a view of the state's arrays
         summed.copy(),
-        st["band"].numpy().reshape(b, n, bw + 1).copy(),
-        st["inverted"].numpy().copy(),
+        st.band.numpy().reshape(b, n, bw + 1).copy(),
+        st.inverted.numpy().copy(),
     )
 
 
@@ -538,7 +547,7 @@ def test_native_element_kernel_matches_warp(sim, bent, damping):
     ne = sim.mesh.num_tets
     st = _state(sim, *bent)
     for num_tets in (ne, ne - 3):
-        assert num_tets % kernels.ELEMENT_LANES != 0 or num_tets == ne
+        assert num_tets % elements.ELEMENT_LANES != 0 or num_tets == ne
         ref = _element_outputs(sim, st, damping, num_tets, native=False)
         _assert_same_system(_element_outputs(sim, st, damping, num_tets, native=True), ref)
 
@@ -599,8 +608,8 @@ def test_element_band_slots(sim):
     """Each tet's 90 slots: 78 lower-half entries of distinct band offsets (fewer at the
     clamped base), nothing from a fixed corner; bad arguments are named."""
     m, bw = sim.mesh, sim.bandwidth
-    free = sim._w["free_index"].numpy()
-    slots = kernels.element_band_slots(m.tets, free, bw)
+    free = sim.model.arrays.free_index.numpy()
+    slots = elements.element_band_slots(m.tets, free, bw)
     assert slots.shape == (m.num_tets, 90) and slots.dtype == np.int32
     used = slots >= 0
     interior = ~m.fixed[m.tets].any(axis=1)
@@ -611,6 +620,34 @@ def test_element_band_slots(sim):
         assert len(np.unique(vals)) == len(vals)
     assert slots.max() < 3 * sim.num_free * (bw + 1)
     with pytest.raises(ValueError, match="tets"):
-        kernels.element_band_slots(m.tets[:, :3], free, bw)
+        elements.element_band_slots(m.tets[:, :3], free, bw)
     with pytest.raises(ValueError, match="bw"):
-        kernels.element_band_slots(m.tets, free, -1)
+        elements.element_band_slots(m.tets, free, -1)
+
+
+def test_cable_length_kernel_matches_numpy(sim, bent):
+    """The kernel's cable length against ``softsim.cable.cable_length`` on bent fingers, and
+    its dL/dp against central differences of that length in the cable points."""
+    m, b = sim.mesh, len(E)
+    st = _state(sim, *bent)
+    sim.integrator.cable_length(st)
+    positions = m.vertices + bent[0].reshape(b, m.num_vertices, 3)
+    length = cable_length(m, positions)
+    assert np.all(length > 0.08) and np.ptp(length) > 1e-3  # 99 mm at rest, pulled shorter
+    np.testing.assert_allclose(st.length.numpy(), length, rtol=0, atol=1e-12)
+    points = m.cable_points(positions)  # [B, C, 3]
+    np.testing.assert_allclose(st.points.numpy().reshape(points.shape), points, atol=1e-12)
+
+    def polyline(p):
+        exit_ = np.broadcast_to(m.cable_exit, (b, 1, 3))
+        return np.linalg.norm(np.diff(np.concatenate([exit_, p], 1), axis=1), axis=-1).sum(-1)
+
+    grad = st.point_grad.numpy().reshape(points.shape)
+    eps = 1e-7
+    for i in (0, points.shape[1] // 2, points.shape[1] - 1):
+        for k in range(3):
+            hi, lo = points.copy(), points.copy()
+            hi[:, i, k] += eps
+            lo[:, i, k] -= eps
+            numeric = (polyline(hi) - polyline(lo)) / (2 * eps)
+            np.testing.assert_allclose(grad[:, i, k], numeric, rtol=0, atol=1e-6)

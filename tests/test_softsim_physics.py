@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from softsim.cable import MAX_PULL
-from softsim.convergence import keypoint_gap, reference_settings, tip_travel
 from softsim.mesh import bar_mesh, finger_mesh
 from softsim.solver import FingerSimulator, SimSettings
+from softsim.tools.convergence import keypoint_gap, reference_settings, tip_travel
 
 # the reference: 4x the production steps and iterations, every step and iteration run
 FINE = reference_settings(SimSettings())

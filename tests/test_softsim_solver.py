@@ -7,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from softsim import solver
+import softsim.settings
 from softsim.cable import MAX_PULL
 from softsim.mesh import finger_mesh
 from softsim.solver import PREDICTORS, FingerSimulator, SimResult, SimSettings, available_cpus
@@ -49,11 +49,13 @@ def test_settings_validation(kwargs, name):
 
 
 def test_cpu_threads_default_to_the_cpus_the_process_may_use(monkeypatch):
-    monkeypatch.setattr(solver.os, "sched_getaffinity", lambda pid: {0, 3, 5}, raising=False)
+    monkeypatch.setattr(
+        softsim.settings.os, "sched_getaffinity", lambda pid: {0, 3, 5}, raising=False
+    )
     assert available_cpus() == 3 and SimSettings().cpu_threads == 3
     assert SimSettings(cpu_threads=1).cpu_threads == 1
-    monkeypatch.delattr(solver.os, "sched_getaffinity", raising=False)
-    monkeypatch.setattr(solver.os, "cpu_count", lambda: None)
+    monkeypatch.delattr(softsim.settings.os, "sched_getaffinity", raising=False)
+    monkeypatch.setattr(softsim.settings.os, "cpu_count", lambda: None)
     assert available_cpus() == 1
 
 

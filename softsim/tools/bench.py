@@ -1,6 +1,6 @@
 """Simulator throughput: finger-seconds per wall-second and element-iterations per second.
 
-    python -m softsim.bench --json out.json [--device cpu|cuda] [--batches 1,8,64]
+    python -m softsim.tools.bench --json out.json [--device cpu|cuda] [--batches 1,8,64]
         [--frames 100] [--motion babbling|fast] [--threads 2]
         [--band-solver auto|native|warp] [--repeats 1] [--profile]
         [--sim KEY=VALUE ...] [--baseline DIR --rounds 3]
@@ -232,12 +232,18 @@ def benchmark(
 
 
 def compare(baseline: str, rounds: int, args: list[str]) -> dict:
-    """Run ``python -m softsim.bench args`` alternately with ``baseline``'s softsim package and
-    this one, ``rounds`` times each; returns both runs per round and the speed ratios."""
-    source = os.path.join(baseline, "softsim", "bench.py")
-    if not os.path.isfile(source):
+    """Run this benchmark with ``args`` alternately with ``baseline``'s softsim package and
+    this one, ``rounds`` times each; returns both runs per round and the speed ratios.
+    The baseline's benchmark is ``softsim/tools/bench.py`` or, in copies older than the
+    tools' folder, ``softsim/bench.py``."""
+    for module in ("softsim.tools.bench", "softsim.bench"):
+        source = os.path.join(baseline, *module.split(".")) + ".py"
+        if os.path.isfile(source):
+            break
+    else:
         raise ValueError(
-            f"--baseline must be a directory holding softsim/bench.py, got {baseline!r}"
+            "--baseline must be a directory holding softsim/tools/bench.py (or an older "
+            f"softsim/bench.py), got {baseline!r}"
         )
     with open(source) as f:
         has_motion = '"--motion"' in f.read()
@@ -249,19 +255,22 @@ def compare(baseline: str, rounds: int, args: list[str]) -> dict:
                 "signals only): compare with --motion fast"
             )
         args = args[:i] + args[i + 2 :]
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     out: dict = {"baseline_dir": os.path.abspath(baseline), "rounds": []}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(rounds):
             entry = {}
-            for name, root in (("baseline", baseline), ("current", here)):
+            for name, root, bench in (
+                ("baseline", baseline, module),
+                ("current", here, "softsim.tools.bench"),
+            ):
                 path = os.path.join(tmp, f"{name}{r}.json")
                 env = dict(os.environ)
                 env["PYTHONPATH"] = os.pathsep.join([root, here, env.get("PYTHONPATH", "")])
                 # cwd outside both trees: ``python -m`` puts the working directory first on
                 # sys.path, where a checkout's softsim would shadow the baseline's
                 subprocess.run(
-                    [sys.executable, "-m", "softsim.bench", "--json", path, *args],
+                    [sys.executable, "-m", bench, "--json", path, *args],
                     env=env,
                     cwd=tmp,
                     check=True,

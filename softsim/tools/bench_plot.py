@@ -1,4 +1,4 @@
-"""Throughput figure from ``softsim.bench`` and ``softsim.generate --report`` JSON files.
+"""Throughput figure from ``softsim.tools.bench`` and ``softsim.generate --report`` JSON files.
 
 Two panels against the fingers per simulator call (log-log): finger-seconds
 simulated per wall-second, with the paper protocol's targets (all its finger
@@ -7,7 +7,7 @@ protocol runs as stars; and element-iterations per second with the 1e9 GPU
 target. Benchmark files of the same device, band solver, motion, step count
 and thread count are one line::
 
-    python -m softsim.bench_plot docs/bench/simulator_cpu_babbling_steps.json \\
+    python -m softsim.tools.bench_plot docs/bench/simulator_cpu_babbling_steps.json \\
         docs/bench/simulator_cuda_h100_native*.json \\
         docs/bench/simulator_cuda_h100_paper_protocol.json --out docs/img/throughput.png
 """
@@ -120,7 +120,7 @@ def load(paths: list[Path]) -> tuple[list[Series], list[ProtocolRun]]:
                 runs.append(_protocol_run(d))
             else:
                 raise ValueError(
-                    "neither a softsim.bench result (no 'results' list) nor a "
+                    "neither a softsim.tools.bench result (no 'results' list) nor a "
                     "softsim.generate report (no 'finger_seconds_per_second' and 'splits')"
                 )
         except (KeyError, TypeError, ValueError) as exc:
@@ -197,11 +197,11 @@ def plot_throughput(
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m softsim.bench_plot",
-        description="Plot softsim.bench results (and softsim.generate reports) against "
+        prog="python -m softsim.tools.bench_plot",
+        description="Plot softsim.tools.bench results (and softsim.generate reports) against "
         "the throughput targets.",
     )
-    p.add_argument("files", nargs="+", type=Path, help="softsim.bench / generate JSON files")
+    p.add_argument("files", nargs="+", type=Path, help="softsim.tools.bench / generate JSON files")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
     args = p.parse_args(argv)
     try:

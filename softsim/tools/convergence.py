@@ -6,7 +6,7 @@ travel of a run with a 4x finer time step and 4x the Newton iterations, run to t
 (no early stop, every finger at the most steps). This module makes that check a tool, for
 any settings, materials and cable commands:
 
-    from softsim.convergence import check_convergence
+    from softsim.tools.convergence import check_convergence
     res = check_convergence([6e5], [0.45], cable)   # cable [B, T] m at 8 Hz
     res.error                                       # [B] fraction of the tip's travel
 
@@ -15,7 +15,7 @@ and draws it (``plot_convergence``). The command line checks the production sett
 stiffest material corner and on a babbling trial of the datasets, and writes the figure
 and the numbers::
 
-    python -m softsim.convergence --out docs/img/convergence.png --json convergence.json
+    python -m softsim.tools.convergence --out docs/img/convergence.png --json convergence.json
 """
 
 from __future__ import annotations
@@ -247,7 +247,7 @@ def _default_cases(frames: int, fps: float):
     largest command range) of the training split's first 8 hands, at its own material."""
     from softsim import protocol
     from softsim.cable import MAX_PULL
-    from softsim.realism import full_pull_signal
+    from softsim.tools.realism import full_pull_signal
 
     pull = full_pull_signal(frames, fps, [1.0], MAX_PULL)[0]
     cfg = protocol.ProtocolConfig(frames=frames, fps=fps)
@@ -269,7 +269,7 @@ def _default_cases(frames: int, fps: float):
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m softsim.convergence",
+        prog="python -m softsim.tools.convergence",
         description="Check simulator settings against a finer reference; draw the check.",
     )
     p.add_argument("--out", type=Path, required=True, help="figure path (PNG)")

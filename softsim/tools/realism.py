@@ -12,7 +12,7 @@ in millimetres; see ``DESIGN.md`` section 2):
 The functions are unit-agnostic (the result has the unit of the input); the
 report and the command line use millimetres.
 
-``python -m softsim.realism --json out.json`` simulates a few full-pull trials
+``python -m softsim.tools.realism --json out.json`` simulates a few full-pull trials
 with :mod:`softsim.solver`, places them on the hand and prints a markdown table
 of ours against the original; ``--store data/train.zarr`` measures a generated
 dataset instead.
@@ -408,7 +408,7 @@ def simulate_full_pulls(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m softsim.realism",
+        prog="python -m softsim.tools.realism",
         description="Keypoint statistics of simulated full-pull trials (or of a dataset store) "
         "against the original SOFA data.",
     )

@@ -14,7 +14,7 @@ Library:
 
 Command line (simulates a short trial with :mod:`softsim.solver`, then draws it)::
 
-    python -m softsim.render --out docs/img --frames 24
+    python -m softsim.tools.render --out docs/img --frames 24
 
 writes ``finger_frame.png``, ``finger_trial.gif``, ``hand_frame.png``,
 ``hand_trial.gif`` and ``hand_keypoints.png``. Positions are drawn in
@@ -449,7 +449,7 @@ def _ints(text: str) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m softsim.render",
+        prog="python -m softsim.tools.render",
         description="Simulate a short trial and draw a finger and a hand (PNG, GIF).",
     )
     parser.add_argument("--out", required=True, help="output directory")
