@@ -1,6 +1,7 @@
 """A batch of fingers advanced one frame at a time: :class:`Rollout`.
 
-What :meth:`softsim.solver.FingerSimulator.run` steps: B fingers at one step count, from
+What :meth:`softsim.solver.FingerSimulator.run` and :class:`softsim.closed_loop.ClosedLoop`
+step: B fingers at one step count, from
 their settled state, one output frame per :meth:`Rollout.advance`, with the frame's work
 captured once (a CUDA graph, or recorded CPU launches) and replayed.
 """

@@ -22,7 +22,7 @@ def _loaded_after(modules: list[str], probe: list[str]) -> dict[str, bool]:
 
 def test_no_softsim_module_imports_torch():
     modules = [m.name for m in pkgutil.walk_packages(softsim.__path__, "softsim.") if not m.ispkg]
-    assert {"softsim.solver", "softsim.integrator", "softsim.model"} <= set(modules)
+    assert {"softsim.solver", "softsim.integrator", "softsim.closed_loop"} <= set(modules)
     loaded = _loaded_after(modules, ["torch", "warp"])
     assert loaded == {"torch": False, "warp": True}  # warp: the probe sees imports
 
