@@ -16,7 +16,8 @@ fused fp32, bf16, int8, the native int8 rollout) beside the plain float32 model,
 interleaved pass by pass, with the relative difference of their predictions, on
 random weights and on a model trained for ``--trained-steps`` Adam steps on synthetic
 finger-chain windows (:func:`synthetic_hand_windows`); ``--compile`` also times
-``torch.compile`` of the float32 model (inductor).
+``torch.compile`` (inductor) of the float32 model and of the option's GRU loop and encoder
+(fp32, int8) against their eager selves.
 
 ``--inference-against PATH`` (with ``--inference``) also times the ``RNNInference`` of
 another revision of ``smgraph/models/nri_inference.py`` in every precision, interleaved
@@ -577,7 +578,7 @@ def run_inference(
             chosen = {p: f for p, f in fast.items() if p in (*precisions, NATIVE)}
             report["batched_decoder_only"] = _batched_rows(model, chosen, bc, batch_sizes)
         if compile:
-            report["compile"] = _compile_rows(model, cfg, bc)
+            report["compile"] = _compile_rows(model, cfg, bc, precisions)
     finally:
         torch.set_num_threads(threads_before)
     return report
@@ -702,37 +703,60 @@ def _rmse(pred: torch.Tensor, target: torch.Tensor) -> float:
     return float(f"{((pred - target) ** 2).mean().sqrt().item():.4g}")
 
 
-def _compile_rows(model, cfg: ModelConfig, bc: BenchConfig) -> list[dict[str, Any]]:
-    """``torch.compile`` (inductor, static shapes) of the float32 model vs eager, interleaved."""
+def _compiled_option(model, precision: str):
+    """``for_inference(precision)`` with its GRU loop and its encoder through ``torch.compile``
+    (inductor, static shapes: a new graph for every count of edges per type)."""
+    fast = model.for_inference(precision)
+    fast.decoder.loop = torch.compile(fast.decoder.loop, dynamic=False)
+    fast.encoder = torch.compile(fast.encoder, dynamic=False)
+    return fast
+
+
+def _compile_rows(
+    model, cfg: ModelConfig, bc: BenchConfig, precisions: list[str]
+) -> list[dict[str, Any]]:
+    """``torch.compile`` (inductor, static shapes) against eager, interleaved per pair: the
+    float32 model, and the GRU loop and encoder of ``for_inference`` in each precision
+    but bf16 (inductor needs its prepacked oneDNN weights as graph constants).
+    ``compile_s``: the first call of the compiled one (the compile) and one eager call."""
+    pairs: list[tuple[str, Any, Any]] = [("torch.compile(model)", model, None)]
+    for p in precisions:
+        if p != "bf16":
+            pairs.append((f"torch.compile(for_inference {p})", model.for_inference(p), p))
     rows = []
-    for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
-        inp = _bench_input(model, cfg, source, bc)
-        compiled = torch.compile(model, dynamic=False)
-        t0 = time.perf_counter()
-        with torch.inference_mode():
-            pred = compiled(inp, bc.steps, edge_source=source).predictions
-            ref = model(inp, bc.steps, edge_source=source).predictions
-        compile_s = time.perf_counter() - t0
-        times = _interleaved(
-            {
-                "eager": lambda inp=inp, source=source: model(inp, bc.steps, source),
-                "compiled": lambda c=compiled, inp=inp, source=source: c(inp, bc.steps, source),
-            },
-            bc,
-        )
-        eager_cpu = statistics.median(times["eager"][1])
-        cpu = statistics.median(times["compiled"][1])
-        rows.append(
-            {
-                "model": label,
-                "compile_s": round(compile_s, 1),
-                "eager_cpu_median_ms": round(eager_cpu, 4),
-                "compiled_cpu_median_ms": round(cpu, 4),
-                "compiled_median_ms": round(statistics.median(times["compiled"][0]), 4),
-                "cpu_ratio_vs_eager": round(eager_cpu / cpu, 3),
-                **_diffs(pred, ref),
-            }
-        )
+    for variant, eager, precision in pairs:
+        for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
+            inp = _bench_input(model, cfg, source, bc)
+            if precision is None:
+                compiled = torch.compile(model, dynamic=False)
+            else:
+                compiled = _compiled_option(model, precision)
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                pred = compiled(inp, bc.steps, edge_source=source).predictions
+                ref = eager(inp, bc.steps, edge_source=source).predictions
+            compile_s = time.perf_counter() - t0
+            times = _interleaved(
+                {
+                    "eager": lambda e=eager, inp=inp, source=source: e(inp, bc.steps, source),
+                    "compiled": lambda c=compiled, inp=inp, source=source: c(inp, bc.steps, source),
+                },
+                bc,
+            )
+            eager_cpu = statistics.median(times["eager"][1])
+            cpu = statistics.median(times["compiled"][1])
+            rows.append(
+                {
+                    "model": label,
+                    "variant": variant,
+                    "compile_s": round(compile_s, 1),
+                    "eager_cpu_median_ms": round(eager_cpu, 4),
+                    "compiled_cpu_median_ms": round(cpu, 4),
+                    "compiled_median_ms": round(statistics.median(times["compiled"][0]), 4),
+                    "cpu_ratio_vs_eager": round(eager_cpu / cpu, 3),
+                    **_diffs(pred, ref),
+                }
+            )
     return rows
 
 
@@ -829,6 +853,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if any(v < 1 for v in batch_sizes):
         parser.error(f"--batch-sizes must be >= 1, got {args.batch_sizes!r}")
     if args.inference:
+        if args.json is not None:  # the plain table first: the inference section takes minutes
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(report, indent=2) + "\n")
         report["inference"] = run_inference(
             bc,
             args.trained_steps,
@@ -877,7 +904,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             )
         for r in inference.get("compile", []):
             print(
-                f"{r['model']:48s} compiled {r['compiled_cpu_median_ms']:8.3f} cpu ms, "
+                f"{r['model'] + ' ' + r['variant']:48s} compiled "
+                f"{r['compiled_cpu_median_ms']:8.3f} cpu ms, "
                 f"eager {r['eager_cpu_median_ms']:8.3f} (compile {r['compile_s']} s)"
             )
     return report
