@@ -1,7 +1,9 @@
 """Fast kernels against their references: the fused element kernel (one Jacobi SVD) against
 the separate force and Hessian kernels (``wp.svd3``), the C++ band factor and solve against
 the Warp ones, and the CUDA factor and solve (on a GPU, and their source on the host with
-the warp emulated: ``cuda_on_host``) against the Warp ones."""
+the warp emulated: ``cuda_on_host``) against the Warp ones, and the cable length kernel
+against numpy. One file: the twins are checked on the same bent fingers and assembled step
+matrices (the module's fixtures), and docs/simulator.md (Fast twins) points here."""
 
 import numpy as np
 import pytest
