@@ -13,12 +13,14 @@ then limited to the command bounds and rate. The incremental form starts without
 bump from whatever command the hand holds and does not wind up at a limit (it
 builds on the command actually applied). It needs no model and no knowledge of
 the material; its gains are tuned once on hands of the training materials
-(:func:`smgraph.control.cli.tune_pid`).
+(:func:`tune_pid`: a grid of gains side by side on the same episodes, keeping the set
+with the lowest median final error).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,8 +28,10 @@ import numpy as np
 from smgraph.control.dynamics import History
 from smgraph.control.limits import CommandLimits
 from smgraph.control.objective import Objective, check_targets, fingertips
+from smgraph.control.plant import HandBatch, Plant
+from smgraph.control.tasks import Task
 
-__all__ = ["PID", "PIDGains"]
+__all__ = ["DEFAULT_GRID", "PID", "PIDGains", "tune_pid"]
 
 
 @dataclass(frozen=True)
@@ -53,11 +57,16 @@ class PID:
     def __init__(
         self,
         n_fingers: int,
-        gains: PIDGains | None = None,
+        gains: PIDGains | Sequence[PIDGains] | None = None,
         limits: CommandLimits | None = None,
         name: str = "pid",
     ) -> None:
+        """``gains``: one set for every episode, or one per episode (e.g. to compare
+        gains side by side in one batch)."""
         self.gains = gains or PIDGains()
+        many = not isinstance(self.gains, PIDGains)
+        per = list(self.gains) if many else [self.gains]  # type: ignore[arg-type]
+        self._k = np.array([[g.kp, g.ki, g.kd] for g in per])[:, :, None]  # [E or 1, 3, 1]
         self.limits = limits or CommandLimits()
         self.objective = Objective(fingertips(n_fingers), n_fingers)
         self.n_fingers = n_fingers
@@ -89,11 +98,61 @@ class PID:
         latest = history.positions[:, -1].astype(np.float64)
         t = check_targets(t, latest, self.objective, t.shape[1] if t.ndim == 4 else 1)
         e = self.error(latest, t[:, 0])
-        g = self.gains
+        if self._k.shape[0] not in (1, e.shape[0]):
+            raise ValueError(f"{self._k.shape[0]} gain sets for {e.shape[0]} episodes")
+        kp, ki, kd = self._k[:, 0], self._k[:, 1], self._k[:, 2]
         e1 = e if self._e1 is None else self._e1
         e2 = e1 if self._e2 is None else self._e2
-        du = g.kp * (e - e1) + g.ki * e + g.kd * (e - 2 * e1 + e2)
+        du = kp * (e - e1) + ki * e + kd * (e - 2 * e1 + e2)
         previous = history.commands[:, -1].astype(np.float64)
         u = self.limits.toward(previous + du, previous)
         self._e2, self._e1 = e1, e
         return u
+
+
+#: The gains :func:`tune_pid` tries by default: kp x ki, kd = 0.
+DEFAULT_GRID: tuple[PIDGains, ...] = tuple(
+    PIDGains(kp, ki, 0.0) for kp in (0.1, 0.25, 0.5) for ki in (0.05, 0.15, 0.4)
+)
+
+
+def tune_pid(
+    make_plant: Callable[[HandBatch], Plant],
+    task: Task,
+    grid: Sequence[PIDGains] = DEFAULT_GRID,
+    limits: CommandLimits | None = None,
+) -> tuple[PIDGains, list[dict[str, float]]]:
+    """The gains of ``grid`` with the lowest median final error on ``task``'s episodes.
+
+    All G gain sets run side by side in one batch of G x E hands (``make_plant`` builds
+    the plant for a :class:`HandBatch`). Returns the best gains and every set's
+    ``{"kp", "ki", "kd", "final_error_median", "mean_error"}``.
+    """
+    from smgraph.control.episode import episode_metrics, run_episodes
+
+    grid = list(grid)
+    if not grid:
+        raise ValueError("tune_pid needs at least one set of gains")
+    g, e = len(grid), task.n_episodes
+    idx = np.tile(np.arange(e), g)
+    big = Task(
+        task.name,
+        task.hands.take(idx),
+        task.warmup[idx],
+        task.nodes,
+        task.targets[idx],
+        task.reference[idx],
+        task.fps,
+    )
+    pid = PID(task.hands.n_fingers, [gains for gains in grid for _ in range(e)], limits)
+    res = run_episodes(make_plant(big.hands), pid, big, limits)
+    rows = []
+    for i, gains in enumerate(grid):
+        err = res.errors[i * e : (i + 1) * e]
+        rows.append({
+            "kp": gains.kp, "ki": gains.ki, "kd": gains.kd,
+            "final_error_median": float(np.median(err[:, -1])),
+            "mean_error": float(err[:, 1:].mean()),
+        })  # fmt: skip
+    best = min(range(g), key=lambda i: (rows[i]["final_error_median"], rows[i]["mean_error"]))
+    return grid[best], rows

@@ -1,0 +1,141 @@
+"""Figures of control runs: error over time, commands, and an animated episode (GIF).
+
+- :func:`plot_error_over_time`: the controlled nodes' mean distance to their targets at
+  every control frame, one line per controller (PNG).
+- :func:`plot_commands`: one episode's cable commands under each controller (PNG).
+- :func:`episode_gif`: one episode of one controller in 3-D, each finger drawn from its
+  base through its three keypoints, the targets as crosses, beside its error curve.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.animation import PillowWriter
+
+from softsim.hand import N_PHALANGES, HandGeometry, slot_transforms
+from smgraph.control.episode import EpisodeResult
+from smgraph.control.tasks import Task
+
+__all__ = ["episode_gif", "plot_commands", "plot_error_over_time"]
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_error_over_time(
+    metrics: Sequence[dict[str, Any]], path: str | Path, fps: float = 8.0, title: str = ""
+) -> Path:
+    """Mean (line) and median (dashed) distance to target per control frame, per controller;
+    ``metrics`` are :func:`smgraph.control.episode.episode_metrics` dicts."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for i, m in enumerate(metrics):
+        mean = np.asarray(m["error_over_time_mean"])
+        t = np.arange(mean.size) / fps
+        color = f"C{i % 10}"
+        ax.plot(t, mean, color=color, label=m["controller"])
+        ax.plot(t, m["error_over_time_median"], color=color, ls="--", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("time since control started (s)")
+    ax.set_ylabel("distance to target (mm)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(title or "controlled nodes' distance to target (mean; dashed: median)", fontsize=9)
+    return _save(fig, path)
+
+
+def plot_commands(
+    results: Sequence[EpisodeResult], path: str | Path, episode: int = 0, fps: float = 8.0
+) -> Path:
+    """One panel per finger: episode ``episode``'s commands (mm) under each controller."""
+    f = results[0].commands.shape[2]
+    fig, axes = plt.subplots(1, f, figsize=(2.6 * f, 2.8), sharey=True, squeeze=False)
+    for j in range(f):
+        ax = axes[0, j]
+        for i, r in enumerate(results):
+            c = r.commands[episode, r.history - 1 :, j]
+            ax.plot(np.arange(c.size) / fps, c, color=f"C{i % 10}", label=r.controller, lw=1)
+        ax.set_title(f"finger {j}", fontsize=9)
+        ax.set_xlabel("time (s)")
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_ylabel("cable command (mm)")
+    axes[0, -1].legend(fontsize=6)
+    return _save(fig, path)
+
+
+def episode_gif(
+    result: EpisodeResult,
+    task: Task,
+    path: str | Path,
+    episode: int = 0,
+    geometry: HandGeometry | None = None,
+    every: int = 1,
+) -> int:
+    """Animate control frames 0 .. frames of one episode; returns the GIF's frame count.
+
+    Left: the hand (each finger from its base through its keypoints), the controlled
+    nodes' targets as crosses (a tracked target moves); right: the mean distance to
+    target so far.
+    """
+    geometry = geometry or task.hands.geometry
+    h = result.history
+    kp = result.keypoints[episode, h - 1 :]  # [T+1, N, 3]
+    tgt = task.targets[episode]  # [T+1, M, 3]
+    err = result.errors[episode].mean(-1)  # [T+1]
+    f = task.hands.n_fingers
+    _, trans = slot_transforms(task.hands.slots[episode], geometry)
+    base = trans * 1e3  # [F, 3] mm
+    pts = np.concatenate([kp.reshape(-1, 3), tgt.reshape(-1, 3), base])
+    lo, hi = pts.min(0), pts.max(0)
+    mid, half = (lo + hi) / 2, (hi - lo).max() / 2 * 1.1
+    fig = plt.figure(figsize=(8.0, 4.0))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 2, 2)
+    for a, m in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), mid, strict=True):
+        a(m - half, m + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=20, azim=-60)
+    ax.tick_params(labelsize=6)
+    lines = [ax.plot([], [], [], "o-", color=f"C{j}", ms=3, lw=2)[0] for j in range(f)]
+    cross = ax.plot([], [], [], "x", color="k", ms=7, mew=2, label="target")[0]
+    ax.legend(fontsize=7, loc="upper left")
+    t = np.arange(err.size) / task.fps
+    ax2.plot(t, err, color="0.8")
+    (trace,) = ax2.plot([], [], color="C3")
+    ax2.set_yscale("log")
+    ax2.set_xlim(0, t[-1])
+    ax2.set_xlabel("time since control started (s)")
+    ax2.set_ylabel("mean distance to target (mm)")
+    ax2.grid(True, which="both", alpha=0.3)
+    writer = PillowWriter(fps=task.fps / every)
+    frames = range(0, err.size, every)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with writer.saving(fig, str(path), dpi=80):
+        for k in frames:
+            for j in range(f):
+                chain = np.concatenate([base[j : j + 1], kp[k, N_PHALANGES * j : N_PHALANGES * (j + 1)]])
+                lines[j].set_data(chain[:, 0], chain[:, 1])
+                lines[j].set_3d_properties(chain[:, 2])
+            cross.set_data(tgt[k, :, 0], tgt[k, :, 1])
+            cross.set_3d_properties(tgt[k, :, 2])
+            trace.set_data(t[: k + 1], err[: k + 1])
+            ax.set_title(
+                f"{result.controller}, {task.name}: t = {t[k]:4.2f} s, error {err[k]:.2f} mm",
+                fontsize=8,
+            )
+            writer.grab_frame()
+    plt.close(fig)
+    return len(frames)
