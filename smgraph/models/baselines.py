@@ -8,6 +8,8 @@ built for; a batch with another N raises a ValueError.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
@@ -21,7 +23,18 @@ from smgraph.models.base import (
     zero_output_layer,
 )
 
-__all__ = ["LSTMBaseline", "LastPosition", "LinearBaseline", "MLPBaseline"]
+__all__ = ["LSTMBaseline", "LSTMRolloutStart", "LastPosition", "LinearBaseline", "MLPBaseline"]
+
+
+@dataclass
+class LSTMRolloutStart:
+    """The shared beginning of LSTM rollouts (:meth:`LSTMBaseline.start_rollout`): the last
+    burn-in frame x [B, N, D], the one before (or None), the LSTM state (h, c) [layers, B, H]
+    after the warm-up (or None for a burn-in of one frame)."""
+
+    x: Tensor
+    prev: Tensor | None
+    state: tuple[Tensor, Tensor] | None
 
 
 def _recent_states(traj: Tensor, t: int, history: int, use_velocity: bool) -> Tensor:
@@ -178,15 +191,57 @@ class LSTMBaseline(_FixedN):
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
-        cfg = self.cfg
+        start = self.start_rollout(inp, edge_source)
+        return ModelOutput(predictions=self.continue_rollout(start, inp.actions, steps))
+
+    def start_rollout(self, inp: ModelInput, edge_source: str = "inferred") -> LSTMRolloutStart:
+        """The LSTM state after the teacher-forced warm-up on frames 0 .. burn_in - 2 and the
+        last two burn-in frames: what every rollout after this burn-in shares.
+        ``inp.positions`` [B, N, >= burn_in, D], ``inp.actions`` [B, >= burn_in, F]."""
+        if edge_source != "inferred":
+            raise ValueError(f"{self.name!r} uses no edges; edge_source must be 'inferred'")
         bi = self.burn_in
-        pos = inp.positions[:, :, :bi]
-        b, n, _, d = pos.shape
-        states = node_states(pos, cfg.use_velocity)  # [B, N, bi, S]
+        pos = inp.positions
+        if pos.ndim != 4 or pos.shape[2] < bi or inp.actions.ndim != 3 or inp.actions.shape[1] < bi:
+            raise ValueError(
+                f"start_rollout needs positions [B, N, >= {bi}, D] and actions [B, >= {bi}, F], "
+                f"got {tuple(pos.shape)} and {tuple(inp.actions.shape)}"
+            )
+        if pos.shape[1] != self.n_nodes:
+            raise ValueError(
+                f"{self.name!r} was built for n_nodes={self.n_nodes}, got N={pos.shape[1]}"
+            )
+        pos = pos[:, :, :bi]
+        states = node_states(pos, self.cfg.use_velocity)  # [B, N, bi, S]
         state = None
         if bi > 1:  # teacher-forced warm-up on frames 0 .. bi-2
             _, state = self.lstm(self._step_inputs(states[:, :, : bi - 1], inp.actions, 0))
-        x, prev = pos[:, :, bi - 1], (pos[:, :, bi - 2] if bi >= 2 else None)
+        prev = pos[:, :, bi - 2] if bi >= 2 else None
+        return LSTMRolloutStart(pos[:, :, bi - 1], prev, state)
+
+    def continue_rollout(
+        self, start: LSTMRolloutStart, actions: Tensor, steps: int, repeats: int = 1
+    ) -> Tensor:
+        """Predictions [B * repeats, N, steps, D] of ``repeats`` action sequences per sample
+        of :meth:`start_rollout` (row ``b * repeats + r``); ``actions`` [B * repeats,
+        >= burn_in + steps, F] (frames from burn_in - 1 on are read). Differentiable."""
+        cfg = self.cfg
+        bi = self.burn_in
+        r = repeats
+        b, n, d = start.x.shape
+        if actions.ndim != 3 or actions.shape[0] != b * r or actions.shape[1] < bi + steps:
+            raise ValueError(
+                f"actions must be [B * repeats = {b * r}, >= burn_in + steps = {bi + steps}, F], "
+                f"got {tuple(actions.shape)}"
+            )
+        x = start.x.repeat_interleave(r, 0) if r > 1 else start.x
+        prev = start.prev
+        if prev is not None and r > 1:
+            prev = prev.repeat_interleave(r, 0)
+        state = start.state
+        if state is not None and r > 1:
+            state = tuple(s.repeat_interleave(r, 1) for s in state)
+        b = b * r
         preds = []
         for s in range(steps):
             t = bi - 1 + s
@@ -194,9 +249,9 @@ class LSTMBaseline(_FixedN):
             if cfg.use_velocity:
                 vel = torch.zeros_like(x) if prev is None else x - prev
                 st = torch.cat([x, vel], dim=-1)
-            u = self._step_inputs(st.unsqueeze(2), inp.actions, t)
+            u = self._step_inputs(st.unsqueeze(2), actions, t)
             h, state = self.lstm(u, state)
             delta = self.out(self.drop(h[:, -1])).view(b, n, d)
             prev, x = x, x + delta
             preds.append(x)
-        return ModelOutput(predictions=torch.stack(preds, dim=2))
+        return torch.stack(preds, dim=2)

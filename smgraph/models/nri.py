@@ -46,6 +46,7 @@ __all__ = [
     "MLPDecoder",
     "MLPEncoder",
     "NRIModel",
+    "NRIRolloutStart",
     "PairLinear",
     "RNNDecoder",
     "gumbel_softmax",
@@ -205,6 +206,23 @@ class EdgeGroups:
     receivers: Tensor
     types: Tensor
     bounds: list[tuple[int, int, int]]
+
+
+@dataclass
+class NRIRolloutStart:
+    """The shared beginning of rollouts (:meth:`NRIModel.start_rollout`).
+
+    frames: [burn_in, B*N, D] the burn-in frames, node-major. hidden: [B*N, H] the GRU
+    state after frames 0 .. burn_in - 2 (GRU decoder; None for the MLP decoder).
+    rel: [B, E, K] decoding edges; hard: they are one-hot. b, n: batch and nodes.
+    """
+
+    frames: Tensor
+    hidden: Tensor | None
+    rel: Tensor
+    hard: bool
+    b: int
+    n: int
 
 
 class EdgeMessages(nn.Module):
@@ -612,25 +630,11 @@ class NRIModel(DynamicsModel):
             prev = None
             for t in range(bi - 1 + steps):
                 x = frames[t] if t < truth else preds[-1]
-                if vel:
-                    v = x - prev if prev is not None else torch.zeros_like(x)
-                    st = torch.cat([x, v], dim=1)
-                else:
-                    st = x
-                gi = torch.addmm(gi_act[t], st, w_state)
                 predict = t >= bi - 1
-                delta, hidden = dec.step(
-                    gi,
-                    hidden,
-                    b,
-                    n,
-                    rel,
-                    senders,
-                    receivers,
-                    groups,
-                    predict=predict,
-                    zero_hidden=t == 0,
-                )
+                delta, hidden = self._gru_frame(
+                    x, prev, hidden, gi_act[t], w_state, b, n, rel, senders, receivers, groups,
+                    predict=predict, zero_hidden=t == 0,
+                )  # fmt: skip
                 if predict:
                     preds.append(x + delta)
                 prev = x
@@ -647,3 +651,133 @@ class NRIModel(DynamicsModel):
                 prev, x = x, x + delta
                 preds.append(x)
         return torch.stack(preds, dim=1).view(b, n, steps, d)
+
+    def _gru_frame(
+        self,
+        x,
+        prev,
+        hidden,
+        gi_act_t,
+        w_state,
+        b,
+        n,
+        rel,
+        senders,
+        receivers,
+        groups,
+        predict: bool,
+        zero_hidden: bool,
+    ) -> tuple[Tensor | None, Tensor]:
+        """One GRU step of the rollout from frame x [B*N, D] (and the frame before it, for the
+        velocity): (delta [B*N, D] or None, new hidden [B*N, H])."""
+        if self.cfg.use_velocity:
+            v = x - prev if prev is not None else torch.zeros_like(x)
+            st = torch.cat([x, v], dim=1)
+        else:
+            st = x
+        gi = torch.addmm(gi_act_t, st, w_state)
+        return self.decoder.step(
+            gi, hidden, b, n, rel, senders, receivers, groups,
+            predict=predict, zero_hidden=zero_hidden,
+        )  # fmt: skip
+
+    def start_rollout(self, inp: ModelInput, edge_source: str = "inferred") -> NRIRolloutStart:
+        """What every rollout after the same burn-in shares: the decoding edges and, for the
+        GRU decoder, its hidden state after the warm-up steps on frames 0 .. burn_in - 2.
+
+        ``inp.positions`` [B, N, >= burn_in, D] and ``inp.actions`` [B, >= burn_in, F]
+        (frames 0 .. burn_in - 1) are read; :meth:`continue_rollout` then predicts from any
+        number of action sequences per sample, with the same result as :meth:`forward`.
+        """
+        if self.cfg.smg_burn_in:
+            raise ValueError("start_rollout does not implement smg_burn_in; call the model")
+        bi = self.burn_in
+        pos = inp.positions
+        if pos.ndim != 4 or pos.shape[-1] != self.cfg.n_dims or inp.actions.ndim != 3:
+            raise ValueError(
+                f"positions must be [B, N, L, D={self.cfg.n_dims}] and actions [B, L, F], got "
+                f"{tuple(pos.shape)} and {tuple(inp.actions.shape)}"
+            )
+        b, n, length, d = pos.shape
+        if length < bi or inp.actions.shape[1] < bi:
+            raise ValueError(f"start_rollout needs >= burn_in={bi} frames of positions and actions")
+        senders, receivers = fully_connected(n, pos.device)
+        rel, hard, _, _ = self.decoding_edges(inp, edge_source, senders, receivers)
+        frames = pos[:, :, :bi].permute(2, 0, 1, 3).reshape(bi, b * n, d)
+        hidden = None
+        dec = self.decoder
+        if isinstance(dec, RNNDecoder):
+            groups = dec.messages.groups(rel, senders, receivers, n) if hard else None
+            s_dim = self.state_dim
+            w = dec.input_gates.weight
+            hidden = pos.new_zeros(b * n, dec.n_hid)
+            if bi > 1:
+                acts = self._step_actions(inp.actions, 0, bi - 1, n)
+                gi_act = torch.addmm(
+                    dec.input_gates.bias, acts.reshape(-1, acts.shape[-1]), w[s_dim:]
+                ).view(acts.shape[0], b * n, -1)
+                prev = None
+                for t in range(bi - 1):
+                    _, hidden = self._gru_frame(
+                        frames[t], prev, hidden, gi_act[t], w[:s_dim], b, n, rel, senders,
+                        receivers, groups, predict=False, zero_hidden=t == 0,
+                    )  # fmt: skip
+                    prev = frames[t]
+        return NRIRolloutStart(frames, hidden, rel, hard, b, n)
+
+    def continue_rollout(
+        self, start: NRIRolloutStart, actions: Tensor, steps: int, repeats: int = 1
+    ) -> Tensor:
+        """Predictions [B * repeats, N, steps, D] of ``repeats`` action sequences per sample of
+        :meth:`start_rollout` (sample-major: row ``b * repeats + r``); ``actions``
+        [B * repeats, >= burn_in + steps, F] hold the burn-in's actions then the new ones
+        (only frames from burn_in - 1 on are read). Differentiable in ``actions``."""
+        bi = self.burn_in
+        b, n, r = start.b, start.n, repeats
+        if actions.ndim != 3 or actions.shape[0] != b * r or actions.shape[1] < bi + steps:
+            raise ValueError(
+                f"actions must be [B * repeats = {b * r}, >= burn_in + steps = {bi + steps}, F], "
+                f"got {tuple(actions.shape)}"
+            )
+        d = start.frames.shape[-1]
+
+        def rep(t: Tensor) -> Tensor:  # node-major [B*N, ...] -> [B*R*N, ...]
+            tail = t.shape[1:]
+            return t.view(b, n, *tail).repeat_interleave(r, 0).reshape(b * r * n, *tail)
+
+        rel = start.rel.repeat_interleave(r, 0) if r > 1 else start.rel
+        bb = b * r
+        senders, receivers = fully_connected(n, rel.device)
+        dec = self.decoder
+        groups = dec.messages.groups(rel, senders, receivers, n) if start.hard else None
+        x = rep(start.frames[bi - 1])
+        prev = rep(start.frames[bi - 2]) if bi >= 2 else None
+        preds = []
+        if isinstance(dec, RNNDecoder):
+            s_dim = self.state_dim
+            w = dec.input_gates.weight
+            acts = self._step_actions(actions, bi - 1, steps, n)
+            gi_act = torch.addmm(
+                dec.input_gates.bias, acts.reshape(-1, acts.shape[-1]), w[s_dim:]
+            ).view(steps, bb * n, -1)
+            assert start.hidden is not None
+            hidden = rep(start.hidden)
+            for s in range(steps):
+                delta, hidden = self._gru_frame(
+                    x, prev, hidden, gi_act[s], w[:s_dim], bb, n, rel, senders, receivers,
+                    groups, predict=True, zero_hidden=bi == 1 and s == 0,
+                )  # fmt: skip
+                prev, x = x, x + delta
+                preds.append(x)
+        else:
+            acts = self._step_actions(actions, bi - 1, steps, n)
+            vel = self.cfg.use_velocity
+            for s in range(steps):
+                parts = [x]
+                if vel:
+                    parts.append(x - prev if prev is not None else torch.zeros_like(x))
+                parts.append(acts[s])
+                delta = dec.step(torch.cat(parts, dim=1), bb, n, rel, senders, receivers, groups)
+                prev, x = x, x + delta
+                preds.append(x)
+        return torch.stack(preds, dim=1).view(bb, n, steps, d)
