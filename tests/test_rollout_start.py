@@ -47,7 +47,7 @@ def test_continued_rollouts_equal_forward(name: str, kw: dict) -> None:
     start = model.start_rollout(ModelInput(pos, hist, edges=edges), source)
     acts = torch.cat([hist[:, None].expand(b, r, bi, 2), plans], dim=2).reshape(b * r, -1, 2)
     got = model.continue_rollout(start, acts, steps, repeats=r)
-    rep = (lambda t: None if t is None else t.repeat_interleave(r, 0))  # noqa: E731
+    rep = lambda t: None if t is None else t.repeat_interleave(r, 0)  # noqa: E731
     want = model(ModelInput(rep(pos), acts, edges=rep(edges)), steps, edge_source=source)
     torch.testing.assert_close(got, want.predictions, rtol=1e-5, atol=1e-5)
     (g,) = torch.autograd.grad(got.sum(), plans)

@@ -125,9 +125,9 @@ def load_hands(
     ``history`` frames of their recorded commands [E, history, F] mm and their sample
     indices. A store without materials or slots, with shuffled nodes, with fewer than
     E samples or ``history`` frames is a ValueError."""
+    from smgraph.data import store_path
     from softsim.hand import HandGeometry
     from softsim.store import open_store
-    from smgraph.data import store_path
 
     ds = open_store(store_path(data, split))
     if ds.n_samples < episodes:
@@ -226,6 +226,12 @@ def run_control(
     nodes = None if cfg.nodes == "tips" else np.arange(n)
     # the learned models first: a bad run fails before any simulation
     dynamics = [load_dynamics(r, n, f) for r in cfg.runs]
+    for r, dyn in zip(cfg.runs, dynamics, strict=True):
+        if dyn.history_frames > cfg.mpc.history:
+            raise ValueError(
+                f"{r}: model {dyn.name!r} reads {dyn.history_frames} frames of history, the "
+                f"controller is given {cfg.mpc.history} (--history)"
+            )
     t0 = time.perf_counter()
     task = make_task(cfg.task, hands, warmup, cfg.limits, tcfg, nodes)
     log(f"{cfg.task}: {task.n_episodes} episodes on {cfg.split} made in "
@@ -407,8 +413,9 @@ def config_from_args(args: argparse.Namespace) -> ControlConfig:
         task_config=TaskConfig(frames=args.frames, history=args.history, seed=args.seed),
         mpc=MPCConfig(horizon=args.horizon, history=args.history, correction=args.correction),
         cem=cem,
-        gradient=GradientConfig(iterations=args.grad_iterations,
-                                candidates=args.grad_candidates, seed=args.seed),  # fmt: skip
+        gradient=GradientConfig(
+            iterations=args.grad_iterations, candidates=args.grad_candidates, seed=args.seed
+        ),
         simulator_cem=sim_cem,
     )
 

@@ -12,7 +12,10 @@ plans (the gradient planner's path).
 For the NRI models the edges are inferred once per control step from the history
 (the encoder reads the last ``encoder_frames`` frames, in eval mode: the one-hot
 argmax) and the K candidates of an episode are decoded with those edges; this is the
-model's own eval-mode prediction, without running the encoder K times.
+model's own eval-mode prediction, without running the encoder K times. Models with
+``start_rollout`` (``nri-rnn``, ``nri-mlp``, ``lstm``) also run their burn-in (the GRU's
+or LSTM's warm-up on the history) once per episode and step: the K candidates continue
+from it (``continue_rollout``, the same predictions as the model's forward).
 """
 
 from __future__ import annotations
@@ -25,13 +28,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from smgraph.config import FIXED_NODE_MODELS
 from smgraph.data import Normaliser
 from smgraph.graph import fully_connected, labels_to_edges
 from smgraph.models.base import DynamicsModel, ModelInput
 
 __all__ = ["Dynamics", "History", "LearnedDynamics", "load_dynamics"]
-
-FIXED_NODE_MODELS = ("linear", "mlp", "lstm")
 
 
 @dataclass
@@ -105,6 +107,7 @@ class _Context:
     context_positions: Tensor | None  # [E, N, Lc, D] (NRI, soft edges)
     context_actions: Tensor | None
     n_fingers: int
+    start: Any = None  # the model's start_rollout for the E episodes, where it has one
 
 
 class LearnedDynamics:
@@ -158,6 +161,8 @@ class LearnedDynamics:
         self.encoder_frames = int(cfg.encoder_frames) if self.uses_encoder else 0
         self.hard_edges = bool(getattr(cfg, "hard_eval", True))
         self.history_frames = max(self.burn_in, self.encoder_frames)
+        #: the burn-in is run once per episode and step, not once per candidate
+        self.shared_burn_in = callable(getattr(model, "start_rollout", None))
         self.n_actions = int(cfg.n_actions)
         self._senders, self._receivers = fully_connected(n_nodes)
         self._pos_scale = torch.as_tensor(normaliser.pos_scale, dtype=torch.float32)
@@ -212,7 +217,13 @@ class LearnedDynamics:
                 labels = logits.argmax(-1)
                 edges = labels_to_edges(labels, self._senders, self._receivers, self.n_nodes)
                 cpos = cact = None
-        return _Context(pos, act, edges, cpos, cact, history.n_fingers)
+        ctx = _Context(pos, act, edges, cpos, cact, history.n_fingers)
+        if self.shared_burn_in and (edges is not None or not self.uses_encoder):
+            source = "true" if edges is not None else "inferred"
+            ctx.start = self.model.start_rollout(  # type: ignore[operator]
+                ModelInput(pos, act, edges=edges), source
+            )
+        return ctx
 
     def rollout(self, context: _Context, plans: Tensor) -> Tensor:
         if plans.ndim != 4 or plans.shape[-1] != context.n_fingers:
@@ -234,6 +245,11 @@ class LearnedDynamics:
                 return None
             return t[:, None].expand(e, k, *t.shape[1:]).reshape(e * k, *t.shape[1:])
 
+        if context.start is not None:
+            pred = self.model.continue_rollout(  # type: ignore[operator]
+                context.start, actions, h, repeats=k
+            )
+            return self._unnorm_pos(pred).view(e, k, n, h, 3).transpose(2, 3)
         inp = ModelInput(
             positions=pos,
             actions=actions,

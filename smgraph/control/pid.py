@@ -128,7 +128,7 @@ def tune_pid(
     the plant for a :class:`HandBatch`). Returns the best gains and every set's
     ``{"kp", "ki", "kd", "final_error_median", "mean_error"}``.
     """
-    from smgraph.control.episode import episode_metrics, run_episodes
+    from smgraph.control.episode import run_episodes
 
     grid = list(grid)
     if not grid:

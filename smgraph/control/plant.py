@@ -15,7 +15,10 @@ between frames the simulator interpolates the command linearly.
 re-running each hand's whole command history from rest at every step (the simulator
 is deterministic and a finger's result does not depend on the rest of its batch, so
 this is the trajectory of a stateful simulator, at a cost growing with the episode's
-length). :func:`simulate_hands` runs whole command sequences from rest.
+length). Its default simulator takes ``SimSettings.substeps`` steps in every frame, so a
+replayed frame never changes with the commands after it (the dataset's adaptive step
+count, which reads a trial's fastest command, gives frames within 0.1 mm of these).
+:func:`simulate_hands` runs whole command sequences from rest.
 """
 
 from __future__ import annotations
@@ -128,9 +131,13 @@ def _simulator(sim=None):
     if sim is not None:
         return sim
     from softsim.mesh import FingerGeometry, finger_mesh
-    from softsim.solver import FingerSimulator
+    from softsim.solver import FingerSimulator, SimSettings
 
-    return FingerSimulator(finger_mesh(FingerGeometry(), resolution=1))
+    # every frame at SimSettings.substeps BDF2 steps: the step count of a replay then does
+    # not depend on the commands still to come (the adaptive count reads a trial's
+    # fastest command), so the frames a replay returns never change with later steps
+    settings = SimSettings(pull_per_step=0.0)
+    return FingerSimulator(finger_mesh(FingerGeometry(), resolution=1), settings)
 
 
 def _check_commands(commands: np.ndarray, e: int, f: int, what: str) -> np.ndarray:

@@ -20,9 +20,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.animation import PillowWriter
 
-from softsim.hand import N_PHALANGES, HandGeometry, slot_transforms
 from smgraph.control.episode import EpisodeResult
 from smgraph.control.tasks import Task
+from softsim.hand import N_PHALANGES, HandGeometry, slot_transforms
 
 __all__ = ["episode_gif", "plot_commands", "plot_error_over_time"]
 
@@ -100,14 +100,16 @@ def episode_gif(
     pts = np.concatenate([kp.reshape(-1, 3), tgt.reshape(-1, 3), base])
     lo, hi = pts.min(0), pts.max(0)
     mid, half = (lo + hi) / 2, (hi - lo).max() / 2 * 1.1
-    fig = plt.figure(figsize=(8.0, 4.0))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
-    ax2 = fig.add_subplot(1, 2, 2)
+    fig = plt.figure(figsize=(9.0, 4.2))
+    ax = fig.add_axes((0.0, 0.02, 0.5, 0.9), projection="3d")
+    ax2 = fig.add_axes((0.6, 0.14, 0.37, 0.74))
     for a, m in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), mid, strict=True):
         a(m - half, m + half)
     ax.set_box_aspect((1, 1, 1))
     ax.view_init(elev=20, azim=-60)
     ax.tick_params(labelsize=6)
+    for label, axis in (("x", ax.set_xlabel), ("y", ax.set_ylabel), ("z", ax.set_zlabel)):
+        axis(f"{label} (mm)", fontsize=7, labelpad=-4)
     lines = [ax.plot([], [], [], "o-", color=f"C{j}", ms=3, lw=2)[0] for j in range(f)]
     cross = ax.plot([], [], [], "x", color="k", ms=7, mew=2, label="target")[0]
     ax.legend(fontsize=7, loc="upper left")
@@ -126,15 +128,17 @@ def episode_gif(
     with writer.saving(fig, str(path), dpi=80):
         for k in frames:
             for j in range(f):
-                chain = np.concatenate([base[j : j + 1], kp[k, N_PHALANGES * j : N_PHALANGES * (j + 1)]])
+                nodes = kp[k, N_PHALANGES * j : N_PHALANGES * (j + 1)]
+                chain = np.concatenate([base[j : j + 1], nodes])
                 lines[j].set_data(chain[:, 0], chain[:, 1])
                 lines[j].set_3d_properties(chain[:, 2])
             cross.set_data(tgt[k, :, 0], tgt[k, :, 1])
             cross.set_3d_properties(tgt[k, :, 2])
             trace.set_data(t[: k + 1], err[: k + 1])
-            ax.set_title(
-                f"{result.controller}, {task.name}: t = {t[k]:4.2f} s, error {err[k]:.2f} mm",
-                fontsize=8,
+            fig.suptitle(
+                f"{result.controller}, {task.name}: t = {t[k]:4.2f} s, "
+                f"mean distance to target {err[k]:.2f} mm",
+                fontsize=9,
             )
             writer.grab_frame()
     plt.close(fig)
