@@ -369,7 +369,7 @@ class ClosedLoop:
                 dst = getattr(st, name)
                 vector = dst.dtype == vec3
                 wp.launch(
-                    kernels.copy_fingers_vec3 if vector else kernels.copy_fingers_real,
+                    kernels.copy_fingers,
                     dim=dst.shape[0],
                     inputs=[snapshot.arrays[name], index, nv if vector else 1],
                     outputs=[dst],

@@ -13,6 +13,8 @@ CPU, where a launch runs serially. The element forces and stiffness are in
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 
 # Nothing here is differentiated: no adjoint kernels (they more than doubled the
@@ -35,8 +37,7 @@ __all__ = [
     "cable_target",
     "cable_tension_step",
     "compact_fingers",
-    "copy_fingers_real",
-    "copy_fingers_vec3",
+    "copy_fingers",
     "embedded_point",
     "embedded_points",
     "flag_nonfinite",
@@ -403,29 +404,20 @@ def flag_nonfinite(
 
 
 @wp.kernel
-def copy_fingers_vec3(
-    src: wp.array(dtype=vec3),
+def copy_fingers(
+    src: wp.array(dtype=Any),
     source: wp.array(dtype=wp.int32),
     per_finger: int,
     # outputs
-    dst: wp.array(dtype=vec3),
+    dst: wp.array(dtype=Any),
 ):
     """``dst[j P + k] = src[source[j] P + k]``: finger j of ``dst`` becomes finger
-    ``source[j]`` of ``src`` (``P = per_finger`` entries each; ``dim = J * P``)."""
+    ``source[j]`` of ``src`` (``P = per_finger`` entries each, vec3 or float64;
+    ``dim = J * P``)."""
     tid = wp.tid()
     j = tid // per_finger
     dst[tid] = src[source[j] * per_finger + tid - j * per_finger]
 
 
-@wp.kernel
-def copy_fingers_real(
-    src: wp.array(dtype=real),
-    source: wp.array(dtype=wp.int32),
-    per_finger: int,
-    # outputs
-    dst: wp.array(dtype=real),
-):
-    """:func:`copy_fingers_vec3` for float64 entries."""
-    tid = wp.tid()
-    j = tid // per_finger
-    dst[tid] = src[source[j] * per_finger + tid - j * per_finger]
+for _dtype in (vec3, real):
+    wp.overload(copy_fingers, {"src": wp.array(dtype=_dtype), "dst": wp.array(dtype=_dtype)})
