@@ -50,6 +50,7 @@ from smgraph.data import (
     read_raw,
     resolve_device,
     scoring_normalisers,
+    store_path,
     subset_raw,
 )
 from smgraph.models.base import ModelConfig
@@ -354,7 +355,14 @@ def evaluate(
     if plots:
         result["plots"] = [
             str(p)
-            for p in _plots(arrays, result, cfg, Path(plots_dir or run_dir / "plots" / split))
+            for p in _plots(
+                arrays,
+                result,
+                cfg,
+                normaliser,
+                data,
+                Path(plots_dir or run_dir / "plots" / split),
+            )
         ]
     if json_path is not None:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -374,33 +382,86 @@ def _plain(value: Any) -> Any:
 
 
 def _plots(
-    arrays: dict[str, np.ndarray | None], result: dict[str, Any], cfg: TrainConfig, out: Path
+    arrays: dict[str, np.ndarray | None],
+    result: dict[str, Any],
+    cfg: TrainConfig,
+    normaliser: Normaliser,
+    data: str | Path,
+    out: Path,
 ) -> list[Path]:
+    """The figures of sample 0 (trajectories, adjacency) and of the whole split (error
+    per step), positions in mm and nodes named after the store's finger and phalanx."""
     from smgraph.graph import fully_connected, labels_to_edges
-    from smgraph.plots import plot_adjacency, plot_error_per_step, plot_trajectories
+    from smgraph.plots import node_names, plot_adjacency, plot_error_per_step, plot_trajectories
+    from softsim.store import open_store
 
-    name = f"{result['model']} on {result['split']}"
+    ds = open_store(store_path(data, result["split"]))
+    finger, phalanx = np.asarray(ds.node_finger[0]), np.asarray(ds.node_phalanx[0])
+    names = node_names(finger, phalanx)
+    order = np.lexsort((phalanx, finger))  # by finger, then phalanx
+    shuffled = not np.array_equal(order, np.arange(order.size))
+    tips = [int(i) for i in order if phalanx[i] == phalanx.max()][:4]
+    name = f"{result['model']}" + (f" ({result['edges']})" if result["edges"] else "")
+    where = f"{result['split']}, sample 0"
+    slots = [int(x) for x in np.asarray(ds.slots[0])]
+    if all(x >= 0 for x in slots):  # -1: unknown (imported data)
+        where += f" (fingers on slots {', '.join(map(str, slots))} of 12)"
+    real = slice(0, result["n_nodes"])  # a fixed-size model's padded node slots follow
+    history_mm, truth_mm, pred_mm = (
+        np.asarray(normaliser.unnormalise_positions(arrays[k][:, real]))
+        for k in ("history", "truth", "prediction")
+    )
     paths = [
         plot_trajectories(
-            arrays["history"][0],
-            arrays["truth"][0],
-            arrays["prediction"][0],
+            history_mm[0],
+            truth_mm[0],
+            pred_mm[0],
             out / "trajectories.png",
             t0=result["t0"],
-            title=f"{name}, sample 0: true (solid) vs predicted (dashed)",
-        ),
-        plot_error_per_step(result["mse_per_step"], out / "error_per_step.png", label=name),
+            nodes=tips,
+            names=names,
+            title=f"{name} on {where}:\nfingertip positions (mm, hand frame)",
+            fps=ds.fps,
+        )
     ]
+
+    def distance(pred: np.ndarray) -> np.ndarray:  # [S]: mean over samples and nodes
+        return np.linalg.norm(pred - truth_mm, axis=-1).mean(axis=(0, 1))
+
+    curves = {name: distance(pred_mm)}
+    if result["model"] != "last":  # the last observed frame repeated: standing still
+        still = np.repeat(history_mm[:, :, -1:], truth_mm.shape[2], axis=2)
+        curves["last position (standing still)"] = distance(still)
+    paths.append(
+        plot_error_per_step(
+            curves,
+            out / "error_per_step.png",
+            relative={name: result["msen"]},
+            title=f"{name} on {result['split']} ({result['n_samples']} hands)",
+        )
+    )
     if arrays["edge_pred"] is not None:
-        n = result["n_nodes"]
+        n = result["node_slots"]
         s, r = fully_connected(n)
 
         def adj(labels: np.ndarray) -> np.ndarray:
-            return labels_to_edges(torch.from_numpy(labels[:1]), s, r, n)[0].numpy()
+            return labels_to_edges(torch.from_numpy(labels[:1]), s, r, n)[0].numpy()[real, real]
 
         true = adj(arrays["edge_true"]) if arrays["edge_true"] is not None else None
+        note, labels = "", names
+        if shuffled:  # drawn by finger; the stored index of each node in brackets
+            note = "\nnodes sorted by finger, [i] = the node's index in the shuffled store"
+            labels = [f"{label} [{i}]" for i, label in enumerate(names)]
         paths.append(
-            plot_adjacency(adj(arrays["edge_pred"]), true, out / "adjacency.png", cfg.edge_types)
+            plot_adjacency(
+                adj(arrays["edge_pred"]),
+                true,
+                out / "adjacency.png",
+                cfg.edge_types,
+                names=labels,
+                order=order,
+                title=f"{name} on {where}:\ninferred vs true graph{note}",
+            )
         )
     return paths
 
