@@ -82,22 +82,25 @@ RUNS="$WORK/runs"
 RESULTS="$WORK/results-$SCALE"
 LOGS="$RESULTS/logs"
 mkdir -p "$DATA" "$RUNS" "$LOGS"
+# step N TEXT: a step's header with the time since the script started
+step() { printf '>> [%s, %d min %02d s] %s\n' "$1" $((SECONDS / 60)) $((SECONDS % 60)) "$2"; }
 echo ">> device $DEVICE, scale $SCALE, outputs under $WORK"
 
-echo ">> [1/4] datasets -> $DATA"
+step 1/4 "datasets -> $DATA"
 python -m softsim.generate --out "$DATA" --seed "$SEED" --device "$DEVICE" \
     "${gen_scale[@]}" --report "$RESULTS/generation.json" "$@"
 
 # train NAME EPOCHS ARGS...: a fresh run, or the continuation of an interrupted one
+progress=()
 train() {
     local name="$1" epochs="$2"; shift 2
     local run="$RUNS/$name-$SCALE"
     if [ -f "$run/last.pt" ]; then
         python -m smgraph.train --out "$run" --resume --epochs "$epochs" \
-            --device "$DEVICE" "${threads[@]}"
+            --device "$DEVICE" "${threads[@]}" "${progress[@]}"
     else
         python -m smgraph.train --data "$DATA" --out "$run" --epochs "$epochs" \
-            --seed "$SEED" --device "$DEVICE" "${threads[@]}" "$@"
+            --seed "$SEED" --device "$DEVICE" "${threads[@]}" "${progress[@]}" "$@"
     fi
 }
 
@@ -113,6 +116,7 @@ evaluate() {
 }
 
 baselines() {
+    local progress=(--no-progress)  # a log file, no progress bars
     train last 1 --model last
     train mlp "$MLP_EPOCHS" --model mlp "${mlp_train[@]}"
     for split in test_base test_shuffle; do
@@ -121,8 +125,8 @@ baselines() {
     done
 }
 
-echo ">> [2/4] training: the baselines (last position, MLP) in the background, log"
-echo "   $LOGS/baselines.log; supervised NRI-rnn -> $RUNS/sup-nri-rnn-$SCALE"
+step 2/4 "training: supervised NRI-rnn -> $RUNS/sup-nri-rnn-$SCALE; the baselines
+   (last position, MLP) beside it, log in $LOGS/baselines.log"
 baselines >"$LOGS/baselines.log" 2>&1 &
 baselines_pid=$!
 train sup-nri-rnn "$EPOCHS" --model nri-rnn --edges supervised "${nri_train[@]}"
@@ -132,18 +136,18 @@ if ! wait "$baselines_pid"; then
     exit 1
 fi
 
-echo ">> [3/4] evaluating on test_base and test_shuffle (figures of NRI-rnn)"
+step 3/4 "evaluating on test_base and test_shuffle (figures of NRI-rnn)"
 grep '^   ' "$LOGS/baselines.log" || true
 for split in test_base test_shuffle; do
     evaluate sup-nri-rnn "$split" --plots
 done
 
-echo ">> [4/4] summary"
+step 4/4 "summary"
 python -m smgraph.summary "$RESULTS"
 
 echo
-echo "done. datasets:   $DATA"
-echo "      models:     $RUNS/{last,mlp,sup-nri-rnn}-$SCALE"
-echo "      metrics:    $RESULTS/*_test_base.json, *_test_shuffle.json"
-echo "      summary:    $RESULTS/summary.md, summary.json"
-echo "      plots:      $RESULTS/plots/sup-nri-rnn_{test_base,test_shuffle}/"
+printf 'done in %d min %02d s. datasets: %s\n' $((SECONDS / 60)) $((SECONDS % 60)) "$DATA"
+echo "      models:   $RUNS/{last,mlp,sup-nri-rnn}-$SCALE"
+echo "      metrics:  $RESULTS/*_test_base.json, *_test_shuffle.json"
+echo "      summary:  $RESULTS/summary.md, summary.json"
+echo "      plots:    $RESULTS/plots/sup-nri-rnn_{test_base,test_shuffle}/"

@@ -144,8 +144,9 @@ def collect(results_dir: str | Path, steps: int = 10) -> list[Row]:
         key = (res["split"], res["model"], res.get("edges"))
         if key in seen:
             raise ValueError(
-                f"{seen[key].name} and {path.name} both hold {res['model']} "
-                f"({res.get('edges')}) on {res['split']}; keep one per model and split"
+                f"{seen[key].name} and {path.name} both hold "
+                f"{_label(res['model'], res.get('edges'))} on {res['split']}; "
+                "keep one per model and split"
             )
         seen[key] = path
         seconds, epochs = _training(res, path)
