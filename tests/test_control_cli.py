@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 
 from smgraph.config import TrainConfig
-from smgraph.control.cli import load_hands, main
+from smgraph.control.cli import load_hands, main, make_plant
 from smgraph.control.dynamics import load_dynamics
 from smgraph.control.limits import CommandLimits
-from smgraph.control.plant import ReplayPlant
 from smgraph.train import train
 from softsim.generate import GenerateConfig, generate
 from softsim.protocol import ProtocolConfig
@@ -52,22 +51,23 @@ def runs(data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
     }
 
 
-def test_the_plant_replays_the_stores_trials(data: Path) -> None:
+def test_the_plant_replays_the_stores_trials_and_forks(data: Path) -> None:
     hands, warmup, idx = load_hands(data, "test_base", 2, HISTORY)
-    plant = ReplayPlant(hands)
+    plant = make_plant(hands, rate=float(np.abs(np.diff(warmup, axis=1)).max()))
     first = plant.reset()
-    kp, _ = plant.advance(warmup[:, 1:])
+    kp = np.stack([plant.step(warmup[:, t]).keypoints for t in range(1, HISTORY)], axis=1)
     stored = np.asarray(open_store(data / "test_base.zarr").positions)[idx, :HISTORY]
-    # the stores' adaptive step count (2 steps a frame for these slow commands) against
-    # the plant's fixed 4: within 0.1 mm
     np.testing.assert_allclose(first.keypoints, stored[:, 0], atol=1e-3)
+    # the stores' steps per frame follow each trial's fastest command, the plant's the
+    # fastest of these: within 0.1 mm
     np.testing.assert_allclose(kp, stored[:, 1:], atol=0.1)
-    # stepping frame by frame gives the frames of one call, and replays keep the past
-    fresh = ReplayPlant(hands, sim=plant.sim)
-    fresh.reset()
-    for t in range(1, 4):
-        obs = fresh.step(warmup[:, t])
-        np.testing.assert_allclose(obs.keypoints, kp[:, t - 1], atol=1e-9)
+    # a fork continues each hand as the hand itself does
+    branch = plant.fork(3)
+    assert branch.n_episodes == 6
+    u = np.clip(warmup[:, -1] + 0.5, 0.0, 13.0)
+    got = branch.step(np.repeat(u, 3, axis=0)).keypoints
+    want = plant.step(u).keypoints
+    np.testing.assert_allclose(got, np.repeat(want, 3, axis=0), atol=1e-6)
 
 
 def test_the_control_command_runs_end_to_end(data: Path, runs: dict[str, Path],

@@ -43,7 +43,7 @@ from smgraph.control.mpc import CORRECTIONS, MPC, MPCConfig
 from smgraph.control.objective import Objective
 from smgraph.control.openloop import OpenLoop
 from smgraph.control.pid import PID, PIDGains, tune_pid
-from smgraph.control.plant import HandBatch, Plant
+from smgraph.control.plant import HandBatch, Plant, SoftsimPlant
 from smgraph.control.sampling import CEMConfig, CEMPlanner
 from smgraph.control.simulator import SimulatorDynamics
 from smgraph.control.tasks import TASKS, Task, TaskConfig, make_task
@@ -64,7 +64,8 @@ class ControlConfig:
     planners: planners of the learned MPCs. baselines: among ``open-loop``, ``pid``,
     ``simulator``. pid_gains: None tunes them on the training split's hands
     (``pid_tune_episodes`` of them). timing_steps: control steps of one episode timed
-    per MPC. threads: torch intra-op threads. The remaining fields are the parts'
+    per MPC. threads: torch intra-op threads. device: the simulator's Warp device
+    ("cpu", "cuda"; the models plan on the CPU). The remaining fields are the parts'
     configs.
     """
 
@@ -80,6 +81,7 @@ class ControlConfig:
     pid_tune_episodes: int = 4
     timing_steps: int = 10
     threads: int = 1
+    device: str = "cpu"
     limits: CommandLimits = field(default_factory=CommandLimits)
     task_config: TaskConfig = field(default_factory=TaskConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
@@ -151,11 +153,20 @@ def load_hands(
     return HandBatch(slots, ym, nu, geometry), warmup, idx.tolist()
 
 
-def make_plant(hands: HandBatch, fps: float = 8.0, sim=None) -> Plant:
-    """The plant the episodes run on: the hands in :mod:`softsim`."""
-    from smgraph.control.plant import ReplayPlant
+def make_plant(
+    hands: HandBatch, rate: float, fps: float = 8.0, device: str = "cpu"
+) -> SoftsimPlant:
+    """The plant the episodes run on: the hands in :class:`softsim.closed_loop.ClosedLoop`,
+    taking commands that change by up to ``rate`` mm a frame."""
+    return SoftsimPlant(hands, fps, rate=rate, device=device)
 
-    return ReplayPlant(hands, fps, sim)
+
+def plant_rate(task: Task, limits: CommandLimits) -> float:
+    """The fastest command change (mm per frame) a task's plant must take: the
+    controllers' rate limit, or the recorded history's fastest change if faster."""
+    w = task.warmup
+    fastest = float(np.abs(np.diff(w, axis=1)).max()) if w.shape[1] > 1 else 0.0
+    return max(limits.rate, fastest)
 
 
 def _machine() -> dict[str, Any]:
@@ -218,7 +229,7 @@ def run_control(
     module docstring), also written to ``json_path``; figures go to ``plots_dir``."""
     log = log or (lambda s: None)
     torch.set_num_threads(cfg.threads)
-    make = plant_factory or (lambda hands: make_plant(hands))
+    make_fn = plant_factory
     tcfg = cfg.task_config
     hands, warmup, samples = load_hands(cfg.data, cfg.split, cfg.episodes, tcfg.history)
     f = hands.n_fingers
@@ -237,6 +248,11 @@ def run_control(
     log(f"{cfg.task}: {task.n_episodes} episodes on {cfg.split} made in "
         f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
     obj = _objective(cfg, f, task.nodes)
+    rate = plant_rate(task, cfg.limits)
+
+    def make(h: HandBatch) -> Plant:
+        return make_fn(h) if make_fn is not None else make_plant(h, rate, task.fps, cfg.device)
+
     report: dict[str, Any] = {
         "task": cfg.task,
         "split": cfg.split,
@@ -251,7 +267,14 @@ def run_control(
         t0 = time.perf_counter()
         th, tw, _ = load_hands(cfg.data, "train", cfg.pid_tune_episodes, tcfg.history)
         tune_task = make_task(cfg.task, th, tw, cfg.limits, replace(tcfg, seed=tcfg.seed + 1))
-        pid_gains, rows = tune_pid(make, tune_task, limits=cfg.limits)
+        tune_rate = plant_rate(tune_task, cfg.limits)
+
+        def make_tune(h: HandBatch) -> Plant:
+            if make_fn is not None:
+                return make_fn(h)
+            return make_plant(h, tune_rate, task.fps, cfg.device)
+
+        pid_gains, rows = tune_pid(make_tune, tune_task, limits=cfg.limits)
         report["pid_tuning"] = rows
         log(f"pid gains tuned on {th.n_episodes} training hands in "
             f"{time.perf_counter() - t0:.1f} s: {pid_gains}")  # fmt: skip
@@ -370,6 +393,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--sim-iterations", type=int, help="CEM iterations of the true-simulator MPC")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--device", default="cpu", help="the simulator's device: cpu or cuda")
     p.add_argument("--timing-steps", type=int, default=10)
     p.add_argument("--json", dest="json_path", help="write the report here")
     p.add_argument("--plots", action="store_true", help="write figures and a GIF")
@@ -409,6 +433,7 @@ def config_from_args(args: argparse.Namespace) -> ControlConfig:
         pid_gains=gains,
         timing_steps=args.timing_steps,
         threads=args.threads,
+        device=args.device,
         limits=CommandLimits(rate=args.rate),
         task_config=TaskConfig(frames=args.frames, history=args.history, seed=args.seed),
         mpc=MPCConfig(horizon=args.horizon, history=args.history, correction=args.correction),

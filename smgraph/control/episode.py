@@ -81,14 +81,9 @@ def run_episodes(
     ten = np.zeros((e, total, f))
     cmd = np.zeros((e, total, f))
     kp[:, 0], ten[:, 0] = obs.keypoints, obs.tension
-    advance = getattr(plant, "advance", None)
-    if advance is not None and hist > 1:
-        k_w, t_w = advance(task.warmup[:, 1:])
-        kp[:, 1:hist], ten[:, 1:hist] = k_w, t_w
-    else:
-        for t in range(1, hist):
-            obs = plant.step(task.warmup[:, t])
-            kp[:, t], ten[:, t] = obs.keypoints, obs.tension
+    for t in range(1, hist):
+        obs = plant.step(task.warmup[:, t])
+        kp[:, t], ten[:, t] = obs.keypoints, obs.tension
     cmd[:, :hist] = task.warmup
     controller.reset()
     step_s = np.zeros(t_c)

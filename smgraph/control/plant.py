@@ -9,16 +9,11 @@ stores) and the cable tensions ``[E, F]`` in newtons.
 
 Frame convention (as :mod:`smgraph.models.base`): the command applied by ``step``
 is the command *of* the frame it produces, ``actions[t]`` produces ``positions[t]``;
-between frames the simulator interpolates the command linearly.
+during a frame the simulator moves each cable linearly from its last command.
 
-:class:`ReplayPlant` steps the hands with :meth:`softsim.solver.FingerSimulator.run`,
-re-running each hand's whole command history from rest at every step (the simulator
-is deterministic and a finger's result does not depend on the rest of its batch, so
-this is the trajectory of a stateful simulator, at a cost growing with the episode's
-length). Its default simulator takes ``SimSettings.substeps`` steps in every frame, so a
-replayed frame never changes with the commands after it (the dataset's adaptive step
-count, which reads a trial's fastest command, gives frames within 0.1 mm of these).
-:func:`simulate_hands` runs whole command sequences from rest.
+:class:`SoftsimPlant` is the hands in :class:`softsim.closed_loop.ClosedLoop` (the
+dataset's integrator, stepped); :func:`simulate_hands` runs whole command sequences
+from rest with :meth:`softsim.solver.FingerSimulator.run`.
 """
 
 from __future__ import annotations
@@ -34,7 +29,7 @@ __all__ = [
     "HandBatch",
     "Observation",
     "Plant",
-    "ReplayPlant",
+    "SoftsimPlant",
     "simulate_hands",
 ]
 
@@ -130,14 +125,10 @@ class Plant(Protocol):
 def _simulator(sim=None):
     if sim is not None:
         return sim
-    from softsim.mesh import FingerGeometry, finger_mesh
-    from softsim.solver import FingerSimulator, SimSettings
+    from softsim.mesh import finger_mesh
+    from softsim.solver import FingerSimulator
 
-    # every frame at SimSettings.substeps BDF2 steps: the step count of a replay then does
-    # not depend on the commands still to come (the adaptive count reads a trial's
-    # fastest command), so the frames a replay returns never change with later steps
-    settings = SimSettings(pull_per_step=0.0)
-    return FingerSimulator(finger_mesh(FingerGeometry(), resolution=1), settings)
+    return FingerSimulator(finger_mesh())
 
 
 def _check_commands(commands: np.ndarray, e: int, f: int, what: str) -> np.ndarray:
@@ -152,7 +143,8 @@ def _check_commands(commands: np.ndarray, e: int, f: int, what: str) -> np.ndarr
 def simulate_hands(
     hands: HandBatch, commands: np.ndarray, fps: float = 8.0, sim=None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Simulate every hand from rest under commands [E, T, F] mm.
+    """Simulate every hand from rest under commands [E, T, F] mm
+    (:meth:`softsim.solver.FingerSimulator.run`, the integrator of the plant).
 
     Returns keypoints [E, T, N, 3] mm (hand frame) and tensions [E, T, F] N. ``sim`` is
     a :class:`softsim.solver.FingerSimulator` (default: the dataset's finger mesh).
@@ -167,63 +159,72 @@ def simulate_hands(
     return hands.nodes_mm(res.keypoints), tension
 
 
-class ReplayPlant:
-    """A :class:`Plant` over :meth:`FingerSimulator.run`: every step re-runs each hand's
-    command history from rest and returns its last frame (see the module docstring).
+def _observation(obs) -> Observation:
+    return Observation(
+        np.asarray(obs.keypoints, dtype=np.float64), np.asarray(obs.tension, dtype=np.float64)
+    )
 
-    hands: the E hands. fps: frame rate (Hz). sim: a ``FingerSimulator`` (default: the
-    dataset's finger mesh on the CPU).
-    """
 
-    def __init__(self, hands: HandBatch, fps: float = 8.0, sim=None) -> None:
-        self.hands = hands
-        self.fps = float(fps)
-        self.sim = _simulator(sim)
-        self._commands: np.ndarray | None = None
+class _LoopPlant:
+    """A :class:`Plant` stepping a :class:`softsim.closed_loop.ClosedLoop` as it stands."""
+
+    def __init__(self, loop) -> None:
+        self.loop = loop
 
     @property
     def n_episodes(self) -> int:
-        return self.hands.n_episodes
+        return int(self.loop.episodes)
 
     @property
     def n_fingers(self) -> int:
-        return self.hands.n_fingers
-
-    def _frame(self) -> Observation:
-        assert self._commands is not None
-        kp, ten = simulate_hands(self.hands, self._commands, self.fps, self.sim)
-        return Observation(kp[:, -1], ten[:, -1])
+        return int(self.loop.fingers)
 
     def reset(self) -> Observation:
-        self._commands = np.zeros((self.n_episodes, 1, self.n_fingers))
-        return self._frame()
+        return _observation(self.loop.reset())
 
     def step(self, commands: np.ndarray) -> Observation:
-        if self._commands is None:
-            raise RuntimeError("call reset() before step()")
-        c = _check_commands(
-            np.asarray(commands)[:, None], self.n_episodes, self.n_fingers, "commands [E, F]"
-        )
-        self._commands = np.concatenate([self._commands, c], axis=1)
-        return self._frame()
+        return _observation(self.loop.step(np.asarray(commands, dtype=np.float64)))
 
-    def advance(self, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Apply commands [E, T, F] mm for T frames in one call; their frames' keypoints
-        [E, T, N, 3] mm and tensions [E, T, F] N (the same as T calls of :meth:`step`)."""
-        if self._commands is None:
-            raise RuntimeError("call reset() before advance()")
-        c = _check_commands(commands, self.n_episodes, self.n_fingers, "commands")
-        self._commands = np.concatenate([self._commands, c], axis=1)
-        kp, ten = simulate_hands(self.hands, self._commands, self.fps, self.sim)
-        t = c.shape[1]
-        return kp[:, -t:], ten[:, -t:]
 
-    def fork(self, copies: int) -> ReplayPlant:
-        """A plant of E * copies hands (episode-major: hand ``e * copies + k``), each in the
-        state of its episode's hand here."""
-        if self._commands is None:
-            raise RuntimeError("call reset() before fork()")
-        idx = np.repeat(np.arange(self.n_episodes), copies)
-        out = ReplayPlant(self.hands.take(idx), self.fps, self.sim)
-        out._commands = self._commands[idx].copy()
-        return out
+class SoftsimPlant(_LoopPlant):
+    """The hands in :class:`softsim.closed_loop.ClosedLoop`, stepped one frame at a time.
+
+    hands: the E hands (slots and materials). fps: frame rate (Hz). rate: the command
+    limit per frame (mm; the loop refuses faster commands and takes the BDF2 steps per
+    frame the dataset's simulator takes for commands of that pace). device: a Warp
+    device ("cpu", "cuda"). settings: :class:`softsim.settings.SimSettings` (default
+    the dataset's).
+
+    :meth:`fork` branches every episode into copies in its current state (a second loop
+    of E x copies hands, made once per number of copies and restored from a snapshot at
+    every call): the true simulator as a planner's model.
+    """
+
+    def __init__(
+        self,
+        hands: HandBatch,
+        fps: float = 8.0,
+        rate: float | None = None,
+        device: str = "cpu",
+        settings=None,
+    ) -> None:
+        from softsim.closed_loop import ClosedLoop
+
+        self.hands = hands
+        self._make = lambda h: ClosedLoop(
+            h.youngs_modulus, h.poisson_ratio, h.slots, geometry=h.geometry,
+            settings=settings, device=device, fps=fps, max_change=rate,
+        )  # fmt: skip
+        super().__init__(self._make(hands))
+        self._branches: dict[int, _LoopPlant] = {}
+
+    def fork(self, copies: int) -> _LoopPlant:
+        """A plant of E * copies hands (episode-major: hand ``e * copies + k``), each in
+        the state of its episode's hand now."""
+        if copies not in self._branches:
+            idx = np.repeat(np.arange(self.n_episodes), copies)
+            self._branches[copies] = _LoopPlant(self._make(self.hands.take(idx)))
+        branch = self._branches[copies]
+        source = np.repeat(np.arange(self.n_episodes), copies)
+        branch.loop.restore(self.loop.snapshot(), source=source)
+        return branch

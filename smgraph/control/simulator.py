@@ -3,7 +3,8 @@
 :class:`SimulatorDynamics` predicts a plan's keypoints by branching the live plant,
 every episode's hand copied K times in its current state, and simulating the K
 candidate plans on the copies (the plant must offer ``fork(copies)``, as
-:class:`~smgraph.control.plant.ReplayPlant` does). Planning with it, the sampling
+:class:`~smgraph.control.plant.SoftsimPlant` does, from snapshots of
+:class:`softsim.closed_loop.ClosedLoop`). Planning with it, the sampling
 planner sees exactly what the hand will do, material included: no learned model can
 predict better, so its errors are what the planner and horizon themselves leave. It
 is not differentiable (use the :class:`~smgraph.control.sampling.CEMPlanner`).
@@ -47,9 +48,5 @@ class SimulatorDynamics:
         e, k, h, f = plans.shape
         branch = self.plant.fork(k)
         p = plans.detach().to(torch.float64).numpy().reshape(e * k, h, f)
-        advance = getattr(branch, "advance", None)
-        if advance is not None:
-            kp, _ = advance(p)
-        else:
-            kp = np.stack([branch.step(p[:, i]).keypoints for i in range(h)], axis=1)
+        kp = np.stack([branch.step(p[:, i]).keypoints for i in range(h)], axis=1)
         return torch.from_numpy(np.asarray(kp).reshape(e, k, h, -1, 3))

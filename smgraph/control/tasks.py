@@ -16,8 +16,8 @@ reached.
   has settled (``settle_frames``); the settled keypoints are the target pose, the same
   for every control frame.
 - *track*: each finger gets a smooth command ``c + a sin(2 pi f t + phase)`` (a slow
-  sine within the limits, eased in from rest as the dataset's trials are); the
-  keypoints it produces over the control frames are the reference trajectory.
+  sine within the limits, eased in from rest over 3 s); the keypoints it produces over
+  the control frames are the reference trajectory.
 
 Either way the generating command is kept as the open-loop reference
 (:class:`~smgraph.control.openloop.OpenLoop`). The controlled nodes are the fingertips
@@ -186,7 +186,7 @@ def make_task(
         # the sine's rate must stay within the limit
         amp = np.minimum(amp, limits.rate * fps / (2 * math.pi * freq) * 0.9)
         t = np.arange(hist + t_c) / fps
-        x = np.clip(t / 1.5, 0.0, 1.0)
+        x = np.clip(t / 3.0, 0.0, 1.0)
         ease = x * x * (3.0 - 2.0 * x)
         wave = mid[:, None] + amp[:, None] * np.sin(
             2 * math.pi * freq[:, None] * t[None, :, None] + phase[:, None]
