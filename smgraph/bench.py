@@ -19,27 +19,21 @@ finger-chain windows (:func:`synthetic_hand_windows`); ``--compile`` also times
 ``torch.compile`` (inductor) of the float32 model and of the option's GRU loop and encoder
 (fp32, int8) against their eager selves.
 
-``--inference-against PATH`` (with ``--inference``) also times the ``RNNInference`` of
-another revision of ``smgraph/models/nri_inference.py`` in every precision, interleaved
-with this one's (``git show REV:smgraph/models/nri_inference.py > old.py``).
-
-``--against PATH`` also times the NRI variants of another revision of
-``smgraph/models/nri.py`` (e.g. ``git show REV:smgraph/models/nri.py > old.py``)
-with the same weights, interleaved pass by pass in this process, and reports the
-largest relative difference of their predictions.
+Another revision's ``nri.py`` or ``nri_inference.py`` is timed beside this one by
+``scripts/ab_bench.py``, which builds on :func:`run_bench`'s pieces and
+:func:`run_inference`'s ``extra_variants``.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import os
 import platform
 import statistics
-import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,12 +47,21 @@ from smgraph.models.nri_inference import PRECISIONS, bf16_supported
 __all__ = [
     "PAPER_TABLE_VII_MS",
     "BenchConfig",
+    "add_bench_arguments",
+    "bench_config",
+    "bench_input",
+    "build_parser",
     "hand_edges",
+    "interleaved",
+    "machine",
     "main",
-    "run_against",
+    "print_inference",
+    "random_model",
     "run_bench",
+    "run_command",
     "run_inference",
     "synthetic_hand_windows",
+    "table_variants",
 ]
 
 # Iteration time (ms) of the paper's Table VII, one core of an i7 2.6 GHz.
@@ -102,31 +105,6 @@ def random_model(cfg: ModelConfig, seed: int) -> torch.nn.Module:
     return model
 
 
-def random_input(
-    model: torch.nn.Module,
-    batch: int = 2,
-    nodes: int = 5,
-    steps: int = 4,
-    seed: int = 1,
-    dtype: torch.dtype = torch.float32,
-) -> ModelInput:
-    """A random ``ModelInput`` for ``model`` (its config's sizes): positions [B, N,
-    burn_in + steps, D], actions [B, burn_in + steps, F], a context window [B, N, Lc, D],
-    [B, Lc, F] and edge types [B, N, N] without self-edges, all from ``seed``."""
-    g = torch.Generator().manual_seed(seed)
-    cfg = model.cfg
-    length = model.burn_in + steps
-    lc = cfg.encoder_frames
-    edges = torch.randint(0, cfg.edge_types, (batch, nodes, nodes), generator=g)
-    return ModelInput(
-        positions=torch.randn(batch, nodes, length, cfg.n_dims, generator=g, dtype=dtype),
-        actions=torch.randn(batch, length, cfg.n_actions, generator=g, dtype=dtype),
-        context_positions=torch.randn(batch, nodes, lc, cfg.n_dims, generator=g, dtype=dtype),
-        context_actions=torch.randn(batch, lc, cfg.n_actions, generator=g, dtype=dtype),
-        edges=edges * (1 - torch.eye(nodes, dtype=torch.long)),
-    )
-
-
 def hand_edges(n_nodes: int, n_fingers: int) -> torch.Tensor:
     """Edge labels [1, N, N] of fingers as chains: node i -> i+1 (and back) within a finger.
 
@@ -140,9 +118,13 @@ def hand_edges(n_nodes: int, n_fingers: int) -> torch.Tensor:
     return edges
 
 
-def _variants(bc: BenchConfig) -> list[tuple[str, ModelConfig, str, tuple[str, str, str] | None]]:
+Variant = tuple[str, ModelConfig, str, tuple[str, str, str] | None]
+
+
+def table_variants(bc: BenchConfig) -> list[Variant]:
+    """The plain models of the table: (label, cfg, edge source, None)."""
     base = {"n_nodes": bc.n_nodes, "n_actions": bc.n_actions}
-    out: list[tuple[str, ModelConfig, str, tuple[str, str, str] | None]] = []
+    out: list[Variant] = []
     for name in ("last", "linear", "mlp", "lstm"):
         out.append((name, ModelConfig(name=name, **base), "inferred", None))
     for name in ("nri-mlp", "nri-rnn"):
@@ -155,9 +137,7 @@ def _variants(bc: BenchConfig) -> list[tuple[str, ModelConfig, str, tuple[str, s
     return out
 
 
-def _inference_variants(
-    bc: BenchConfig,
-) -> list[tuple[str, ModelConfig, str, tuple[str, str, str] | None]]:
+def _inference_variants(bc: BenchConfig) -> list[Variant]:
     """The default nri-rnn through ``for_inference``: (label, cfg, edge source,
     (precision, encoder_precision, backend))."""
     cfg = ModelConfig(name="nri-rnn", n_nodes=bc.n_nodes, n_actions=bc.n_actions)
@@ -193,27 +173,9 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
     torch.set_num_threads(1)
     try:
         results = []
-        edges = hand_edges(bc.n_nodes, bc.n_actions)
-        for label, cfg, edge_source, fast in _variants(bc) + _inference_variants(bc):
+        for label, cfg, edge_source, fast in table_variants(bc) + _inference_variants(bc):
             model = random_model(cfg, bc.seed).eval()
-            g = torch.Generator().manual_seed(bc.seed)
-            length = model.burn_in + bc.steps
-            lc = cfg.encoder_frames
-            inp = ModelInput(
-                positions=torch.randn(1, bc.n_nodes, length, cfg.n_dims, generator=g),
-                actions=torch.randn(1, length, bc.n_actions, generator=g),
-                context_positions=(
-                    torch.randn(1, bc.n_nodes, lc, cfg.n_dims, generator=g)
-                    if edge_source == "inferred" and model.uses_encoder
-                    else None
-                ),
-                context_actions=(
-                    torch.randn(1, lc, bc.n_actions, generator=g)
-                    if edge_source == "inferred" and model.uses_encoder
-                    else None
-                ),
-                edges=edges if edge_source == "true" else None,
-            )
+            inp = bench_input(model, cfg, edge_source, bc)
             call = (
                 model
                 if fast is None
@@ -243,23 +205,17 @@ def run_bench(bc: BenchConfig) -> dict[str, Any]:
     return {
         "benchmark": "smgraph.bench inference time, one hand",
         "settings": dataclasses.asdict(bc) | {"batch": 1, "threads": 1},
-        "machine": {
-            "processor": _cpu_name(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "native_int8_path": _native.int8_path(),
-            "logical_cpus": os.cpu_count(),
-            "load_average_1_5_15": _loadavg(),
-        },
+        "machine": machine(),
         "paper_table_vii_ms": PAPER_TABLE_VII_MS,
         "paper_machine": "one core of an i7 2.6 GHz",
         "results": results,
     }
 
 
-def _bench_input(model, cfg: ModelConfig, edge_source: str, bc: BenchConfig) -> ModelInput:
+def bench_input(model, cfg: ModelConfig, edge_source: str, bc: BenchConfig) -> ModelInput:
+    """One window (B = 1) of ``bc``'s size drawn from ``bc.seed``: positions, actions, the
+    encoder's context where ``edge_source`` is "inferred" and the model has an encoder,
+    the hand's chains (:func:`hand_edges`) where it is "true"."""
     g = torch.Generator().manual_seed(bc.seed)
     length = model.burn_in + bc.steps
     lc = cfg.encoder_frames
@@ -273,63 +229,6 @@ def _bench_input(model, cfg: ModelConfig, edge_source: str, bc: BenchConfig) -> 
         context_actions=torch.randn(1, lc, bc.n_actions, generator=g) if with_context else None,
         edges=hand_edges(bc.n_nodes, bc.n_actions) if edge_source == "true" else None,
     )
-
-
-def _load_module(path: Path, name: str, option: str, what: str):
-    """Import the Python file ``path`` as module ``name`` (for another revision's code)."""
-    if not Path(path).is_file():
-        raise ValueError(f"{option} must name an existing {what} copy, got {str(path)!r}")
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ValueError(f"{option} must be a Python file, got {str(path)!r}")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def run_against(reference: Path, bc: BenchConfig) -> list[dict[str, Any]]:
-    """NRI variants of ``reference`` (a copy of nri.py) vs this one, interleaved.
-
-    Both get the same weights and inputs; each repeat times one pass of each, in
-    alternating order. Returns per variant the median wall / CPU ms of both and the
-    largest |new - reference| / max |reference| of the predictions.
-    """
-    ref_mod = _load_module(reference, "_nri_reference", "--against", "nri.py")
-    threads_before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    rows = []
-    try:
-        for label, cfg, edge_source, _ in _variants(bc):
-            if not cfg.name.startswith("nri"):
-                continue
-            new = random_model(cfg, bc.seed).eval()
-            ref = ref_mod.NRIModel(cfg).eval()
-            ref.load_state_dict(new.state_dict())
-            inp = _bench_input(new, cfg, edge_source, bc)
-            wall: dict[str, list[float]] = {"reference": [], "new": []}
-            cpu: dict[str, list[float]] = {"reference": [], "new": []}
-            with torch.inference_mode():
-                p_ref = ref(inp, bc.steps, edge_source=edge_source).predictions
-                p_new = new(inp, bc.steps, edge_source=edge_source).predictions
-                diff = ((p_new - p_ref).abs().max() / p_ref.abs().max()).item()
-                pair = [("reference", ref), ("new", new)]
-                for i in range(bc.warmup + bc.repeats):
-                    for key, model in pair if i % 2 else pair[::-1]:
-                        c0, t0 = time.thread_time(), time.perf_counter()
-                        model(inp, bc.steps, edge_source=edge_source)
-                        if i >= bc.warmup:
-                            wall[key].append((time.perf_counter() - t0) * 1e3)
-                            cpu[key].append((time.thread_time() - c0) * 1e3)
-            row: dict[str, Any] = {"model": label, "max_rel_diff": diff}
-            for key in ("reference", "new"):
-                row[f"{key}_median_ms"] = round(statistics.median(wall[key]), 4)
-                row[f"{key}_cpu_median_ms"] = round(statistics.median(cpu[key]), 4)
-            row["cpu_speedup"] = round(row["reference_cpu_median_ms"] / row["new_cpu_median_ms"], 3)
-            rows.append(row)
-    finally:
-        torch.set_num_threads(threads_before)
-    return rows
 
 
 def synthetic_hand_windows(
@@ -413,7 +312,7 @@ def _diffs(pred: torch.Tensor, ref: torch.Tensor) -> dict[str, float]:
     }
 
 
-def _interleaved(calls: dict[str, Any], bc: BenchConfig) -> dict[str, tuple[list, list]]:
+def interleaved(calls: dict[str, Any], bc: BenchConfig) -> dict[str, tuple[list, list]]:
     """Wall and CPU ms of each call, one pass of each per repeat, order rotated each repeat."""
     keys = list(calls)
     times: dict[str, tuple[list, list]] = {k: ([], []) for k in keys}
@@ -447,7 +346,7 @@ def _batched_rows(
         calls: dict[str, Any] = {"model fp32": lambda inp=inp: model(inp, bc.steps, "true")}
         for p, f in fast.items():
             calls[f"for_inference {p}"] = lambda f=f, inp=inp: f(inp, bc.steps, "true")
-        times = _interleaved(calls, bc)
+        times = interleaved(calls, bc)
         ref_cpu = statistics.median(times["model fp32"][1])
         for key, (_, cpu) in times.items():
             cpu_ms = statistics.median(cpu)
@@ -469,13 +368,14 @@ def run_inference(
     compile: bool = False,
     profile: bool = False,
     batch_sizes: tuple[int, ...] = (),
-    against: Path | None = None,
+    extra_variants: Callable[[torch.nn.Module, list[str]], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """nri-rnn (default config) as the float32 model and through ``for_inference``.
 
     Per edge source (inferred end to end, given edges decoder-only) and variant (each
-    precision; int8 with the int8 encoder too; the native rollout; with ``against``, a copy of
-    another revision's ``nri_inference.py``, in each precision): median wall / CPU ms,
+    precision; int8 with the int8 encoder too; the native rollout; and the calls that
+    ``extra_variants(model, precisions)`` returns by label, each called as
+    ``f(inp, steps, edge_source)``, e.g. another revision's snapshot): median wall / CPU ms,
     the CPU ratio against the float32 model timed in the same loop, the relative
     difference of the predictions and, end to end, the fraction of inferred edge types
     equal to the model's (random weights). Then the same for a briefly trained model on
@@ -493,11 +393,10 @@ def run_inference(
         model = random_model(cfg, bc.seed).eval()
         fast = _fast_variants(model, precisions)
         variants = {f"for_inference {p}": f for p, f in fast.items()}
-        if against is not None:
-            old = _load_module(against, "_nri_inference_reference", "--inference-against", "")
-            variants |= {f"previous {p}": old.RNNInference(model, p) for p in precisions}
+        if extra_variants is not None:
+            variants |= extra_variants(model, precisions)
         for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
-            inp = _bench_input(model, cfg, source, bc)
+            inp = bench_input(model, cfg, source, bc)
             calls: dict[str, Any] = {
                 "model fp32": lambda inp=inp, source=source: model(inp, bc.steps, source)
             }
@@ -507,7 +406,7 @@ def run_inference(
                 ref_out = model(inp, bc.steps, edge_source=source)
                 outs = {k: call() for k, call in calls.items()}
             ref = ref_out.predictions
-            times = _interleaved(calls, bc)
+            times = interleaved(calls, bc)
             ref_cpu = statistics.median(times["model fp32"][1])
             for key, (wall, cpu) in times.items():
                 cpu_ms = statistics.median(cpu)
@@ -551,10 +450,8 @@ def run_inference(
                     }
                 trained[source] = res
         report: dict[str, Any] = {"results": rows, "trained": trained}
-        if against is not None:
-            report["previous"] = str(against)
         if profile:
-            inp = _bench_input(model, cfg, "true", bc)
+            inp = bench_input(model, cfg, "true", bc)
             reps = min(bc.repeats, 20)
             report["profile_decoder_only"] = {
                 "model fp32": profile_rollout(lambda: model(inp, bc.steps, "true"), reps),
@@ -567,7 +464,7 @@ def run_inference(
                 },
             }
             report["products_floor"] = [products_floor(model, p, bc) for p in precisions]
-            inp = _bench_input(model, cfg, "inferred", bc)
+            inp = bench_input(model, cfg, "inferred", bc)
             report["profile_end_to_end"] = {
                 f"for_inference {key}": profile_rollout(
                     lambda f=fast[key]: f(inp, bc.steps, "inferred"), reps, top=25
@@ -621,7 +518,7 @@ def products_floor(model, precision: str, bc: BenchConfig) -> dict[str, Any]:
 
     fast = model.for_inference(precision)
     products = _ProductsOnly(fast.decoder)
-    inp = _bench_input(model, model.cfg, "true", bc)
+    inp = bench_input(model, model.cfg, "true", bc)
     n, h = bc.n_nodes, model.cfg.decoder_hidden
     labels = edges_to_labels(inp.edges, *fully_connected(n)).reshape(-1)
     counts = torch.bincount(labels, minlength=model.cfg.edge_types).tolist()
@@ -639,7 +536,7 @@ def products_floor(model, precision: str, bc: BenchConfig) -> dict[str, Any]:
     }
     with torch.inference_mode():
         n_products = len(calls["products_only"]())
-    times = _interleaved(calls, bc)
+    times = interleaved(calls, bc)
     return {
         "precision": precision,
         "products_per_rollout": n_products,
@@ -726,7 +623,7 @@ def _compile_rows(
     rows = []
     for variant, eager, precision in pairs:
         for label, source in (("nri-rnn", "inferred"), ("nri-rnn decoder-only", "true")):
-            inp = _bench_input(model, cfg, source, bc)
+            inp = bench_input(model, cfg, source, bc)
             if precision is None:
                 compiled = torch.compile(model, dynamic=False)
             else:
@@ -736,7 +633,7 @@ def _compile_rows(
                 pred = compiled(inp, bc.steps, edge_source=source).predictions
                 ref = eager(inp, bc.steps, edge_source=source).predictions
             compile_s = time.perf_counter() - t0
-            times = _interleaved(
+            times = interleaved(
                 {
                     "eager": lambda e=eager, inp=inp, source=source: e(inp, bc.steps, source),
                     "compiled": lambda c=compiled, inp=inp, source=source: c(inp, bc.steps, source),
@@ -758,6 +655,21 @@ def _compile_rows(
                 }
             )
     return rows
+
+
+def machine() -> dict[str, Any]:
+    """The processor, platform, Python and torch versions, the CPU capability torch and the
+    native int8 rollout use, logical CPUs and the load average: a report's ``machine``."""
+    return {
+        "processor": _cpu_name(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "native_int8_path": _native.int8_path(),
+        "logical_cpus": os.cpu_count(),
+        "load_average_1_5_15": _loadavg(),
+    }
 
 
 def _loadavg() -> list[float] | None:
@@ -790,8 +702,9 @@ def _table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(prog="python -m smgraph.bench", description=__doc__)
+def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
+    """The window and timing options of :class:`BenchConfig` (``--repeats``, ``--warmup``,
+    ``--steps``, ``--nodes``, ``--seed``) and ``--json``; :func:`bench_config` reads them."""
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     parser.add_argument("--repeats", type=int, default=BenchConfig.repeats)
     parser.add_argument("--warmup", type=int, default=BenchConfig.warmup)
@@ -799,24 +712,49 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--nodes", type=int, default=BenchConfig.n_nodes)
     parser.add_argument("--seed", type=int, default=BenchConfig.seed)
     parser.add_argument(
-        "--against", type=Path, default=None, help="another nri.py to time side by side"
-    )
-    parser.add_argument(
-        "--inference-against",
-        type=Path,
-        default=None,
-        help="with --inference: another nri_inference.py to time side by side",
-    )
-    parser.add_argument(
-        "--inference",
-        action="store_true",
-        help="also time nri-rnn through NRIModel.for_inference (fp32, bf16, int8)",
-    )
-    parser.add_argument(
         "--trained-steps",
         type=int,
         default=150,
         help="with --inference: Adam steps of the model whose accuracy is checked (0: none)",
+    )
+
+
+def bench_config(parser: argparse.ArgumentParser, args: argparse.Namespace) -> BenchConfig:
+    """The :class:`BenchConfig` of parsed :func:`add_bench_arguments` options; a bad value
+    is the parser's error."""
+    if args.trained_steps < 0:
+        parser.error(f"--trained-steps must be >= 0, got {args.trained_steps}")
+    try:
+        return BenchConfig(
+            n_nodes=args.nodes,
+            steps=args.steps,
+            repeats=args.repeats,
+            warmup=args.warmup,
+            seed=args.seed,
+        )
+    except ValueError as exc:
+        parser.error(str(exc))
+
+
+def write_report(report: dict[str, Any], path: Path | None) -> None:
+    """``report`` as indented JSON at ``path`` (its folder made); nothing when ``None``."""
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report, indent=2) + "\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m smgraph.bench --help``)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m smgraph.bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bench_arguments(parser)
+    parser.add_argument(
+        "--inference",
+        action="store_true",
+        help="also time nri-rnn through NRIModel.for_inference (fp32, bf16, int8)",
     )
     parser.add_argument(
         "--compile", action="store_true", help="with --inference: also time torch.compile"
@@ -830,86 +768,79 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default="",
         help="with --inference: comma-separated window counts per decoder-only call, e.g. 1,4,16",
     )
+    return parser
+
+
+def run_command(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """``python -m smgraph.bench`` with ``argv``: times, writes ``--json``, prints the
+    tables and returns the report."""
+    parser = build_parser()
     args = parser.parse_args(argv)
-    bc = BenchConfig(
-        n_nodes=args.nodes,
-        steps=args.steps,
-        repeats=args.repeats,
-        warmup=args.warmup,
-        seed=args.seed,
-    )
-    report = run_bench(bc)
-    if args.against is not None:
-        report["against"] = {
-            "reference": str(args.against),
-            "results": run_against(args.against, bc),
-        }
-    if args.trained_steps < 0:
-        parser.error(f"--trained-steps must be >= 0, got {args.trained_steps}")
+    bc = bench_config(parser, args)
     try:
         batch_sizes = tuple(int(v) for v in args.batch_sizes.split(",") if v.strip())
     except ValueError:
         parser.error(f"--batch-sizes must be comma-separated ints, got {args.batch_sizes!r}")
     if any(v < 1 for v in batch_sizes):
         parser.error(f"--batch-sizes must be >= 1, got {args.batch_sizes!r}")
+    report = run_bench(bc)
     if args.inference:
-        if args.json is not None:  # the plain table first: the inference section takes minutes
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps(report, indent=2) + "\n")
+        write_report(report, args.json)  # the plain table first: the rest takes minutes
         report["inference"] = run_inference(
             bc,
             args.trained_steps,
             compile=args.compile,
             profile=args.profile,
             batch_sizes=batch_sizes,
-            against=args.inference_against,
         )
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
+    write_report(report, args.json)
     print(_table(report))
-    for r in report.get("against", {}).get("results", []):
-        print(
-            f"{r['model']:48s} reference {r['reference_cpu_median_ms']:8.3f} cpu ms, "
-            f"new {r['new_cpu_median_ms']:8.3f}: {r['cpu_speedup']:.3f}x "
-            f"(max rel diff {r['max_rel_diff']:.1e})"
-        )
-    inference = report.get("inference")
-    if inference is not None:
-        for r in inference["results"]:
-            print(
-                f"{r['model'] + ' ' + r['variant']:48s} {r['median_ms']:10.3f} "
-                f"{r['cpu_median_ms']:8.3f}  x{r['cpu_ratio_vs_fp32']:.2f} vs fp32 "
-                f"(max rel diff {r['max_rel_diff']:.1e}, mean {r['mean_rel_diff']:.1e}"
-                + (f", edges {r['edge_agreement']:.3f})" if "edge_agreement" in r else ")")
-            )
-        for source in ("inferred", "true"):
-            for key, r in inference["trained"].get(source, {}).items():
-                diff = f", max rel diff {r['max_rel_diff']:.1e}" if "max_rel_diff" in r else ""
-                if "edge_agreement" in r:
-                    diff += f", edges {r['edge_agreement']:.3f}"
-                print(f"trained {source:8s} {key:24s} rmse {r['rmse_to_target']:.4g}{diff}")
-        for r in inference.get("products_floor", []):
-            print(
-                f"decoder-only for_inference {r['precision']}: "
-                f"{r['decoder_only_cpu_median_ms']:.3f} cpu ms, "
-                f"its {r['products_per_rollout']} products alone "
-                f"{r['products_only_cpu_median_ms']:.3f}"
-            )
-        for r in inference.get("batched_decoder_only", []):
-            print(
-                f"decoder-only B={r['batch']:<3d} {r['variant']:24s} "
-                f"{r['cpu_median_ms']:9.3f} cpu ms = {r['cpu_ms_per_rollout']:7.3f} per rollout, "
-                f"x{r['cpu_ratio_vs_fp32']:.2f}"
-            )
-        for r in inference.get("compile", []):
-            print(
-                f"{r['model'] + ' ' + r['variant']:48s} compiled "
-                f"{r['compiled_cpu_median_ms']:8.3f} cpu ms, "
-                f"eager {r['eager_cpu_median_ms']:8.3f} (compile {r['compile_s']} s)"
-            )
+    if "inference" in report:
+        print_inference(report["inference"])
     return report
 
 
+def print_inference(inference: dict[str, Any]) -> None:
+    """The lines of a :func:`run_inference` report, one a row."""
+    for r in inference["results"]:
+        print(
+            f"{r['model'] + ' ' + r['variant']:48s} {r['median_ms']:10.3f} "
+            f"{r['cpu_median_ms']:8.3f}  x{r['cpu_ratio_vs_fp32']:.2f} vs fp32 "
+            f"(max rel diff {r['max_rel_diff']:.1e}, mean {r['mean_rel_diff']:.1e}"
+            + (f", edges {r['edge_agreement']:.3f})" if "edge_agreement" in r else ")")
+        )
+    for source in ("inferred", "true"):
+        for key, r in inference["trained"].get(source, {}).items():
+            diff = f", max rel diff {r['max_rel_diff']:.1e}" if "max_rel_diff" in r else ""
+            if "edge_agreement" in r:
+                diff += f", edges {r['edge_agreement']:.3f}"
+            print(f"trained {source:8s} {key:24s} rmse {r['rmse_to_target']:.4g}{diff}")
+    for r in inference.get("products_floor", []):
+        print(
+            f"decoder-only for_inference {r['precision']}: "
+            f"{r['decoder_only_cpu_median_ms']:.3f} cpu ms, "
+            f"its {r['products_per_rollout']} products alone "
+            f"{r['products_only_cpu_median_ms']:.3f}"
+        )
+    for r in inference.get("batched_decoder_only", []):
+        print(
+            f"decoder-only B={r['batch']:<3d} {r['variant']:24s} "
+            f"{r['cpu_median_ms']:9.3f} cpu ms = {r['cpu_ms_per_rollout']:7.3f} per rollout, "
+            f"x{r['cpu_ratio_vs_fp32']:.2f}"
+        )
+    for r in inference.get("compile", []):
+        print(
+            f"{r['model'] + ' ' + r['variant']:48s} compiled "
+            f"{r['compiled_cpu_median_ms']:8.3f} cpu ms, "
+            f"eager {r['eager_cpu_median_ms']:8.3f} (compile {r['compile_s']} s)"
+        )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line entry point: exit code 0 (a bad option exits 2 through argparse)."""
+    run_command(argv)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,8 +1,5 @@
-"""Normalisation, action padding and window ranges of smgraph.data (+ tiny synthetic stores).
-
-``write_tiny_stores`` is shared with test_train.py and test_evaluate.py: a toy hand
-whose fingers bend with their cable signal, written through ``softsim.store``.
-"""
+"""Normalisation, action padding and window ranges of smgraph.data, on the toy stores of
+``helpers.write_tiny_stores``."""
 
 from __future__ import annotations
 
@@ -11,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import write_tiny_stores
 
 from smgraph.data import (
     Normaliser,
@@ -22,59 +20,6 @@ from smgraph.data import (
     store_path,
     train_window_range,
 )
-
-
-def toy_hand(n_samples: int, n_fingers: int, frames: int, seed: int) -> dict[str, np.ndarray]:
-    """Arrays of a toy hand: finger f sits on a circle of 31 mm and bends towards the palm
-    axis by an angle proportional to its cable pull; 3 keypoints per finger."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(frames) / 8.0
-    amp = rng.uniform(5, 15, (n_samples, 1, n_fingers))
-    freq = rng.uniform(0.05, 0.2, (n_samples, 1, n_fingers))
-    phase = rng.uniform(0, 2 * np.pi, (n_samples, 1, n_fingers))
-    actions = amp * 0.5 * (1 - np.cos(2 * np.pi * freq * t[None, :, None] + phase))
-    slot = np.arange(n_fingers) * (2 * np.pi / n_fingers) + rng.uniform(0, 0.3, (n_samples, 1))
-    radial = np.stack([np.cos(slot), np.sin(slot)], -1)  # [S, F, 2]
-    positions = np.zeros((n_samples, frames, 3 * n_fingers, 3))
-    bend = actions / 15.0  # radians at full pull
-    for k in range(3):
-        angle = bend * (k + 1) / 3  # [S, T, F]
-        length = 28.0 * (k + 1)
-        r = 31.0 - length * np.sin(angle)
-        z = -length * np.cos(angle)
-        positions[:, :, k::3, 0] = r * radial[:, None, :, 0]
-        positions[:, :, k::3, 1] = r * radial[:, None, :, 1]
-        positions[:, :, k::3, 2] = z
-    n = 3 * n_fingers
-    edges = np.zeros((n_samples, n, n), dtype=np.uint8)
-    for f in range(n_fingers):
-        for k in range(2):
-            i, j = 3 * f + k, 3 * f + k + 1
-            edges[:, i, j] = 1  # proximal to distal
-            edges[:, j, i] = 2
-    return {
-        "positions": positions.astype(np.float32),
-        "actions": actions.astype(np.float32),
-        "edges": edges,
-    }
-
-
-def write_tiny_stores(
-    root: Path,
-    sizes: dict[str, int] | None = None,
-    frames: int = 100,
-    fingers: dict[str, int] | None = None,
-) -> Path:
-    """Write ``root/<split>.zarr`` toy stores (default: train 12, valid 6, test_base 6,
-    test_fingers 6 with 3 fingers) and return ``root``."""
-    from softsim.store import write_store
-
-    sizes = sizes or {"train": 12, "valid": 6, "test_base": 6, "test_fingers": 6}
-    fingers = fingers or {"test_fingers": 3}
-    for i, (split, s) in enumerate(sorted(sizes.items())):
-        arrays = toy_hand(s, fingers.get(split, 4), frames, seed=100 + i)
-        write_store(root / f"{split}.zarr", arrays, {"split": split, "fps": 8.0})
-    return root
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_data import write_tiny_stores
+from helpers import write_tiny_stores
 
 from smgraph.config import TrainConfig
 from smgraph.data import Normaliser, read_raw

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import write_split_stores
 
 from smgraph import experiments as E
 from smgraph import paper_numbers as P
@@ -375,57 +376,6 @@ def test_json_results_are_finite_numbers():
 # ------------------------------------------------------------------ the quick pipeline
 
 
-def _hand_edges(n_fingers: int) -> np.ndarray:
-    n = 3 * n_fingers
-    edges = np.zeros((n, n), dtype=np.uint8)
-    for f in range(n_fingers):
-        for p in range(2):
-            i, j = 3 * f + p, 3 * f + p + 1
-            edges[i, j], edges[j, i] = 1, 2
-    return edges
-
-
-def write_tiny_stores(data: Path, samples: int = 6, frames: int = 100, seed: int = 0) -> None:
-    """Seven tiny stores of cable-like finger motion (no simulator: fast, deterministic)."""
-    from softsim.store import write_store
-
-    rng = np.random.default_rng(seed)
-    t = np.arange(frames) / 8.0
-    for split in E.SPLITS:
-        n_f = 3 if split == "test_fingers" else 4
-        n = 3 * n_f
-        amp = rng.uniform(2.0, 6.0, (samples, 1, n_f))
-        freq = rng.uniform(0.05, 0.2, (samples, 1, n_f))
-        phase = rng.uniform(0, 2 * np.pi, (samples, 1, n_f))
-        actions = amp * (1 + np.sin(2 * np.pi * freq * t[None, :, None] + phase)) / 2
-        angle = np.deg2rad(30.0 * rng.choice(12, (samples, n_f), replace=True))
-        pos = np.zeros((samples, frames, n, 3))
-        for f in range(n_f):
-            for p in range(3):
-                bend = actions[:, :, f] * (p + 1) * 1.5
-                r = 31.0 - bend
-                pos[:, :, 3 * f + p, 0] = r * np.cos(angle[:, None, f])
-                pos[:, :, 3 * f + p, 1] = r * np.sin(angle[:, None, f])
-                pos[:, :, 3 * f + p, 2] = -28.0 * (p + 1) + 0.3 * bend
-        edges = np.broadcast_to(_hand_edges(n_f), (samples, n, n)).copy()
-        arrays = {
-            "positions": pos.astype(np.float32),
-            "actions": actions.astype(np.float32),
-            "edges": edges,
-        }
-        if split == "test_shuffle":
-            perm = np.stack([rng.permutation(n) for _ in range(samples)])
-            arrays["positions"] = np.take_along_axis(
-                arrays["positions"], perm[:, None, :, None], axis=2
-            )
-            arrays["edges"] = np.stack([e[p][:, p] for e, p in zip(edges, perm, strict=True)])
-            finger = np.arange(n) // 3
-            arrays["node_finger"] = finger[perm].astype(np.int16)
-            arrays["node_phalanx"] = (np.arange(n) % 3)[perm].astype(np.int8)
-            arrays["node_permutation"] = perm.astype(np.int16)
-        write_store(data / f"{split}.zarr", arrays, {"split": split, "fps": 8.0})
-
-
 TINY = [
     "--quick",
     "--seeds",
@@ -444,7 +394,7 @@ TINY = [
 
 def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path, one_thread):
     data, out = tmp_path / "data", tmp_path / "results"
-    write_tiny_stores(data)
+    write_split_stores(data)
     argv = ["paper", "--data", str(data), "--out", str(out), *TINY]
     assert E.main(argv) == 0
     text = (out / "REPORT.md").read_text()
@@ -605,7 +555,7 @@ def test_an_interrupted_run_is_resumed(tmp_path: Path, one_thread):
     from smgraph.train import train
 
     data = tmp_path / "data"
-    write_tiny_stores(data, samples=4)
+    write_split_stores(data, samples=4)
     settings = E.ExperimentSettings(
         data=data, out=tmp_path / "out", quick=True, epochs=2, max_train_batches=2, hidden=8
     )
@@ -636,7 +586,7 @@ def test_summary_counts_the_findings():
 
 def test_parallel_runs_equal_sequential_ones(tmp_path: Path, one_thread):
     data = tmp_path / "data"
-    write_tiny_stores(data, samples=4)
+    write_split_stores(data, samples=4)
     kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
     par = E.ExperimentSettings(out=tmp_path / "par", jobs=2, **kw)
     seq = E.ExperimentSettings(out=tmp_path / "seq", **kw)

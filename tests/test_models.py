@@ -6,8 +6,8 @@ import math
 
 import pytest
 import torch
+from helpers import random_input, random_model
 
-from smgraph.bench import random_input, random_model
 from smgraph.graph import edges_to_labels, fully_connected
 from smgraph.losses import edge_cross_entropy
 from smgraph.metrics import edge_accuracy, edge_f1
@@ -444,10 +444,10 @@ def test_supervised_encoder_recovers_lagged_chain_edges():
 
 
 def test_bench_writes_a_report(tmp_path):
-    from smgraph.bench import PAPER_TABLE_VII_MS, hand_edges, main
+    from smgraph.bench import PAPER_TABLE_VII_MS, hand_edges, run_command
 
     out = tmp_path / "bench.json"
-    report = main(["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"])
+    report = run_command(["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"])
     saved = json.loads(out.read_text())
     assert saved["results"] == report["results"]
     names = {r["model"] for r in saved["results"]}

@@ -9,8 +9,8 @@ and the first warm-up step goes through the full message MLP of the zero state.
 import pytest
 import torch
 import torch.nn.functional as F
+from helpers import random_input, random_model
 
-from smgraph.bench import random_input, random_model
 from smgraph.graph import edges_to_labels, fully_connected
 from smgraph.models import ModelConfig, ModelInput
 from smgraph.models.base import step_actions

@@ -4,8 +4,8 @@ import dataclasses
 
 import pytest
 import torch
+from helpers import random_input, random_model
 
-from smgraph.bench import random_input, random_model
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.models.nri import NRIModel
 from smgraph.models.nri_inference import (
@@ -231,12 +231,12 @@ def test_int8_linear_does_not_saturate():
 def default_size():
     """The benchmark's nri-rnn (H = 400, 12 nodes, 10 steps) with drawn batch norms, and per
     edge source its input and the model's predictions."""
-    from smgraph.bench import BenchConfig, _bench_input
+    from smgraph.bench import BenchConfig, bench_input
 
     model = _random_batchnorm(random_model(ModelConfig(name="nri-rnn", n_nodes=12), 0).eval())
     cases = {}
     for source in ("inferred", "true"):
-        inp = _bench_input(model, model.cfg, source, BenchConfig())
+        inp = bench_input(model, model.cfg, source, BenchConfig())
         with torch.inference_mode():
             cases[source] = (inp, model(inp, 10, edge_source=source).predictions)
     return model, cases
@@ -256,14 +256,12 @@ def test_default_size_fp32_rollout_equals_the_model_to_1e5(default_size):
 def test_bench_inference_section(tmp_path):
     import json
 
-    import smgraph.models.nri_inference as this_revision
-    from smgraph.bench import main, synthetic_hand_windows
+    from smgraph.bench import run_command, synthetic_hand_windows
 
     out = tmp_path / "bench.json"
     args = ["--json", str(out), "--repeats", "1", "--warmup", "0", "--steps", "2"]
     inference_args = ["--inference", "--trained-steps", "2", "--profile", "--batch-sizes", "1,2"]
-    against = ["--inference-against", this_revision.__file__]
-    report = main([*args, "--nodes", "8", *inference_args, *against])
+    report = run_command([*args, "--nodes", "8", *inference_args])
     inference = json.loads(out.read_text())["inference"]
     assert inference == report["inference"]
     plain = {r["model"]: r for r in report["results"]}
@@ -276,7 +274,6 @@ def test_bench_inference_section(tmp_path):
     assert ("nri-rnn decoder-only", "for_inference native") in variants
     assert plain["nri-rnn for_inference native"]["cpu_median_ms"] > 0
     assert report["machine"]["native_int8_path"] in ("amx", "avx512-vnni", "portable")
-    assert ("nri-rnn", "previous int8") in variants
     for r in inference["results"]:
         assert r["cpu_median_ms"] > 0 and r["cpu_ratio_vs_fp32"] > 0
         assert ("edge_agreement" in r) == (r["edge_source"] == "inferred")

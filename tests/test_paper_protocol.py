@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_data import write_tiny_stores
+from helpers import write_tiny_stores
 
 import smgraph.train as train_mod
 from smgraph.checkpoint import load_checkpoint

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_data import write_tiny_stores
+from helpers import write_tiny_stores
 
 from smgraph import paper_numbers as P
 from smgraph import paper_scoring as S

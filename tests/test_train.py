@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_data import write_tiny_stores
+from helpers import write_tiny_stores
 
 import smgraph.train as train_mod
 from smgraph.checkpoint import atomic_torch_save, load_checkpoint, save_checkpoint
