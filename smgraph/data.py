@@ -41,6 +41,7 @@ import torch
 
 from smgraph.config import NORMALISATIONS, TrainConfig
 from smgraph.models.base import ModelInput
+from softsim.device import resolve_device as resolve_device_name
 
 NORMALISER_VERSION = 1
 
@@ -437,11 +438,7 @@ def batch_to_input(batch: Any, edge_types: int, device: torch.device | str = "cp
 
 
 def resolve_device(device: str) -> torch.device:
-    """``"auto"`` -> CUDA when available, else CPU; ``"cuda"`` without a GPU is an error."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device='cuda' but torch sees no CUDA GPU (use 'auto' or 'cpu')")
-    if device not in ("cpu", "cuda"):
-        raise ValueError(f"device must be 'auto', 'cpu' or 'cuda', got {device!r}")
-    return torch.device(device)
+    """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when torch sees a GPU, else the CPU)
+    as a torch device (:func:`softsim.device.resolve_device` with torch's GPU count); a
+    GPU torch does not see, or any other name, is a ``ValueError``."""
+    return torch.device(resolve_device_name(device, torch.cuda.device_count()))

@@ -62,6 +62,7 @@ from smgraph.train import (
     build,
     check_nodes,
 )
+from softsim.device import add_device_argument
 
 
 def load_run(
@@ -466,7 +467,7 @@ def _plots(
     return paths
 
 
-def parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     p = argparse.ArgumentParser(
         prog="python -m smgraph.evaluate", description="Evaluate a training run on a split."
@@ -479,7 +480,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", action="store_true", help="write PNG figures")
     p.add_argument("--plots-dir", help="where the figures go (default RUN/plots/SPLIT)")
     p.add_argument("--checkpoint", default=BEST_FILE, help="checkpoint file in the run")
-    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    add_device_argument(p)
     p.add_argument("--edge-source", default="inferred", help="inferred | true (oracle)")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument(
@@ -494,7 +495,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m smgraph.evaluate``; prints the result as JSON."""
-    args = parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         result = evaluate(
             args.run,

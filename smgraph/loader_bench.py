@@ -281,15 +281,22 @@ def criterion_results(root: Path) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--json", type=Path, help="write the report here")
-    parser.add_argument("--samples", type=int, default=BenchConfig.samples)
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=list(BenchConfig.batch_sizes))
-    parser.add_argument("--repeats", type=int, default=BenchConfig.repeats)
-    parser.add_argument("--max-batches", type=int, default=None, help="stop each epoch early")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--criterion", type=Path, help="cargo bench output, e.g. target/criterion")
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m smgraph.loader_bench --help``)."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", type=Path, help="write the report here")
+    p.add_argument("--samples", type=int, default=BenchConfig.samples)
+    p.add_argument("--batch-sizes", type=int, nargs="+", default=list(BenchConfig.batch_sizes))
+    p.add_argument("--repeats", type=int, default=BenchConfig.repeats)
+    p.add_argument("--max-batches", type=int, default=None, help="stop each epoch early")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--criterion", type=Path, help="cargo bench output, e.g. target/criterion")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     cfg = BenchConfig(
         samples=args.samples,
@@ -311,7 +318,8 @@ def main(argv: list[str] | None = None) -> None:
             )
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=2))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -63,6 +63,7 @@ from softsim.chunks import (
     simulate_fingers,
 )
 from softsim.cli import add_sim_argument, settings_with
+from softsim.device import add_device_argument, warp_device
 from softsim.hand import HandGeometry
 from softsim.protocol import (
     ELASTICITIES_TRAIN,
@@ -446,16 +447,6 @@ def _where(members: Sequence[Chunk], exc: UnstableFinger) -> str:
     return f"a simulator call of the pack of {held}: {exc}"
 
 
-def _default_device() -> str:
-    try:
-        import warp as wp
-
-        wp.init()
-        return "cuda" if wp.is_cuda_available() else "cpu"
-    except Exception:  # no usable warp runtime: the simulator will say why
-        return "cpu"
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command line (``python -m softsim.generate --help``)."""
     d = ProtocolConfig()
@@ -492,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="largest cable shortening, mm (default softsim.cable.MAX_PULL)",
     )
-    p.add_argument("--device", default=None, help="cpu or cuda (default cuda if available)")
+    add_device_argument(p)
     p.add_argument(
         "--band-solver",
         default="auto",
@@ -538,7 +529,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_pull_mm=args.max_pull,
             noise_std_mm=args.noise,
         )
-        device = args.device or _default_device()
+        device = warp_device(args.device)
         workers = args.workers or 1
         cfg = GenerateConfig(
             out=args.out,

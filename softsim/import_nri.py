@@ -249,8 +249,8 @@ def _mapping(text: str) -> tuple[str, str]:
     return a, b
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line entry point (see ``--help``)."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m softsim.import_nri --help``)."""
     p = argparse.ArgumentParser(
         prog="python -m softsim.import_nri",
         description="Convert NRI-style loc/vel/edges .npy files into smgraph zarr stores.",
@@ -272,6 +272,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--edge-labels", choices=("auto", "binary", "typed"), default="auto")
     p.add_argument("--fps", type=float, default=8.0, help="frame rate of the data (Hz)")
     p.add_argument("--overwrite", action="store_true", help="replace existing stores")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line entry point (see ``--help``)."""
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         cfg = ImportConfig(

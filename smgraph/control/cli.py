@@ -362,7 +362,7 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     p = argparse.ArgumentParser(
         prog="python -m smgraph.control",
@@ -447,7 +447,7 @@ def config_from_args(args: argparse.Namespace) -> ControlConfig:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m smgraph.control``; prints the table."""
-    args = parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
         if not cfg.runs and not cfg.baselines:

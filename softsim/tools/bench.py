@@ -1,6 +1,6 @@
 """Simulator throughput: finger-seconds per wall-second and element-iterations per second.
 
-    python -m softsim.tools.bench --json out.json [--device cpu|cuda] [--batches 1,8,64]
+    python -m softsim.tools.bench --json out.json [--device auto|cpu|cuda|cuda:N] [--batches 1,8,64]
         [--frames 100] [--motion babbling|fast] [--threads 2]
         [--band-solver auto|native|warp] [--repeats 1] [--profile]
         [--sim KEY=VALUE ...] [--baseline DIR --rounds 3]
@@ -51,6 +51,7 @@ import warp as wp
 from softsim import protocol
 from softsim.cable import MAX_PULL
 from softsim.cli import add_sim_argument, settings_with
+from softsim.device import add_device_argument, warp_device
 from softsim.mesh import finger_mesh
 from softsim.solver import KERNEL_CHOICES, FingerSimulator
 
@@ -289,10 +290,11 @@ def compare(baseline: str, rounds: int, args: list[str]) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m softsim.tools.bench --help``)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", required=True, help="output JSON path")
-    p.add_argument("--device", default="cpu")
+    add_device_argument(p)
     p.add_argument("--batches", default="1,8,64", help="comma-separated batch sizes")
     p.add_argument(
         "--frames", type=int, default=100, help="output frames per trial (8 Hz; default 100)"
@@ -307,20 +309,30 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--baseline", default=None, help="directory of a softsim copy to compare with")
     p.add_argument("--rounds", type=int, default=3, help="baseline/current rounds (--baseline)")
     add_sim_argument(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    p = build_parser()
     a = p.parse_args(argv)
-    batches = [int(b) for b in a.batches.split(",") if b]
+    try:
+        batches = [int(b) for b in a.batches.split(",") if b]
+    except ValueError:
+        p.error(f"--batches must be positive integers, got {a.batches!r}")
     if not batches or min(batches) < 1:
-        raise ValueError(f"--batches must be positive integers, got {a.batches!r}")
+        p.error(f"--batches must be positive integers, got {a.batches!r}")
     if a.frames < 1:
-        raise ValueError(f"--frames must be >= 1, got {a.frames}")
+        p.error(f"--frames must be >= 1, got {a.frames}")
     if a.threads is not None and a.threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {a.threads}")
+        p.error(f"--threads must be >= 1, got {a.threads}")
     if a.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {a.repeats}")
+        p.error(f"--repeats must be >= 1, got {a.repeats}")
     if a.baseline is not None:
         if a.rounds < 1:
-            raise ValueError(f"--rounds must be >= 1, got {a.rounds}")
-        common = ["--device", a.device, "--batches", a.batches, "--frames", str(a.frames)]
+            p.error(f"--rounds must be >= 1, got {a.rounds}")
+        common = ["--device", warp_device(a.device), "--batches", a.batches]
+        common += ["--frames", str(a.frames)]
         common += ["--motion", a.motion]
         common += ["--resolution", str(a.resolution), "--seed", str(a.seed)]
         if a.threads is not None:  # only for baselines whose bench has --threads
@@ -330,11 +342,11 @@ def main(argv: list[str] | None = None) -> None:
         out = compare(a.baseline, a.rounds, common)
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)
-        return
+        return 0
     out = benchmark(
         batches,
         a.frames,
-        a.device,
+        warp_device(a.device),
         a.resolution,
         a.seed,
         threads=a.threads,
@@ -346,7 +358,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     with open(a.json, "w") as f:
         json.dump(out, f, indent=2)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

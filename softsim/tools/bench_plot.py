@@ -195,7 +195,8 @@ def plot_throughput(
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m softsim.tools.bench_plot --help``)."""
     p = argparse.ArgumentParser(
         prog="python -m softsim.tools.bench_plot",
         description="Plot softsim.tools.bench results (and softsim.generate reports) against "
@@ -203,6 +204,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("files", nargs="+", type=Path, help="softsim.tools.bench / generate JSON files")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         series, runs = load(args.files)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from softsim.cli import add_sim_argument, settings_with
+from softsim.device import add_device_argument, warp_device
 
 if TYPE_CHECKING:
     from softsim.solver import SimSettings
@@ -267,7 +267,8 @@ def _default_cases(frames: int, fps: float):
     return e, nu, cable, titles
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m softsim.tools.convergence --help``)."""
     p = argparse.ArgumentParser(
         prog="python -m softsim.tools.convergence",
         description="Check simulator settings against a finer reference; draw the check.",
@@ -277,16 +278,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=40, help="frames per trial (>= 2)")
     p.add_argument("--fps", type=float, default=8.0, help="frame rate, Hz")
     p.add_argument("--refine", type=int, default=4, help="reference refinement (>= 1)")
-    p.add_argument("--device", default="cpu", help="Warp device: cpu or cuda")
+    add_device_argument(p)
     p.add_argument("--dpi", type=int, default=110, help="dots per inch")
     add_sim_argument(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    p = build_parser()
     a = p.parse_args(argv)
     if a.frames < 2:
         p.error(f"--frames must be >= 2, got {a.frames}")
     try:
         settings = settings_with(dict(a.sim))
         e, nu, cable, titles = _default_cases(a.frames, a.fps)
-        res = check_convergence(e, nu, cable, settings, a.refine, a.fps, device=a.device)
+        device = warp_device(a.device)
+        res = check_convergence(e, nu, cable, settings, a.refine, a.fps, device=device)
     except ValueError as err:
         p.error(str(err))
     a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -308,4 +316,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -23,12 +23,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from softsim.device import add_device_argument, warp_device
 from softsim.hand import N_PHALANGES, PHALANX_NAMES, HandGeometry, hand_nodes
 
 __all__ = [
@@ -406,30 +406,37 @@ def simulate_full_pulls(
     return nodes, info
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m softsim.tools.realism --help``)."""
+    p = argparse.ArgumentParser(
         prog="python -m softsim.tools.realism",
         description="Keypoint statistics of simulated full-pull trials (or of a dataset store) "
         "against the original SOFA data.",
     )
-    parser.add_argument("--json", default=None, help="write the statistics to this JSON file")
-    parser.add_argument(
+    p.add_argument("--json", default=None, help="write the statistics to this JSON file")
+    p.add_argument(
         "--store", default=None, help="measure this dataset store (positions in mm) instead"
     )
-    parser.add_argument("--youngs", default="5e5,7e5", help="Young's moduli, Pa, comma-separated")
-    parser.add_argument("--poisson", default="0.40,0.45", help="Poisson ratios, comma-separated")
-    parser.add_argument(
+    p.add_argument("--youngs", default="5e5,7e5", help="Young's moduli, Pa, comma-separated")
+    p.add_argument("--poisson", default="0.40,0.45", help="Poisson ratios, comma-separated")
+    p.add_argument(
         "--frequencies",
         default="0.05,0.1,0.2",
         help="cable close-open frequencies, Hz, comma-separated (each trial reaches full pull)",
     )
-    parser.add_argument("--frames", type=int, default=100, help="frames per trial")
-    parser.add_argument("--fps", type=float, default=8.0, help="frame rate, Hz")
-    parser.add_argument(
+    p.add_argument("--frames", type=int, default=100, help="frames per trial")
+    p.add_argument("--fps", type=float, default=8.0, help="frame rate, Hz")
+    p.add_argument(
         "--max-pull", type=float, default=None, help="full pull, metres (softsim.cable.MAX_PULL)"
     )
-    parser.add_argument("--resolution", type=int, default=None, help="finger mesh resolution")
-    parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda")
+    p.add_argument("--resolution", type=int, default=None, help="finger mesh resolution")
+    add_device_argument(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    parser = build_parser()
     args = parser.parse_args(argv)
 
     if args.store is not None:
@@ -457,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
             fps=args.fps,
             max_pull=args.max_pull,
             resolution=args.resolution,
-            device=args.device,
+            device=warp_device(args.device),
         )
         nodes_mm = nodes_m * 1000.0
         summary = (
@@ -482,4 +489,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
+from softsim.device import add_device_argument, warp_device
 from softsim.hand import (
     N_PHALANGES,
     PHALANX_NAMES,
@@ -447,30 +447,37 @@ def _ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v.strip()]
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``python -m softsim.tools.render --help``)."""
+    p = argparse.ArgumentParser(
         prog="python -m softsim.tools.render",
         description="Simulate a short trial and draw a finger and a hand (PNG, GIF).",
     )
-    parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--frames", type=int, default=24, help="frames of the trial (>= 2)")
-    parser.add_argument("--fps", type=float, default=8.0, help="frame rate, Hz")
-    parser.add_argument("--youngs", type=float, default=6e5, help="Young's modulus, Pa")
-    parser.add_argument("--poisson", type=float, default=0.45, help="Poisson ratio")
-    parser.add_argument("--slots", default="0,3,6,9", help="hand slots, comma-separated")
-    parser.add_argument(
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--frames", type=int, default=24, help="frames of the trial (>= 2)")
+    p.add_argument("--fps", type=float, default=8.0, help="frame rate, Hz")
+    p.add_argument("--youngs", type=float, default=6e5, help="Young's modulus, Pa")
+    p.add_argument("--poisson", type=float, default=0.45, help="Poisson ratio")
+    p.add_argument("--slots", default="0,3,6,9", help="hand slots, comma-separated")
+    p.add_argument(
         "--max-pull", type=float, default=None, help="full pull, metres (softsim.cable.MAX_PULL)"
     )
-    parser.add_argument(
+    p.add_argument(
         "--period",
         type=float,
         default=None,
         help="close-open period of finger 0, s (default: trial)",
     )
-    parser.add_argument("--resolution", type=int, default=None, help="finger mesh resolution")
-    parser.add_argument("--every", type=int, default=1, help="draw every n-th frame in the GIFs")
-    parser.add_argument("--dpi", type=int, default=RenderStyle.dpi, help="dots per inch")
-    parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda")
+    p.add_argument("--resolution", type=int, default=None, help="finger mesh resolution")
+    p.add_argument("--every", type=int, default=1, help="draw every n-th frame in the GIFs")
+    p.add_argument("--dpi", type=int, default=RenderStyle.dpi, help="dots per inch")
+    add_device_argument(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.frames < 2:
         parser.error(f"--frames must be >= 2, got {args.frames}")
@@ -497,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
     cable = hand_trial_signals(len(slots), args.frames, args.fps, period, pull)
     mesh_kwargs = {} if args.resolution is None else {"resolution": args.resolution}
     mesh = finger_mesh(FingerGeometry(), **mesh_kwargs)
-    sim = FingerSimulator(mesh, SimSettings(), device=args.device)
+    sim = FingerSimulator(mesh, SimSettings(), device=warp_device(args.device))
     start = time.perf_counter()
     res = sim.run(
         np.full(len(slots), args.youngs),
@@ -583,4 +590,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())
