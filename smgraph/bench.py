@@ -1,5 +1,9 @@
 """Inference-time benchmark of every model for one hand, beside the paper's Table VII.
 
+One file (about 850 lines): the plain table and the ``--inference`` section share the
+window, the random weights, the interleaved timer, the machine record and the report's
+layout, and ``scripts/ab_bench.py`` builds on the same pieces.
+
     python -m smgraph.bench --json out.json
 
 One window (B = 1, N = 12 nodes, F = 4 fingers), ``steps`` = 10 predicted

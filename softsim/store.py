@@ -1,5 +1,8 @@
 """The dataset store: one zarr v3 group per split, the contract between softsim and smgraph.
 
+One file (about 760 lines): the schema below, its validation, writing and reading are
+one contract; apart, each would restate the table.
+
 A store holds ``S`` hands (samples) of ``T`` frames, ``N`` keypoint nodes and ``F``
 fingers. Every array is chunked along the sample axis and carries zarr dimension
 names, so ``xarray.open_zarr(path)`` opens a store as it is.

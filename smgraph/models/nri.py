@@ -1,5 +1,10 @@
 """Action-conditioned Neural Relational Inference: MLP encoder, MLP and GRU decoders.
 
+One file (about 780 lines): the encoder and both decoders are built of the same pair
+layers and message passing (``PairLinear``, ``EdgeMessages``) whose shortcuts the
+fast-path tests check against one plain computation; the rollout continuation
+(``start_rollout``) reuses the decoders' steps.
+
 After Kipf et al. (2018), with these differences:
 
 * every node input carries the actuation of all F fingers; the step that

@@ -1,5 +1,10 @@
 """Inference-only rollout of a trained nri-rnn: fused products, optional bf16 or int8 weights.
 
+One file (about 750 lines): the snapshot's encoder, rollout inputs, GRU loop and native
+binding are prepared together from one model and share the packed linear modules of
+each precision; each is its own class. The copies of the GRU step it must agree with
+are listed in docs/twins.md.
+
 ``NRIModel.for_inference(precision, encoder_precision=...)`` returns an
 :class:`RNNInference`, a snapshot of the model's weights prepacked for the chosen
 precisions; calling it is ``model(inp, steps, edge_source)`` in eval mode (one-hot edges,
