@@ -277,7 +277,7 @@ def write_summary(
     return summary
 
 
-def parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     p = argparse.ArgumentParser(
         prog="python -m smgraph.summary",
@@ -292,7 +292,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m smgraph.summary``; prints the markdown table."""
-    args = parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         summary = write_summary(args.results, args.steps, args.md, args.json_path)
     except (ValueError, FileNotFoundError) as exc:
@@ -303,4 +303,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

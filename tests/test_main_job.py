@@ -12,7 +12,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_data import write_tiny_stores
+from helpers import write_tiny_stores
 
 from smgraph import evaluate, summary, train
 
