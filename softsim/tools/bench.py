@@ -316,21 +316,18 @@ def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     p = build_parser()
     a = p.parse_args(argv)
-    try:
-        batches = [int(b) for b in a.batches.split(",") if b]
-    except ValueError:
-        p.error(f"--batches must be positive integers, got {a.batches!r}")
+    batches = [int(b) for b in a.batches.split(",") if b]
     if not batches or min(batches) < 1:
-        p.error(f"--batches must be positive integers, got {a.batches!r}")
+        raise ValueError(f"--batches must be positive integers, got {a.batches!r}")
     if a.frames < 1:
-        p.error(f"--frames must be >= 1, got {a.frames}")
+        raise ValueError(f"--frames must be >= 1, got {a.frames}")
     if a.threads is not None and a.threads < 1:
-        p.error(f"--threads must be >= 1, got {a.threads}")
+        raise ValueError(f"--threads must be >= 1, got {a.threads}")
     if a.repeats < 1:
-        p.error(f"--repeats must be >= 1, got {a.repeats}")
+        raise ValueError(f"--repeats must be >= 1, got {a.repeats}")
     if a.baseline is not None:
         if a.rounds < 1:
-            p.error(f"--rounds must be >= 1, got {a.rounds}")
+            raise ValueError(f"--rounds must be >= 1, got {a.rounds}")
         common = ["--device", warp_device(a.device), "--batches", a.batches]
         common += ["--frames", str(a.frames)]
         common += ["--motion", a.motion]
