@@ -29,11 +29,18 @@
 #          baselines trained beside the NRI-rnn on the second core. Chosen from
 #          measurements (docs/training.md, "The main job's small scale"):
 #          fewer training configurations leave the encoder unsure about fingers
-#          on neighbouring slots of the unseen test hands. Measured on a 2-core
-#          CPU: see the README.
-#   tiny   a smoke test of every step in well under a minute (1 configuration,
-#          70 frames, 2 training batches); the tests run it. Its numbers mean
-#          nothing.
+#          on neighbouring slots of the unseen test hands. Measured from a
+#          fresh clone on the 2-core AMD EPYC VM while other jobs loaded it
+#          (load average 5.6-11): the job 8 min 31 s (datasets 3 min 25 s,
+#          training 4 min 34 s, evaluation and summary 32 s) after 3 min 01 s
+#          of environment set-up (again with it in place: 9 min 52 s at load
+#          average up to 29); NRI-rnn MSEn_10 0.249 with edge accuracy
+#          0.994 on test_base, 0.193 and 0.999 on test_shuffle; the MLP
+#          0.105 and 4.97; the README has the table.
+#   tiny   a smoke test of every step (1 configuration, 70 frames, 2 training
+#          batches): about 2 min of CPU, most of it starting Python eleven
+#          times (tests/test_main_job.py runs the same steps in one process).
+#          Its numbers mean nothing.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 
