@@ -99,7 +99,7 @@ def add_cable_stiffness(
     tets: wp.array(dtype=wp.vec4i),
     cable_tets: wp.array(dtype=wp.int32),
     cable_bary: wp.array(dtype=vec4),
-    free_index: wp.array(dtype=wp.int32),
+    dofs: wp.array(dtype=wp.vec3i),
     num_points: int,
     n: int,
     bw: int,
@@ -111,8 +111,9 @@ def add_cable_stiffness(
 
     Segment s ends at point i and starts at point i - 1 (the fixed exit for
     i = 0); its Hessian in the point positions is ``T (I - d d^T) / l`` on the
-    (i, i) and (i-1, i-1) blocks and minus that on (i, i-1) and (i-1, i).
-    Fingers with ``active[b] == 0`` are skipped.
+    (i, i) and (i-1, i-1) blocks and minus that on (i, i-1) and (i-1, i), added at the
+    free dofs ``dofs[v]`` (-1: a fixed axis) of the points' vertices. Fingers with
+    ``active[b] == 0`` are skipped.
     """
     b = wp.tid()
     tb = tension[b]
@@ -142,18 +143,19 @@ def add_cable_stiffness(
                             wa = cable_bary[pa]
                             wc = cable_bary[pc]
                             for ka in range(4):
-                                fa = free_index[ta[ka]]
-                                if fa >= 0 and wa[ka] > real(0.0):
+                                da = dofs[ta[ka]]
+                                if wa[ka] > real(0.0):
                                     for kc in range(4):
-                                        fc = free_index[tc[kc]]
-                                        if fc >= 0 and wc[kc] > real(0.0):
+                                        dc = dofs[tc[kc]]
+                                        if wc[kc] > real(0.0):
                                             wt = sign * wa[ka] * wc[kc]
                                             for r in range(3):
                                                 for s in range(3):
-                                                    band_add(
-                                                        band, base, bw, 3 * fa + r, 3 * fc + s,
-                                                        wt * hs[r, s],
-                                                    )  # fmt: skip
+                                                    if da[r] >= 0 and dc[s] >= 0:
+                                                        band_add(
+                                                            band, base, bw, da[r], dc[s],
+                                                            wt * hs[r, s],
+                                                        )  # fmt: skip
 
 
 @wp.func

@@ -159,6 +159,7 @@ def corotated_element_system(
     lam: wp.array(dtype=real),
     stiffness_damping: real,
     free_index: wp.array(dtype=wp.int32),
+    dofs: wp.array(dtype=wp.vec3i),
     num_tets: int,
     num_vertices: int,
     n: int,
@@ -185,8 +186,10 @@ def corotated_element_system(
     gamma_t = (lam (tr S - 3) - 2 mu) 2 / (s_i + s_j) clamped at -2 mu (projection onto
     positive semi-definite), plus ``stiffness_damping`` times the corotated linear
     stiffness R K R^T; added into finger b's band (``band[b n (bw + 1) + ...]``) at the
-    free dofs, only where the lower band stores it (row >= column), corner pair by corner
-    pair. Fingers with ``active[b] == 0`` are skipped.
+    free dofs (``dofs[v]``: the dof of each of vertex v's axes, -1 where fixed; the free
+    vertices' order ``free_index`` says which of a corner pair is the lower row), only
+    where the lower band stores it (row >= column), corner pair by corner pair. Fingers
+    with ``active[b] == 0`` are skipped.
     """
     tid = wp.tid()
     b = tid // num_tets
@@ -247,9 +250,11 @@ def corotated_element_system(
             qa0 = (vol * w0) * (q0 * ga)
             qa1 = (vol * w1) * (q1 * ga)
             qa2 = (vol * w2) * (q2 * ga)
+            da = dofs[t[a]]
             for c in range(4):
                 fc = free_index[t[c]]
                 if fc >= 0 and fc <= fa:
+                    dc = dofs[t[c]]
                     gc = shape_gradient(dmi, c)
                     rgc = r * gc
                     blk = wp.outer(ra1, rgc) + wp.outer(rgc, ra2) + wp.outer(qa0, q0 * gc)
@@ -259,8 +264,8 @@ def corotated_element_system(
                         blk[i, i] += lap
                     for i in range(3):
                         for j in range(3):
-                            if fc < fa or j <= i:
-                                band_add(band, base, bw, 3 * fa + i, 3 * fc + j, blk[i, j])
+                            if (fc < fa or j <= i) and da[i] >= 0 and dc[j] >= 0:
+                                band_add(band, base, bw, da[i], dc[j], blk[i, j])
 
 
 #: Tets per thread of :func:`corotated_element_system_cpu` (one AVX-512 vector of doubles).
@@ -269,16 +274,19 @@ ELEMENT_LANES = 8
 _ELEMENT_SYSTEM_CPU = native.source("element_system_cpu.h", device="cpu")
 
 
-def element_band_slots(tets: np.ndarray, free_index: np.ndarray, bw: int) -> np.ndarray:
+def element_band_slots(
+    tets: np.ndarray, free_index: np.ndarray, bw: int, dofs: np.ndarray | None = None
+) -> np.ndarray:
     """Where each tet's stiffness entries go in a finger's band: int32 [E, 90], -1 for none.
 
     Slot ``9 k + 3 i + j`` is entry (i, j) of block K[a, c] of the k-th corner pair
-    a >= c (k = a (a + 1) / 2 + c). It lands at A[3 f_a + i, 3 f_c + j] if f_c < f_a,
-    at A[3 f_c + j, 3 f_a + i] (K[c, a] = K[a, c]^T) if f_a < f_c, and for a = c at
-    A[3 f_a + i, 3 f_a + j] if j <= i: the lower half, as
-    :func:`corotated_element_system` adds it. The value is the offset
+    a >= c (k = a (a + 1) / 2 + c). With d_v the dofs of vertex v (``dofs`` [V, 3], -1
+    for a fixed axis; default ``3 free_index[v] + axis``) it lands at A[d_a[i], d_c[j]] if
+    f_c < f_a (``free_index``: the free vertices' order), at A[d_c[j], d_a[i]]
+    (K[c, a] = K[a, c]^T) if f_a < f_c, and for a = c at A[d_a[i], d_a[j]] if j <= i: the
+    lower half, as :func:`corotated_element_system` adds it. The value is the offset
     ``(bw + 1) p + (p - q)`` of A[p, q] in the finger's band. Fixed corners
-    (``free_index < 0``) and entries outside the band get -1.
+    (``free_index < 0``), fixed axes and entries outside the band get -1.
     """
     tets = np.asarray(tets)
     free_index = np.asarray(free_index)
@@ -286,7 +294,13 @@ def element_band_slots(tets: np.ndarray, free_index: np.ndarray, bw: int) -> np.
         raise ValueError(f"tets must be [E, 4], got shape {tets.shape}")
     if not (isinstance(bw, int) and bw >= 0):
         raise ValueError(f"bw must be an int >= 0, got {bw!r}")
+    if dofs is None:
+        dofs = np.where(free_index[:, None] >= 0, 3 * free_index[:, None] + np.arange(3), -1)
+    dofs = np.asarray(dofs, dtype=np.int64)
+    if dofs.shape != (len(free_index), 3):
+        raise ValueError(f"dofs must be [V={len(free_index)}, 3], got shape {dofs.shape}")
     f = free_index[tets].astype(np.int64)  # [E, 4]
+    d = dofs[tets]  # [E, 4, 3]
     out = np.full((len(tets), 90), -1, dtype=np.int64)
     k = 0
     for a in range(4):
@@ -294,15 +308,16 @@ def element_band_slots(tets: np.ndarray, free_index: np.ndarray, bw: int) -> np.
             fa, fc = f[:, a], f[:, c]
             for i in range(3):
                 for j in range(3):
+                    da, dc = d[:, a, i], d[:, c, j]
                     if a == c:
                         ok = (fa >= 0) & (j <= i)
-                        p, q = 3 * fa + i, 3 * fa + j
+                        p, q = da, d[:, a, j]
                     else:
                         ok = (fa >= 0) & (fc >= 0)
                         low = fc < fa
-                        p = np.where(low, 3 * fa + i, 3 * fc + j)
-                        q = np.where(low, 3 * fc + j, 3 * fa + i)
-                    ok &= p - q <= bw
+                        p = np.where(low, da, dc)
+                        q = np.where(low, dc, da)
+                    ok &= (p >= 0) & (q >= 0) & (p - q <= bw)
                     out[:, 9 * k + 3 * i + j] = np.where(ok, (bw + 1) * p + (p - q), -1)
             k += 1
     return out.astype(np.int32)

@@ -220,7 +220,7 @@ class BDF2Newton:
             elements.corotated_element_system_cpu if native else elements.corotated_element_system,
             batch * (-(-ne // lanes)) if native else batch * ne,
             [st.u, st.u_ref, a.tets, a.dm_inv, a.vol, st.mu, st.lam, stiffness_damping,
-             m.band_slots if native else a.free_index, ne, nv, n, bw, active],
+             *((m.band_slots,) if native else (a.free_index, a.dofs)), ne, nv, n, bw, active],
             [st.forces, st.inverted, st.band],
         )  # fmt: skip
         self.cable_length(st, ops)
@@ -230,7 +230,7 @@ class BDF2Newton:
              a.vertex_force_offsets if native else a.corner_force_offsets,
              a.vertex_force_ids if native else a.corner_force_ids,
              st.point_grad, a.cable_offsets, a.cable_points, a.cable_weights, st.tension,
-             a.free_index, inertia, velocity, mass_damping, self.forces_per_finger, nv,
+             a.dofs, inertia, velocity, mass_damping, self.forces_per_finger, nv,
              m.num_cable_points, active],
             [st.rhs],
         )  # fmt: skip
@@ -263,9 +263,7 @@ class BDF2Newton:
             [st.rhs, st.z, st.length, target, n, active],
             [st.tension, st.step, st.step_max],
         )
-        self._launch(
-            ops, kernels.apply_step, batch * nv, [st.step, a.free_index, nv, active], [st.u]
-        )
+        self._launch(ops, kernels.apply_step, batch * nv, [st.step, a.dofs, nv, active], [st.u])
 
     def factor(
         self,
@@ -299,7 +297,7 @@ class BDF2Newton:
             banded.add_cable_stiffness,
             batch,
             [st.points, m.cable_exit, st.tension, a.tets, a.cable_tets, a.cable_bary,
-             a.free_index, m.num_cable_points, n, bw, active],
+             a.dofs, m.num_cable_points, n, bw, active],
             [st.band],
         )  # fmt: skip
         if self.cuda_native:

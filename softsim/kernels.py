@@ -64,7 +64,7 @@ def gather_residual(
     cable_points: wp.array(dtype=wp.int32),
     cable_weights: wp.array(dtype=real),
     tension: wp.array(dtype=real),
-    free_index: wp.array(dtype=wp.int32),
+    dofs: wp.array(dtype=wp.vec3i),
     inertia: real,
     velocity_coeff: real,
     mass_damping: real,
@@ -84,14 +84,14 @@ def gather_residual(
     ``force_offsets[v] .. force_offsets[v + 1]``: the corners' forces [B * E * 4] of
     :func:`corotated_element_system` with the vertex -> corner table, or one summed
     force per vertex [B * V] of :func:`corotated_element_system_cpu` with the identity.
-    Writes g to ``rhs[b, 0, 3 f + k]`` and dL/dx to ``rhs[b, 1, 3 f + k]``
-    (f: the vertex's free index). Fingers with ``active[b] == 0`` are skipped.
+    Writes g to ``rhs[b, 0, d_k]`` and dL/dx to ``rhs[b, 1, d_k]`` at the free dofs
+    ``d = dofs[v]`` (-1: a fixed axis). Fingers with ``active[b] == 0`` are skipped.
     """
     tid = wp.tid()
     b = tid // num_vertices
     vtx = tid - b * num_vertices
-    fi = free_index[vtx]
-    if fi < 0 or active[b] == 0:
+    d = dofs[vtx]
+    if (d[0] < 0 and d[1] < 0 and d[2] < 0) or active[b] == 0:
         return
     m = mass[vtx]
     dx = u[tid] - u_prev[tid]
@@ -105,28 +105,38 @@ def gather_residual(
         dl += cable_weights[j] * cable_grad[b * num_points + cable_points[j]]
     g += tension[b] * dl
     for k in range(3):
-        rhs[b, 0, 3 * fi + k] = g[k]
-        rhs[b, 1, 3 * fi + k] = dl[k]
+        if d[k] >= 0:
+            rhs[b, 0, d[k]] = g[k]
+            rhs[b, 1, d[k]] = dl[k]
 
 
 @wp.kernel
 def apply_step(
     step: wp.array2d(dtype=real),
-    free_index: wp.array(dtype=wp.int32),
+    dofs: wp.array(dtype=wp.vec3i),
     num_vertices: int,
     active: wp.array(dtype=wp.int32),
     # in/out
     u: wp.array(dtype=vec3),
 ):
-    """u_v -= step[b, 3 f : 3 f + 3] at every free vertex of the fingers with ``active[b]``."""
+    """u_v[k] -= step[b, dofs[v][k]] at every free dof (``dofs[v][k] >= 0``) of the fingers
+    with ``active[b]``."""
     tid = wp.tid()
     b = tid // num_vertices
     vtx = tid - b * num_vertices
-    fi = free_index[vtx]
-    if fi < 0 or active[b] == 0:
+    d = dofs[vtx]
+    if (d[0] < 0 and d[1] < 0 and d[2] < 0) or active[b] == 0:
         return
-    s = vec3(step[b, 3 * fi], step[b, 3 * fi + 1], step[b, 3 * fi + 2])
-    u[tid] = u[tid] - s
+    s0 = real(0.0)
+    s1 = real(0.0)
+    s2 = real(0.0)
+    if d[0] >= 0:
+        s0 = step[b, d[0]]
+    if d[1] >= 0:
+        s1 = step[b, d[1]]
+    if d[2] >= 0:
+        s2 = step[b, d[2]]
+    u[tid] = u[tid] - vec3(s0, s1, s2)
 
 
 @wp.func

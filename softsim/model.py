@@ -29,7 +29,7 @@ __all__ = ["FingerModel", "MeshArrays"]
 @dataclass(frozen=True, eq=False)
 class MeshArrays:
     """The mesh's constant arrays on the device (V vertices, E tets, C cable points,
-    n = 3 x free vertices dofs)."""
+    n free dofs)."""
 
     tets: wp.array
     """vec4i [E]: corner vertices."""
@@ -42,9 +42,12 @@ class MeshArrays:
     mass: wp.array
     """float64 [V]: lumped vertex masses [kg]."""
     mass_dofs: wp.array
-    """float64 [n]: the free vertices' masses, once per dof."""
+    """float64 [n]: the mass of each free dof's vertex."""
     free_index: wp.array
-    """int32 [V]: each vertex's free index, -1 for a fixed one."""
+    """int32 [V]: each vertex's free index (the free vertices' order), -1 for a fixed one."""
+    dofs: wp.array
+    """vec3i [V]: the dof of each of a vertex's axes (numbered vertex by vertex, x y z),
+    -1 for a fixed axis."""
     corner_force_offsets: wp.array
     """int32 [V + 1]: vertex v's element corners are ``corner_force_ids[o[v]:o[v + 1]]``."""
     corner_force_ids: wp.array
@@ -75,7 +78,8 @@ class FingerModel:
     """The constant part of simulating fingers of ``mesh`` with ``settings`` on ``device``.
 
     Attributes: ``mesh``, ``settings``, ``device`` (a Warp device), ``arrays``
-    (:class:`MeshArrays`), ``num_free`` (free vertices), ``num_dofs`` (n = 3 num_free),
+    (:class:`MeshArrays`), ``num_free`` (free vertices), ``num_dofs`` (n, the free dofs),
+    ``dofs`` (int64 [V, 3]: each vertex axis's dof, -1 where fixed),
     ``bandwidth`` (bw: ``A[p, q] = 0`` for ``|p - q| > bw``), ``row_start`` (int64 [n],
     the first column row p couples to: the factor keeps this envelope).
     """
@@ -96,11 +100,15 @@ class FingerModel:
         vol = np.linalg.det(dm) / 6.0
         mass = np.zeros(nv)
         np.add.at(mass, tets.ravel(), np.repeat(settings.density * vol / 4.0, 4))
-        free = ~mesh.fixed
+        free_axes = np.repeat(~mesh.fixed[:, None], 3, axis=1)  # [V, 3]
+        free = free_axes.any(axis=1)
         free_index = np.full(nv, -1, dtype=np.int32)
         free_index[free] = np.arange(free.sum(), dtype=np.int32)
+        dofs = np.full((nv, 3), -1, dtype=np.int64)
+        dofs[free_axes] = np.arange(free_axes.sum())  # vertex by vertex, x y z
         self.num_free = int(free.sum())
-        self.num_dofs = 3 * self.num_free
+        self.num_dofs = int(free_axes.sum())
+        self.dofs = dofs
         self._free_index = free_index
         counts = np.bincount(tets.ravel(), minlength=nv)
         corner_offsets = np.concatenate([[0], np.cumsum(counts)])
@@ -113,7 +121,7 @@ class FingerModel:
         cv, cp, cw = cv[keep], cp[keep], cw[keep]
         order = np.argsort(cv, kind="stable")
         ccounts = np.bincount(cv, minlength=nv)
-        self.bandwidth, self.row_start = _band(mesh, free_index)
+        self.bandwidth, self.row_start = _band(mesh, free_index, dofs)
         dev = self.device
         i32 = functools.partial(wp.array, dtype=wp.int32, device=dev)
         f64 = functools.partial(wp.array, dtype=real, device=dev)
@@ -123,8 +131,9 @@ class FingerModel:
             dm_inv=wp.array(dm_inv, dtype=mat33, device=dev),
             vol=f64(vol.astype(np.float64)),
             mass=f64(mass.astype(np.float64)),
-            mass_dofs=f64(np.repeat(mass[free], 3)),
+            mass_dofs=f64(np.repeat(mass, 3)[free_axes.ravel()]),
             free_index=i32(free_index),
+            dofs=wp.array(dofs.astype(np.int32), dtype=wp.vec3i, device=dev),
             corner_force_offsets=i32(corner_offsets.astype(np.int32)),
             corner_force_ids=i32(corner_ids.astype(np.int32)),
             vertex_force_offsets=i32(np.arange(nv + 1, dtype=np.int32)),
@@ -158,7 +167,7 @@ class FingerModel:
     def band_slots(self) -> wp.array:
         """int32 [E * 90]: where each tet's stiffness entries go in a finger's band
         (:func:`softsim.elements.element_band_slots`; for the C++ element kernel)."""
-        slots = element_band_slots(self.mesh.tets, self._free_index, self.bandwidth)
+        slots = element_band_slots(self.mesh.tets, self._free_index, self.bandwidth, self.dofs)
         return wp.array(slots.ravel(), dtype=wp.int32, device=self.device)
 
     def materials(self, youngs_modulus, poisson_ratio) -> list[Material]:
@@ -174,38 +183,44 @@ class FingerModel:
         return [self.settings.material(a, b) for a, b in zip(e, nu, strict=True)]
 
 
-def _band(mesh: TetMesh, free_index: np.ndarray) -> tuple[int, np.ndarray]:
+def _band(mesh: TetMesh, free_index: np.ndarray, dofs: np.ndarray) -> tuple[int, np.ndarray]:
     """(bandwidth, row_start [n]) of the system matrix: element couplings and the cable
-    segments' couplings (a point with its neighbours)."""
+    segments' couplings (a point with its neighbours), between the free dofs ``dofs``
+    [V, 3] (numbered vertex by vertex; ``free_index`` [V], the free vertices)."""
     tets = mesh.tets
-    fe = free_index[tets]  # [E, 4], -1 for fixed corners
+    free = free_index >= 0
+    big = np.iinfo(np.int64).max
+    lo = np.where(dofs >= 0, dofs, big).min(1)  # [V]: a free vertex's first and last dof
+    hi = dofs.max(1)
+    te = free[tets]  # [E, 4]
     bw = 0
     for a in range(4):
         for c2 in range(4):
-            ok = (fe[:, a] >= 0) & (fe[:, c2] >= 0)
+            ok = te[:, a] & te[:, c2]
             if ok.any():
-                bw = max(bw, int(np.abs(fe[ok, a] - fe[ok, c2]).max()))
+                bw = max(bw, int((hi[tets[ok, a]] - lo[tets[ok, c2]]).max()))
     c = len(mesh.cable_tets)
     cverts = [
-        [free_index[v] for v, wgt in zip(tets[t], bary, strict=True) if wgt > 0]
+        [v for v, wgt in zip(tets[t], bary, strict=True) if wgt > 0 and free[v]]
         for t, bary in zip(mesh.cable_tets, mesh.cable_bary, strict=True)
     ]
     for i in range(c):
         for j in (i - 1, i):
             if j >= 0:
-                pairs = [abs(p - q) for p in cverts[i] for q in cverts[j] if p >= 0 and q >= 0]
+                pairs = [
+                    int(max(hi[p] - lo[q], hi[q] - lo[p])) for p in cverts[i] for q in cverts[j]
+                ]
                 bw = max(bw, *pairs, 0)
-    # Envelope: the first column row p couples to (dofs of a shared tet or of
-    # neighbouring cable points); the factor keeps it, so the inner products start there.
-    nfree = int((free_index >= 0).sum())
-    first = np.arange(nfree)  # free vertex -> lowest free vertex it couples with
-    fmin = np.where(fe >= 0, fe, nfree).min(1)
+    # Envelope: the first dof row p couples to (dofs of a shared tet or of neighbouring
+    # cable points); the factor keeps it, so the inner products start there.
+    first = np.where(free, lo, big)  # vertex -> the lowest dof it couples with
+    tmin = np.where(te, lo[tets], big).min(1)  # [E]
     for a in range(4):
-        ok = fe[:, a] >= 0
-        np.minimum.at(first, fe[ok, a], fmin[ok])
+        ok = te[:, a]
+        np.minimum.at(first, tets[ok, a], tmin[ok])
     for i in range(c):
-        near = [q for j in (i - 1, i, i + 1) if 0 <= j < c for q in cverts[j] if q >= 0]
+        near = [lo[q] for j in (i - 1, i, i + 1) if 0 <= j < c for q in cverts[j]]
         for p in cverts[i]:
-            if p >= 0:
-                first[p] = min(first[p], *near)
-    return int(3 * bw + 2), np.repeat(3 * first, 3)
+            first[p] = min(first[p], *near)
+    row_start = np.repeat(first, 3)[dofs.ravel() >= 0]  # dofs run vertex by vertex
+    return int(bw), row_start

@@ -139,7 +139,7 @@ def _system(sim, bent, tension=3.0):
         dim=b,
         inputs=[
             st.points, wp.vec3d(*m.cable_exit), st.tension, w.tets, w.cable_tets,
-            w.cable_bary, w.free_index, len(m.cable_tets), n, bw, _all(b),
+            w.cable_bary, w.dofs, len(m.cable_tets), n, bw, _all(b),
         ],
         outputs=[st.band],
     )  # fmt: skip
@@ -520,7 +520,8 @@ def _element_outputs(sim, st, damping, num_tets, native):
         dim=b * chunks if native else b * num_tets,
         inputs=[
             st.u, st.u_ref, w.tets, w.dm_inv, w.vol, st.mu, st.lam,
-            damping, sim.model.band_slots if native else w.free_index, num_tets, nv, n, bw,
+            damping, *((sim.model.band_slots,) if native else (w.free_index, w.dofs)), num_tets,
+            nv, n, bw,
             _all(b),
         ],
         outputs=[forces, st.inverted, st.band],
