@@ -310,7 +310,7 @@ class ClosedLoop:
         """A copy of every episode's state now."""
         if self._broken:
             raise RuntimeError("a finger became unstable: nothing to save")
-        batch, nv = self.episodes * self.fingers, self.simulator.mesh.num_vertices
+        batch, nv = self.episodes * self.fingers, self.simulator.model.mesh.num_vertices
         arrays = {}
         for name in CARRIED:
             first = getattr(self._parts[0].rollout.state, name)
@@ -360,7 +360,7 @@ class ClosedLoop:
             raise ValueError(f"source must be in [0, {snapshot.episodes}), got {src.tolist()}")
         f = self.fingers
         fingers = (src[:, None] * f + np.arange(f)).reshape(-1)  # snapshot finger of each
-        nv = self.simulator.mesh.num_vertices
+        nv = self.simulator.model.mesh.num_vertices
         dev = self.simulator.device
         for p in self._parts:
             index = wp.array(fingers[p.start : p.stop].astype(np.int32), device=dev)

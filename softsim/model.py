@@ -21,6 +21,7 @@ from softsim.elements import element_band_slots
 from softsim.kernels import mat33, real, vec3, vec4
 from softsim.material import Material
 from softsim.mesh import TetMesh
+from softsim.mirror import TET_WEIGHT, MirrorHalf, mirror_half
 from softsim.settings import SimSettings
 
 __all__ = ["FingerModel", "MeshArrays"]
@@ -77,7 +78,13 @@ class MeshArrays:
 class FingerModel:
     """The constant part of simulating fingers of ``mesh`` with ``settings`` on ``device``.
 
-    Attributes: ``mesh``, ``settings``, ``device`` (a Warp device), ``arrays``
+    With ``settings.mirror`` and a mesh symmetric about y = 0 the model is that of its
+    y >= 0 half (:mod:`softsim.mirror`: every tet counted twice, the plane's y axes fixed),
+    which moves as the whole does: ``mesh`` is then the half, ``whole`` the mesh given and
+    ``mirror`` the :class:`softsim.mirror.MirrorHalf` between them (None: the mesh itself
+    is simulated, ``mesh is whole``); :meth:`to_whole` and :meth:`from_whole` map vertex
+    arrays. Attributes: ``mesh``, ``whole``, ``mirror``, ``settings``, ``device`` (a Warp
+    device), ``arrays``
     (:class:`MeshArrays`), ``num_free`` (free vertices), ``num_dofs`` (n, the free dofs),
     ``dofs`` (int64 [V, 3]: each vertex axis's dof, -1 where fixed),
     ``bandwidth`` (bw: ``A[p, q] = 0`` for ``|p - q| > bw``), ``row_start`` (int64 [n],
@@ -89,6 +96,10 @@ class FingerModel:
             raise TypeError(f"mesh must be a TetMesh, got {type(mesh)!r}")
         if not isinstance(settings, SimSettings):
             raise TypeError(f"settings must be SimSettings, got {type(settings)!r}")
+        self.whole = mesh
+        self.mirror: MirrorHalf | None = mirror_half(mesh) if settings.mirror else None
+        if self.mirror is not None:
+            mesh = self.mirror.mesh
         self.mesh = mesh
         self.settings = settings
         self.device = wp.get_device(device)
@@ -98,9 +109,13 @@ class FingerModel:
         dm = np.transpose(corners[:, 1:] - corners[:, :1], (0, 2, 1))
         dm_inv = np.linalg.inv(dm)  # [E, 3, 3]
         vol = np.linalg.det(dm) / 6.0
+        if self.mirror is not None:  # each tet of the half and its mirror image
+            vol = vol * TET_WEIGHT
         mass = np.zeros(nv)
         np.add.at(mass, tets.ravel(), np.repeat(settings.density * vol / 4.0, 4))
         free_axes = np.repeat(~mesh.fixed[:, None], 3, axis=1)  # [V, 3]
+        if self.mirror is not None:  # the plane's vertices stay on it
+            free_axes[self.mirror.plane, 1] = False
         free = free_axes.any(axis=1)
         free_index = np.full(nv, -1, dtype=np.int32)
         free_index[free] = np.arange(free.sum(), dtype=np.int32)
@@ -147,6 +162,15 @@ class FingerModel:
             key_bary=wp.array(mesh.keypoint_bary, dtype=vec4, device=dev),
             row_start=i32(self.row_start.astype(np.int32)),
         )
+
+    def to_whole(self, x: np.ndarray) -> np.ndarray:
+        """Vertex positions or displacements [..., V, 3] of :attr:`whole` from the model's
+        [..., Vm, 3] (the same array where there is no mirror)."""
+        return x if self.mirror is None else self.mirror.expand(x)
+
+    def from_whole(self, x: np.ndarray) -> np.ndarray:
+        """The model's vertex array [..., Vm, 3] from the whole mesh's [..., V, 3]."""
+        return x if self.mirror is None else self.mirror.restrict(x)
 
     @property
     def cable_exit(self) -> vec3:

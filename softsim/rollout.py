@@ -20,7 +20,9 @@ __all__ = ["Rollout"]
 
 class Rollout:
     """B fingers of ``materials`` at ``steps`` BDF2 steps per frame of ``1 / fps`` s,
-    advanced one frame at a time from the settled displacements ``settled`` [B, V, 3] m.
+    advanced one frame at a time from the settled displacements ``settled`` [B, V, 3] m
+    (V: the vertices of the integrator's ``model.mesh``, e.g. from
+    :meth:`softsim.solver.FingerSimulator.settled_displacements`).
 
     Frame k is the state after :meth:`advance` has run k + 1 times; each advance moves
     the cable linearly in time from the last command to the next. On CUDA the first
@@ -116,9 +118,12 @@ class Rollout:
         )
 
     def vertices(self) -> np.ndarray:
-        """float64 [B, V, 3]: the vertices' positions [m]."""
-        mesh = self.integrator.model.mesh
-        return self.state.u.numpy().reshape(self.batch, mesh.num_vertices, 3) + mesh.vertices
+        """float64 [B, V, 3]: the positions [m] of the whole mesh's vertices (``model.whole``;
+        the mirror half's expanded where the model is one)."""
+        model = self.integrator.model
+        mesh = model.mesh
+        u = self.state.u.numpy().reshape(self.batch, mesh.num_vertices, 3)
+        return model.to_whole(u + mesh.vertices)
 
     def newton_iterations(self) -> np.ndarray:
         """int64 [B]: the Newton iterations each finger ran over the frames so far."""

@@ -74,6 +74,11 @@ class SimSettings:
     """Start each step's iterations from the linearly extrapolated cable tension."""
     predictor: str = "velocity"
     """First Newton iterate of a step, one of ``PREDICTORS``: "velocity" ``u_n + h v_n``."""
+    mirror: bool = True
+    """Simulate the y >= 0 half of a mesh that is mirror-symmetric about y = 0, cable and
+    keypoints on the plane (the finger's; :mod:`softsim.mirror`): it moves as the whole
+    does, to rounding, at about half the cost. A mesh without that symmetry, and a static
+    solve with an external force, run whole."""
 
     def __post_init__(self) -> None:
         for name in ("substeps", "iterations", "min_substeps", "cpu_threads", "settle_iterations"):
@@ -96,6 +101,8 @@ class SimSettings:
             raise ValueError(
                 f"SimSettings.settle_tolerance must be > 0 m, got {self.settle_tolerance!r}"
             )
+        if not isinstance(self.mirror, bool):
+            raise ValueError(f"SimSettings.mirror must be a bool, got {self.mirror!r}")
         if self.predictor not in PREDICTORS:
             raise ValueError(
                 f"SimSettings.predictor must be one of {PREDICTORS}, got {self.predictor!r}"

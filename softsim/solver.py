@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import warp as wp
@@ -97,6 +97,8 @@ class FingerSimulator:
             wp.load_module(module, device=self.device)
         self.model = FingerModel(mesh, self.settings, self.device)
         self.integrator = BDF2Newton(self.model, band_solver, element_kernel)
+        self._kernels = (band_solver, element_kernel)
+        self._whole: BDF2Newton | None = None  # the whole mesh's, for asymmetric loads
         self.band_solver = self.integrator.band_solver
         self.element_kernel = self.integrator.element_kernel
         self.bandwidth = self.model.bandwidth
@@ -124,10 +126,19 @@ class FingerSimulator:
         ``youngs_modulus`` [B] Pa, ``poisson_ratio`` [B]. Returns float64
         [B, V, 3] m. Raises ``FloatingPointError`` if the static solve does not
         reach ``settings.settle_tolerance`` in ``settings.settle_iterations``
-        Newton iterations.
+        Newton iterations. With an external force the whole mesh is solved, also where
+        ``run`` simulates its mirror half (``SimSettings.mirror``).
         """
         materials = self.materials(youngs_modulus, poisson_ratio)
-        u = self.integrator.static_equilibrium(materials, external_force, gravity)
+        if external_force is not None and self.model.mirror is not None:
+            if self._whole is None:
+                whole = FingerModel(self.mesh, replace(self.settings, mirror=False), self.device)
+                self._whole = BDF2Newton(whole, *self._kernels)
+            u = self._whole.static_equilibrium(materials, external_force, gravity)
+        else:
+            u = self.model.to_whole(
+                self.integrator.static_equilibrium(materials, external_force, gravity)
+            )
         return u + self.mesh.vertices
 
     def settled(self, youngs_modulus: float, poisson_ratio: float) -> np.ndarray:
@@ -138,13 +149,17 @@ class FingerSimulator:
         return self._settled[key]
 
     def settled_displacements(self, materials: list[Material]) -> np.ndarray:
-        """float64 [B, V, 3]: each finger's settled displacement from the rest shape [m]
-        (:meth:`settled`, cached per material)."""
-        return np.stack(
-            [
-                self.settled(q.youngs_modulus, q.poisson_ratio) - self.mesh.vertices
-                for q in materials
-            ]
+        """float64 [B, Vm, 3]: each finger's settled displacement from the rest shape [m]
+        (:meth:`settled`, cached per material) at the vertices of the model's mesh
+        (``model.mesh``: the mirror half's where ``run`` simulates one), as
+        :class:`softsim.rollout.Rollout` starts from."""
+        return self.model.from_whole(
+            np.stack(
+                [
+                    self.settled(q.youngs_modulus, q.poisson_ratio) - self.mesh.vertices
+                    for q in materials
+                ]
+            )
         )
 
     def run(

@@ -5,6 +5,8 @@ the warp emulated: ``cuda_on_host``) against the Warp ones, and the cable length
 against numpy. One file: the twins are checked on the same bent fingers and assembled step
 matrices (the module's fixtures), and docs/simulator.md (Fast twins) points here."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import warp as wp
@@ -36,7 +38,8 @@ def _cpu_by_default():
 
 @pytest.fixture(scope="module")
 def sim():
-    return FingerSimulator(finger_mesh(resolution=1), SimSettings(), device="cpu")
+    """The whole finger (the kernels' references number its dofs 3 f + axis)."""
+    return FingerSimulator(finger_mesh(resolution=1), SimSettings(mirror=False), device="cpu")
 
 
 @pytest.fixture(scope="module")
@@ -472,7 +475,7 @@ def test_cpu_chunks_give_the_unchunked_result(sim):
     steps = sim.settings.substeps  # the whole batch at once, at one step count
     whole = sim._run(sim.materials(e, nu), cable, 8.0, steps, False, np.arange(b))
     for threads in (1, 2):
-        fixed = SimSettings(cpu_threads=threads, pull_per_step=0.0)
+        fixed = dataclasses.replace(sim.settings, cpu_threads=threads, pull_per_step=0.0)
         chunked = FingerSimulator(sim.mesh, fixed, band_solver=sim.band_solver)
         assert chunked.cpu_chunk < b
         res = chunked.run(e, nu, cable)

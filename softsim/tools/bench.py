@@ -17,6 +17,9 @@ substep of one finger, counted as run (``SimSettings.newton_tolerance`` ends
 some steps' iterations early); ``newton_iterations_per_step`` is their mean and
 ``substeps_per_frame`` the fingers' mean BDF2 steps per frame
 (``SimSettings.pull_per_step``).
+Each row also has the run's process CPU time (``cpu_s``, all threads, the best of the
+repeats) and finger-seconds per CPU-second: on a host shared with other jobs the wall
+time includes the others' turns on the cores, the CPU time does not.
 ``--sim KEY=VALUE`` overrides a ``SimSettings`` field (``pull_per_step=0``: every finger
 at ``substeps`` steps per frame, one batch). ``--profile`` adds each kernel's share
 of the launch time (CPU launches are synchronous) and the launches' share of the
@@ -28,7 +31,8 @@ wall time.
 ``softsim`` package (e.g. an older commit's); each of ``--rounds`` rounds runs
 this benchmark once with DIR's package and once with this one, back to back in
 fresh processes with the same arguments, so a shared machine's load hits both
-alike; the JSON holds every run and the per-round speed ratios.
+alike; the JSON holds every run and the per-round speed ratios (of the wall time, and of
+the CPU time where both benches record it).
 """
 
 from __future__ import annotations
@@ -161,7 +165,7 @@ def benchmark(
         mats = np.array([ELASTICITIES[i % 4] for i in range(batch)])
         cable = _signals(batch, frames, fps, seed, motion)
         sim.run(mats[:, 0], mats[:, 1], cable[:, :1], fps=fps)  # warm-up: compile, settle
-        walls = []
+        walls, cpus = [], []
         kernel_s: dict[str, float] = collections.defaultdict(float)
         for _ in range(repeats):
             wp.synchronize_device(sim.device)
@@ -170,10 +174,11 @@ def benchmark(
                 if profile and not cuda_profile
                 else contextlib.nullcontext()
             ):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res = sim.run(mats[:, 0], mats[:, 1], cable, fps=fps)
                 wp.synchronize_device(sim.device)
                 walls.append(time.perf_counter() - t0)
+                cpus.append(time.process_time() - c0)
             assert np.all(np.isfinite(res.keypoints))
         if cuda_profile:
             profiled.run(mats[:, 0], mats[:, 1], cable[:, :1], fps=fps)
@@ -192,7 +197,10 @@ def benchmark(
             "frames": frames,
             "wall_s": wall,
             "wall_s_all": walls,
+            "cpu_s": min(cpus),
+            "cpu_s_all": cpus,
             "finger_seconds_per_s": finger_seconds / wall,
+            "finger_seconds_per_cpu_s": finger_seconds / min(cpus),
             "element_iterations_per_s": elem_iters / wall,
             "newton_iterations_per_step": iterations / (frames * int(res.substeps.sum())),
             "substeps_per_frame": float(res.substeps.mean()),
@@ -210,7 +218,8 @@ def benchmark(
         rows.append(row)
         print(
             f"B={batch:6d}  {wall:8.3f} s  {finger_seconds / wall:10.2f} finger-s/s  "
-            f"{elem_iters / wall:.3e} element-iterations/s",
+            f"{elem_iters / wall:.3e} element-iterations/s  "
+            f"{finger_seconds / min(cpus):10.2f} finger-s per CPU-s",
             flush=True,
         )
         if profile:
@@ -279,13 +288,20 @@ def compare(baseline: str, rounds: int, args: list[str]) -> dict:
                 with open(path) as f:
                     entry[name] = json.load(f)
                 entry[name]["softsim_dir"] = root
+            pairs = list(
+                zip(entry["baseline"]["results"], entry["current"]["results"], strict=True)
+            )
             entry["speedup"] = {
                 str(c["batch"]): c["finger_seconds_per_s"] / b["finger_seconds_per_s"]
-                for b, c in zip(
-                    entry["baseline"]["results"], entry["current"]["results"], strict=True
-                )
+                for b, c in pairs
             }
-            print(f"round {r}: speed-up (current / baseline) {entry['speedup']}", flush=True)
+            if all("cpu_s" in b for b, _ in pairs):  # older benches time the wall only
+                entry["speedup_cpu"] = {str(c["batch"]): b["cpu_s"] / c["cpu_s"] for b, c in pairs}
+            print(
+                f"round {r}: speed-up (current / baseline) {entry['speedup']}"
+                + (f", in CPU time {entry['speedup_cpu']}" if "speedup_cpu" in entry else ""),
+                flush=True,
+            )
             out["rounds"].append(entry)
     return out
 
