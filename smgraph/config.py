@@ -304,6 +304,10 @@ class TrainConfig:
                 f"smg_burn_in applies to {list(SMG_BURN_IN_MODELS)} only (SMG's recurrent "
                 f"burn-in loop), model is {self.model!r}"
             )
+        if self.protocol == "paper" and self.permute_nodes:
+            raise ValueError(
+                "permute_nodes is a dense-protocol augmentation; SMG's windows keep the order"
+            )
         if self.protocol == "paper" and self.prediction_steps < 2:
             raise ValueError(
                 "the paper protocol trains on prediction_steps - 1 targets (SMG's window); "

@@ -95,6 +95,11 @@ class TrainingDiverged(RuntimeError):
     """A non-finite loss; the run stopped and its last good checkpoint was kept."""
 
 
+class TrainingPaused(RuntimeError):
+    """The caller's deadline passed before an epoch; ``last.pt`` holds the run so far
+    (``resume=True`` continues it)."""
+
+
 # -- model construction ----------------------------------------------------------------
 
 
@@ -388,14 +393,20 @@ def _trim_metrics(path: Path, last_epoch: int) -> None:
     atomic_write_text("".join(f"{line}\n" for line in keep), path)
 
 
-def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
+def train(
+    cfg: TrainConfig,
+    resume: bool = False,
+    progress: bool = True,
+    deadline: float | None = None,
+) -> Path:
     """Train ``cfg.model`` on ``cfg.data``; returns the run directory ``cfg.out``.
 
     With ``resume=True`` the run continues after the last completed epoch of
     ``last.pt`` (the result equals an uninterrupted run with the same seed).
     Raises :class:`TrainingDiverged` on a non-finite loss (no checkpoint is written
-    for that epoch) and ``FileExistsError`` when ``cfg.out`` already holds a run and
-    ``resume`` is False.
+    for that epoch), ``FileExistsError`` when ``cfg.out`` already holds a run and
+    ``resume`` is False, and :class:`TrainingPaused` when ``deadline`` (a
+    ``time.time()`` value) has passed at the start of an epoch that would run.
     """
     if not isinstance(cfg, TrainConfig):
         raise TypeError(f"cfg must be a TrainConfig, got {type(cfg).__name__}")
@@ -525,10 +536,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             break
         if cfg.protocol == "dense" and cfg.patience is not None and bad_epochs >= cfg.patience:
             break
+        if deadline is not None and time.time() >= deadline:
+            raise TrainingPaused(f"deadline reached before epoch {epoch} of {run_dir}")
         tic = time.perf_counter()
         model.train()
         sums: dict[str, torch.Tensor] = {}
-        seen = 0
+        seen = batches_done = 0
         bar = tqdm(
             total=n_batches,
             desc=f"epoch {epoch + 1}/{epochs}",
@@ -558,6 +571,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                 total_steps += 1
             b = inp.positions.shape[0]
             seen += b
+            batches_done += 1
             parts["loss"] = loss.detach()
             for k, v in parts.items():
                 sums[k] = sums.get(k, 0.0) + v.double() * b
@@ -568,7 +582,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             scheduler.step()
         record: dict[str, Any] = {"epoch": epoch}
         record.update({f"train_{k}": float(v) / max(seen, 1) for k, v in sums.items()})
+        record["train_batches"] = batches_done
+        vtic = time.perf_counter()
         record.update(validate(cfg, model, valid_loader, device, steps_valid))
+        record["valid_seconds"] = time.perf_counter() - vtic
         value = record[criterion]
         improved = value < best_valid
         rises = rises + 1 if value > previous else 0

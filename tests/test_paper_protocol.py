@@ -378,7 +378,7 @@ def test_lstm_paper_is_two_layers_of_width_n_times_hidden():
     model = _paper_model("lstm-paper", n=12, lstm_layers=2, lstm_burn_in=5)
     assert model.rnn.num_layers == 2 and model.rnn.hidden_size == 12 * 6
     assert model.rnn.input_size == 12 * 6 and model.fc2_2.out_features == 12 * 2
-    assert float(model.fc1_1.bias[0]) == pytest.approx(0.1)  # SMG's init_weights
+    assert model.fc1_1.bias[0].item() == pytest.approx(0.1)  # SMG's init_weights
 
 
 @pytest.mark.parametrize("name", ["linear-paper", "mlp-paper", "lstm-paper"])
@@ -387,3 +387,21 @@ def test_paper_baselines_train_under_the_paper_protocol(data: Path, tmp_path: Pa
     rows = metrics(run)
     assert len(rows) == 2 and all(np.isfinite(r["valid_nll"]) for r in rows)
     assert rows[0]["lr"] == pytest.approx(5e-4)
+
+
+@pytest.mark.parametrize("name", ["nri-rnn", "nri-mlp", "mlp", "lstm", "linear"])
+def test_output_init_torch_keeps_pytorchs_default_where_ours_starts_at_zero(name):
+    kw = {"n_nodes": 4, "n_dims": 2, "n_actions": 2, "encoder_hidden": 8, "decoder_hidden": 8}
+    kw["baseline_hidden"] = 8
+    ours = build_model(ModelConfig(name=name, **kw))
+    smg = build_model(ModelConfig(name=name, output_init="torch", **kw))
+    if name.startswith("nri"):
+        a, b = ours.decoder.out.fc3.weight, smg.decoder.out.fc3.weight
+    elif name == "linear":
+        a, b = ours.weight, smg.weight
+    else:
+        a = (ours.net[-1] if name == "mlp" else ours.out).weight
+        b = (smg.net[-1] if name == "mlp" else smg.out).weight
+    assert not a.any() and b.abs().sum() > 0
+    with pytest.raises(ValueError, match="output_init"):
+        ModelConfig(name=name, output_init="xavier", **kw)

@@ -106,6 +106,9 @@ class ModelConfig:
     baseline_hidden: hidden width of the ``mlp`` and ``lstm`` baselines.
     lstm_layers: stacked LSTM layers. lstm_burn_in: burn-in of the ``lstm`` and
     ``lstm-paper`` baselines.
+    output_init: ``"zero"``: the layer that outputs a position change starts at zero,
+    so an untrained residual model is the last-position model; ``"torch"``: PyTorch's
+    default initialisation there, as SMG's decoders and baselines.
     smg_burn_in: feed the ground truth while ``step <= burn_in`` as SMG's recurrent
     decoders do (``nri-rnn`` and ``lstm-paper`` only): the first target frame is
     input to the second prediction, which is therefore one step ahead too.
@@ -132,12 +135,17 @@ class ModelConfig:
     lstm_layers: int = 1
     lstm_burn_in: int = 50
     smg_burn_in: bool = False
+    output_init: str = "zero"
 
     def __post_init__(self) -> None:
         if self.name not in _ALL_NAMES:
             raise ValueError(f"ModelConfig.name must be one of {_ALL_NAMES}, got {self.name!r}")
         if self.n_nodes is not None and (not isinstance(self.n_nodes, int) or self.n_nodes < 2):
             raise ValueError(f"ModelConfig.n_nodes must be None or an int >= 2, got {self.n_nodes}")
+        if self.output_init not in ("zero", "torch"):
+            raise ValueError(
+                f"ModelConfig.output_init must be 'zero' or 'torch', got {self.output_init!r}"
+            )
         if self.smg_burn_in and self.name not in ("nri-rnn", "lstm-paper"):
             raise ValueError(
                 f"ModelConfig.smg_burn_in applies to nri-rnn and lstm-paper, not {self.name!r}"
@@ -275,6 +283,13 @@ def step_actions(actions: Tensor, t: int, action_frames: int) -> Tensor:
     if action_frames == 1:
         return actions[:, t + 1]
     return actions[:, t : t + 2].flatten(1)
+
+
+def init_output_layer(layer: nn.Module, cfg: ModelConfig) -> None:
+    """:func:`zero_output_layer` unless ``cfg.output_init`` is ``"torch"`` (the layer's
+    own default initialisation is kept)."""
+    if cfg.output_init == "zero":
+        zero_output_layer(layer)
 
 
 def zero_output_layer(layer: nn.Module) -> None:

@@ -18,9 +18,9 @@ from smgraph.models.base import (
     ModelConfig,
     ModelInput,
     ModelOutput,
+    init_output_layer,
     node_states,
     step_actions,
-    zero_output_layer,
 )
 
 __all__ = ["LSTMBaseline", "LSTMRolloutStart", "LastPosition", "LinearBaseline", "MLPBaseline"]
@@ -98,6 +98,10 @@ class LinearBaseline(_FixedN):
         # zero: the model starts as the last-position baseline and learns the motion
         self.weight = nn.Parameter(torch.zeros(self.n_nodes, n_in, cfg.n_dims))
         self.bias = nn.Parameter(torch.zeros(self.n_nodes, cfg.n_dims))
+        if cfg.output_init == "torch":  # nn.Linear's default bounds
+            bound = n_in**-0.5
+            nn.init.uniform_(self.weight, -bound, bound)
+            nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
@@ -138,7 +142,7 @@ class MLPBaseline(_FixedN):
             nn.Dropout(cfg.dropout),
             nn.Linear(h, self.n_nodes * cfg.n_dims),
         )
-        zero_output_layer(self.net[-1])
+        init_output_layer(self.net[-1], cfg)
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
@@ -178,7 +182,7 @@ class LSTMBaseline(_FixedN):
         )
         self.drop = nn.Dropout(cfg.dropout)
         self.out = nn.Linear(cfg.baseline_hidden, self.n_nodes * cfg.n_dims)
-        zero_output_layer(self.out)
+        init_output_layer(self.out, cfg)
 
     def _step_inputs(self, states: Tensor, actions: Tensor, t0: int) -> Tensor:
         """[B, N, T, S] states of frames t0.. and actions -> LSTM inputs [B, T, N*S + A*F]."""

@@ -386,12 +386,15 @@ class _OutMLP(nn.Module):
     Its last layer starts at zero: the position change of an untrained decoder is 0, so
     training starts from the last-position model (as the baselines do)."""
 
-    def __init__(self, n_in: int, n_hid: int, n_out: int, dropout: float) -> None:
+    def __init__(
+        self, n_in: int, n_hid: int, n_out: int, dropout: float, zero: bool = True
+    ) -> None:
         super().__init__()
         self.fc1 = Linear(n_in, n_hid)
         self.fc2 = Linear(n_hid, n_hid)
         self.fc3 = Linear(n_hid, n_out)
-        zero_output_layer(self.fc3)
+        if zero:
+            zero_output_layer(self.fc3)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -411,7 +414,7 @@ class MLPDecoder(nn.Module):
         super().__init__()
         h = cfg.decoder_hidden
         self.messages = EdgeMessages(n_in, h, cfg.edge_types, cfg.skip_first, "relu", cfg.dropout)
-        self.out = _OutMLP(n_in + h, h, cfg.n_dims, cfg.dropout)
+        self.out = _OutMLP(n_in + h, h, cfg.n_dims, cfg.dropout, cfg.output_init == "zero")
 
     def step(
         self,
@@ -442,7 +445,7 @@ class RNNDecoder(nn.Module):
         self.messages = EdgeMessages(h, h, cfg.edge_types, cfg.skip_first, "tanh", cfg.dropout)
         self.input_gates = Linear(n_in, 3 * h)
         self.hidden_gates = Linear(h, 3 * h, bias=False)
-        self.out = _OutMLP(h, h, cfg.n_dims, cfg.dropout)
+        self.out = _OutMLP(h, h, cfg.n_dims, cfg.dropout, cfg.output_init == "zero")
 
     def step(
         self,
