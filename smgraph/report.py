@@ -9,14 +9,18 @@ A *table* is::
      "caption": str, "row_header": str,
      "columns": [{"key": "mse_10", "label": "MSE_10", "scale": 1e-3}, ...],
      "rows": [{"key": "mlp", "label": "MLP",
-               "cells": [{"ours": Stat-dict | None, "paper": float | None,
-                          "note": str | None}, ...]}, ...]}
+               "cells": [{"ours": Stat-dict | None, "paper_scored": Stat-dict | None,
+                          "paper": float | None, "note": str | None}, ...]}, ...]}
 
 where a Stat-dict is ``{"mean": float, "std": float | None, "n": int, "values": [...]}``
-over seeds (``std`` is the sample standard deviation, ``None`` for one seed).
+over seeds (``std`` is the sample standard deviation, ``None`` for one seed);
+``ours`` is scored our way, ``paper_scored`` as the authors' code scored
+(:mod:`smgraph.paper_scoring`), ``paper`` is the paper's printed number.
 The reading (:func:`read_table`) is computed from these numbers: which model
 wins, whether the paper's ordering holds, and whether a difference is larger
-than the spread over seeds.
+than the spread over seeds. It is read twice (:data:`VIEWS`): ``"ours"`` (our
+baselines, our scoring) and ``"paper"`` (the authors' baselines, the paper's
+scoring: the closest reproduction of the paper's own comparison).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "VIEWS",
     "Finding",
     "Stat",
     "aggregate",
@@ -43,6 +48,7 @@ __all__ = [
     "render_report",
     "spearman",
     "summary",
+    "table_view",
     "write_report",
 ]
 
@@ -112,12 +118,24 @@ def _scale_label(scale: float | None) -> str:
     return f" [x1e{exp}]"
 
 
+def _has_paper_scored(table: Mapping[str, Any]) -> bool:
+    return any(
+        cell is not None and "paper_scored" in cell
+        for row in table["rows"]
+        for cell in row["cells"]
+    )
+
+
 def markdown_table(table: Mapping[str, Any]) -> str:
-    """The table as markdown, each column as "ours" (mean ± std over seeds) beside "paper"."""
+    """The table as markdown, each column as "ours" (mean ± std over seeds), then
+    "paper-scored" (the same runs scored as the authors' code did) when the table has
+    it, beside "paper" (the paper's printed number)."""
     cols = table["columns"]
+    scored = _has_paper_scored(table)
     header = [table.get("row_header", "")]
     for c in cols:
-        header += [f"{c['label']}{_scale_label(c.get('scale'))} ours", "paper"]
+        header += [f"{c['label']}{_scale_label(c.get('scale'))} ours"]
+        header += ["paper-scored", "paper"] if scored else ["paper"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     notes: list[str] = []
     for row in table["rows"]:
@@ -130,7 +148,12 @@ def markdown_table(table: Mapping[str, Any]) -> str:
                 notes.append(f"{row['label']}, {c['label']}: {cell['note']}")
                 ours += f" [{len(notes)}]"
             paper = _format_paper(cell.get("paper") if cell else None, scale, digits, fmt)
-            parts += [ours, paper]
+            parts.append(ours)
+            if scored:
+                ps = cell.get("paper_scored") if cell else None
+                stat = None if ps is None else Stat.from_dict(ps)
+                parts.append(format_stat(stat, scale, digits, fmt))
+            parts.append(paper)
         lines.append("| " + " | ".join(parts) + " |")
     out = "\n".join(lines)
     if notes:
@@ -202,6 +225,46 @@ def _fmt(stat: Stat | None, scale: float | None) -> str:
 
 
 BASELINE_ROWS = ("last", "linear", "mlp", "lstm")
+#: How a table is read: our baselines scored our way, or the authors' baselines
+#: scored the paper's way (see :func:`table_view`).
+VIEWS = ("ours", "paper")
+VIEW_LABELS = {"ours": "ours", "paper": "paper-scored"}
+#: Label suffixes that tell our baselines from the authors' in a table, dropped in a
+#: reading (each reading has one of them).
+_LABEL_SUFFIXES = (" (ours)", " (authors')")
+_OUR_BASELINES = ("linear", "mlp", "lstm")
+_PAPER_SUFFIX = "-paper"
+
+
+def table_view(table: Mapping[str, Any], view: str = "ours") -> dict[str, Any]:
+    """The table as one reading sees it. ``"ours"``: without the authors' baselines
+    (rows ``*-paper``). ``"paper"``: every cell's ``paper_scored`` number in place of
+    ``ours``, our own baselines left out and the authors' named as the paper's rows
+    (``mlp-paper`` -> ``mlp``), so every reader compares the paper's models scored the
+    paper's way."""
+    if view not in VIEWS:
+        raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
+    rows = []
+    for row in table["rows"]:
+        key = row["key"]
+        label = row["label"]
+        for suffix in _LABEL_SUFFIXES:
+            label = label.removesuffix(suffix)
+        row = {**row, "label": label}
+        if view == "ours":
+            if key.endswith(_PAPER_SUFFIX):
+                continue
+            rows.append(row)
+            continue
+        if key in _OUR_BASELINES:
+            continue
+        if key.endswith(_PAPER_SUFFIX):
+            key = key[: -len(_PAPER_SUFFIX)]
+        cells = [None if c is None else {**c, "ours": c.get("paper_scored")} for c in row["cells"]]
+        rows.append({**row, "key": key, "cells": cells})
+    return {**table, "rows": rows}
+
+
 NRI_ROWS = (
     "nri-rnn-supervised",
     "nri-rnn-unsupervised",
@@ -530,6 +593,55 @@ def _read_long_horizon(t: Mapping[str, Any]) -> list[Finding]:
     return lines
 
 
+def _read_protocols(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
+    for col in ("mse_10", "mse_25"):
+        try:
+            j = _col_index(t, col)
+        except KeyError:
+            continue
+        label, scale = t["columns"][j]["label"], t["columns"][j].get("scale")
+        cells = _cells(t, col)
+        paper = cells.get("paper")
+        if paper is None or paper[1] is None:
+            continue
+        for key, what in (("dense-steps", "gradient steps"), ("dense-seconds", "training time")):
+            other = cells.get(key)
+            if other is None or other[1] is None:
+                continue
+            lines.append(
+                _versus(
+                    "dense windows", other[1], "the paper protocol", paper[1], scale, None
+                ).prefixed(f"{label}, at equal {what}: ")
+            )
+    steps = _cells(t, "train_steps") if any(c["key"] == "train_steps" for c in t["columns"]) else {}
+    if steps.get("paper") and steps["paper"][1] is not None:
+        lines.append(
+            Finding(f"The paper-protocol run took {steps['paper'][1].mean:.0f} gradient steps.")
+        )
+    return lines
+
+
+def _read_fidelity(t: Mapping[str, Any]) -> list[Finding]:
+    lines: list[Finding] = []
+    j = _col_index(t, "mse_10")
+    label, scale = t["columns"][j]["label"], t["columns"][j].get("scale")
+    cells = _cells(t, "mse_10")
+    ours = cells.get("ours")
+    if ours is None or ours[1] is None:
+        return lines
+    for key in ("smg-burn-in", "scalar", "smg-both"):
+        other = cells.get(key)
+        if other is None or other[1] is None:
+            continue
+        ratio = ours[1].mean / other[1].mean if other[1].mean > 0 else math.nan
+        lines.append(
+            _versus(other[0], other[1], ours[0], ours[1], scale, None).prefixed(f"{label}: ")
+        )
+        lines.append(Finding(f"{label}: {ours[0]} / {other[0]} = {ratio:.2f}."))
+    return lines
+
+
 _READERS: dict[str, Callable[[Mapping[str, Any]], list[Finding]]] = {
     "model_comparison": _read_model_comparison,
     "ablation": _read_ablation,
@@ -539,20 +651,23 @@ _READERS: dict[str, Callable[[Mapping[str, Any]], list[Finding]]] = {
     "inference_speed": _read_speed,
     "edge_recovery": _read_edge_recovery,
     "long_horizon": _read_long_horizon,
+    "protocols": _read_protocols,
+    "smg_fidelity": _read_fidelity,
 }
 
 
-def findings(table: Mapping[str, Any]) -> list[Finding]:
-    """Generated findings comparing our numbers with the paper's for one table."""
+def findings(table: Mapping[str, Any], view: str = "ours") -> list[Finding]:
+    """Generated findings comparing our numbers with the paper's for one table, read
+    in ``view`` (:func:`table_view`)."""
     reader = _READERS.get(table["key"])
     if reader is None:
         return []
-    return reader(table)
+    return reader(table_view(table, view))
 
 
-def read_table(table: Mapping[str, Any]) -> list[str]:
+def read_table(table: Mapping[str, Any], view: str = "ours") -> list[str]:
     """The generated sentences of one table (see :func:`findings`)."""
-    return [f.text for f in findings(table)]
+    return [f.text for f in findings(table, view)]
 
 
 # --------------------------------------------------------------------------- figures
@@ -599,11 +714,12 @@ def plot_curves(
 # --------------------------------------------------------------------------- the report
 
 
-def summary(tables: Sequence[Mapping[str, Any]]) -> list[str]:
-    """Markdown lines: how many of the paper's comparisons hold here, and which do not."""
+def summary(tables: Sequence[Mapping[str, Any]], view: str = "ours") -> list[str]:
+    """Markdown lines: how many of the paper's comparisons hold here, and which do not,
+    read in ``view`` (:func:`table_view`)."""
     agree, disagree = [], []
     for t in tables:
-        for f in findings(t):
+        for f in findings(t, view):
             if f.agrees is True:
                 agree.append((t, f))
             elif f.agrees is False:
@@ -615,7 +731,14 @@ def summary(tables: Sequence[Mapping[str, Any]]) -> list[str]:
     def firm(items: list) -> int:
         return sum(1 for _, f in items if f.resolved)
 
-    out = ["## Summary", ""]
+    out = ["## Summary" if view == "ours" else "## Summary, paper-scored", ""]
+    if view == "paper":
+        out += [
+            "The authors' baselines beside the NRI, every run scored as the authors' code "
+            "scored (SMG's units, true-edge decoding for supervised NRI, the paper's MSEn, "
+            "edges unrelabelled):",
+            "",
+        ]
     out.append(
         f"Of {n} comparisons the paper makes and this run can check, {len(agree)} agree "
         f"({firm(agree)} by more than the spread over seeds) and {len(disagree)} do not "
@@ -653,6 +776,7 @@ def render_report(
         out.append("")
         for key in (
             "mode",
+            "protocol",
             "seeds",
             "device",
             "machine",
@@ -679,6 +803,7 @@ def render_report(
         out.append(f"> **Note**: {w}")
         out.append("")
     out += summary(results.get("tables", []))
+    out += summary(results.get("tables", []), "paper")
     for table in results.get("tables", []):
         ptab = table.get("paper_table")
         head = table["title"] + (f" (paper Table {ptab})" if ptab else "")
@@ -688,11 +813,14 @@ def render_report(
         out += [markdown_table(table), ""]
         for rel in figures.get(table["key"], ()):
             out += [f"![{table['title']}]({rel})", ""]
-        reading = read_table(table)
-        if reading:
-            out += ["Reading:", ""]
-            out += [f"- {line}" for line in reading]
-            out.append("")
+        views = VIEWS if _has_paper_scored(table) else ("ours",)
+        for view in views:
+            reading = read_table(table, view)
+            if reading:
+                head = "Reading" if len(views) == 1 else f"Reading ({VIEW_LABELS[view]})"
+                out += [f"{head}:", ""]
+                out += [f"- {line}" for line in reading]
+                out.append("")
     table_keys = {t["key"] for t in results.get("tables", [])}
     for key, rels in figures.items():
         if key not in table_keys:

@@ -53,7 +53,7 @@ def test_paper_numbers_are_read_only():
 def test_plan_trains_each_configuration_once_and_reuses_it_across_tables():
     tables = E.paper_plan()
     variants = E.plan_variants(tables)
-    assert len(variants) == len(set(variants)) == 16
+    assert len(variants) == len(set(variants)) == 24
     sup = E.Variant("nri-rnn", "supervised")
     users = {t.key for t in tables for r in t.rows for c in r.cells if c and c.variant == sup}
     assert {"model_comparison", "ablation", "connectivity", "edge_types", "prediction_steps"} <= (
@@ -66,6 +66,15 @@ def test_plan_trains_each_configuration_once_and_reuses_it_across_tables():
     keys = [v.key for v in variants]
     assert len(set(keys)) == len(keys)
     assert "nri-rnn_uns_d2_ps10_skip_prior0.9-0.1" in keys
+    assert {"linear-paper_ps10", "mlp-paper_ps10", "lstm-paper_ps10"} <= set(keys)
+    assert "nri-rnn_sup_d2_ps10_dense_steps-of-paper" in keys
+    assert "nri-rnn_sup_d2_ps10_scalar_smgburnin" in keys
+    # every run of the paper's tables is trained under the paper protocol by default
+    assert all(v.protocol == "paper" for v in variants if v.match is None)
+    matched = [v for v in variants if v.match]
+    assert {v.source for v in matched} == {sup} and not evals[matched[0]] == []
+    dense = E.paper_plan(protocol="dense")
+    assert E.plan_variants(dense)[0].protocol == "dense"
 
 
 def test_plan_follows_the_prediction_steps_asked_for():
@@ -102,6 +111,14 @@ def test_cell_spec_rejects_bad_metric_and_k():
         E.CellSpec(v, "test_base", 10, "mae", 5)
     with pytest.raises(ValueError, match="k must be"):
         E.CellSpec(v, "test_base", 10, "mse", 11)
+
+
+def test_cpu_models_train_on_the_cpu_beside_a_gpu():
+    settings = E.ExperimentSettings(device="cuda", cpu_models=("linear-paper", "mlp"))
+    assert E.train_config(E.Variant("mlp"), 0, settings, Path("x")).device == "cpu"
+    assert E.train_config(E.Variant("lstm"), 0, settings, Path("x")).device == "cuda"
+    with pytest.raises(ValueError, match="cpu_models"):
+        E.ExperimentSettings(cpu_models=("gnn",))
 
 
 def test_settings_validate_and_choose_seeds_by_mode():
@@ -151,9 +168,9 @@ LEVELS = {
 
 
 def _fake_result(v: E.Variant, seed: int, split: str, steps: int) -> dict:
-    if v.model in ("mlp", "lstm") and split == "test_fingers":
-        return {"unsupported": "test_fingers has 9 nodes but model was built for n_nodes=12"}
-    level = LEVELS[v.model] * 1e-3
+    level = LEVELS[v.model.removesuffix("-paper")] * 1e-3
+    if v.model.endswith("-paper"):
+        level *= 1.2
     if v.model == "nri-rnn" and split in ("test_base", "test_motion") and steps == 25:
         level = 3.0e-3  # loses to the MLP at 25 steps
     if v.edges == "unsupervised":
@@ -173,6 +190,12 @@ def _fake_result(v: E.Variant, seed: int, split: str, steps: int) -> dict:
         "edge_f1": f1,
         "steps": steps,
         "split": split,
+        "paper": {
+            "mse": [m / 4 for m in mse],
+            "msen": [m / 4 * (k + 1) / 0.7185 for k, m in enumerate(mse)],
+            "edge_accuracy": None if f1 is None else f1 / 2,
+            "edge_f1": None if f1 is None else f1 / 3,
+        },
     }
 
 
@@ -206,12 +229,26 @@ def test_build_tables_aggregates_over_seeds():
     assert cell["ours"]["n"] == 3
     assert cell["paper"] == P.MODEL_COMPARISON["mlp"]["mse_10"]
     assert _cell(mc, "mlp", "mse_5")["ours"]["mean"] == pytest.approx(np.mean(values) / 2)
+    assert cell["paper_scored"]["mean"] == pytest.approx(np.mean(values) / 4)
     ab = _table(tables, "ablation")
-    fingers = _cell(ab, "mlp", "test_fingers")
-    assert fingers["ours"] is None and "not applicable" in fingers["note"]
+    fingers = _cell(ab, "mlp", "test_fingers")  # padded to 12 slots: no empty cell
+    assert fingers["ours"]["n"] == 3 and fingers["paper"] is None
+    assert _cell(ab, "lstm-paper", "test_fingers")["paper"] == P.ABLATION["lstm"]["test_fingers"]
     assert _cell(ab, "nri-rnn-supervised", "test_fingers")["ours"]["n"] == 3
+    # a split a model still cannot take is a footnote, not a number
+    evals = _fake_evals(plan, seeds)
+    for s in seeds:
+        evals[("mlp_ps10", s, "test_fingers", 25)] = {"unsupported": "9 nodes; n_nodes=12"}
+    fingers = _cell(_table(E.build_tables(plan, evals, seeds), "ablation"), "mlp", "test_fingers")
+    assert fingers["ours"] is None and "not applicable: 9 nodes" in fingers["note"]
     conn = _table(tables, "connectivity")
     assert _cell(conn, "unsupervised", "edge_f1")["ours"]["mean"] == pytest.approx(0.3)
+    assert _cell(conn, "unsupervised", "edge_f1")["paper_scored"]["mean"] == pytest.approx(0.1)
+    # run metrics come from the runs' records
+    runs = {f"{v.key}/seed{s}": {"train_steps": 100 + s, "epoch_seconds": 2.0} for v in
+            E.plan_variants(plan) for s in seeds}  # fmt: skip
+    prot = _table(E.build_tables(plan, _fake_evals(plan, seeds), seeds, runs), "protocols")
+    assert _cell(prot, "paper", "train_steps")["ours"]["mean"] == pytest.approx(101)
 
 
 def test_reading_picks_the_winners_from_the_numbers():
@@ -294,7 +331,9 @@ def test_write_report_from_synthetic_results(tmp_path: Path):
     assert "## Summary" in text and "comparisons the paper makes" in text
     assert "**wall_time**: 1.0 s" in text
     curves = results["curves"]["cumulative_mse"]["lines"]
-    assert len(curves) == 8 and len(curves["mlp"]["mean"]) == 10
+    assert len(curves) == 11 and len(curves["mlp"]["mean"]) == 10
+    assert "## Summary, paper-scored" in text and "Reading (paper-scored):" in text
+    assert "| paper-scored | paper |" in text
     assert curves["mlp"]["std"] is not None
     # the numbers in the markdown are the aggregated ones (x1e-3 for MSE_10)
     mc = _table(tables, "model_comparison")
@@ -409,18 +448,22 @@ def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path, one_thread):
         "inference_speed",
         "edge_recovery",
         "long_horizon",
+        "protocols",
+        "smg_fidelity",
     ]
     for t in results["tables"]:
         assert t["title"] in text
     assert (out / "cumulative_mse.png").is_file()
-    assert results["meta"]["n_trained_now"] == 16 and len(results["runs"]) == 16
+    assert results["meta"]["n_trained_now"] == 24 and len(results["runs"]) == 24
+    assert results["meta"]["complete"] and results["meta"]["protocol"] == "paper"
     mc = _table(results["tables"], "model_comparison")
     for row in mc["rows"]:
         for cell in row["cells"]:
             assert cell["ours"] is not None and math.isfinite(cell["ours"]["mean"])
     ab = _table(results["tables"], "ablation")
-    assert _cell(ab, "mlp", "test_fingers")["ours"] is None
-    assert _cell(ab, "nri-rnn-supervised", "test_fingers")["ours"] is not None
+    for row in ab["rows"]:  # no empty cell: test_fingers padded to 12 slots
+        for cell in row["cells"]:
+            assert cell["ours"] is not None and cell["paper_scored"] is not None, row["key"]
     conn = _table(results["tables"], "connectivity")
     assert 0.0 <= _cell(conn, "supervised", "edge_f1")["ours"]["mean"] <= 1.0
     assert "wall_time" in text
@@ -443,7 +486,7 @@ def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path, one_thread):
 def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
     import smgraph.train as T
 
-    def diverge(cfg, resume=False, progress=True):
+    def diverge(cfg, resume=False, progress=True, deadline=None):
         Path(cfg.out).mkdir(parents=True, exist_ok=True)
         raise T.TrainingDiverged("non-finite training loss nan at epoch 0 batch 0")
 
@@ -461,7 +504,7 @@ def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
 def test_a_cached_run_ignores_only_where_and_how_fast_it_ran(tmp_path: Path, monkeypatch):
     import smgraph.train as T
 
-    def diverge(cfg, resume=False, progress=True):
+    def diverge(cfg, resume=False, progress=True, deadline=None):
         Path(cfg.out).mkdir(parents=True, exist_ok=True)
         raise T.TrainingDiverged("non-finite training loss nan at epoch 0 batch 0")
 
@@ -497,7 +540,12 @@ def test_a_cached_run_or_evaluation_is_not_reused_for_other_data(tmp_path: Path,
     data = tmp_path / "data"
     for split in ("train", "valid", "test_base"):
         _fake_store(data / f"{split}.zarr", 4, seed=0)
-    monkeypatch.setattr(T, "train", lambda cfg, **k: Path(cfg.out).mkdir(parents=True))
+
+    def fake_train(cfg, **k):
+        Path(cfg.out).mkdir(parents=True)
+        (Path(cfg.out) / T.BEST_FILE).touch()
+
+    monkeypatch.setattr(T, "train", fake_train)
     monkeypatch.setattr(V, "evaluate", lambda *a, **k: {"mse": [1.0]})
     settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True)
     v = E.Variant("linear")
@@ -599,3 +647,78 @@ def test_parallel_runs_equal_sequential_ones(tmp_path: Path, one_thread):
         a = E.evaluate_run(v, 0, "test_base", 10, par)
         b = E.evaluate_run(v, 0, "test_base", 10, seq)
         assert a["mse"] == pytest.approx(b["mse"], rel=1e-5)
+
+
+# ------------------------------------------------------------- budgets and chunks
+
+
+def test_a_paused_run_resumes_where_it_stopped(tmp_path: Path, one_thread):
+    import time
+
+    from smgraph.train import TrainingPaused, train
+
+    data = tmp_path / "data"
+    write_tiny_stores(data, samples=4)
+    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True, hidden=8)
+    v = E.Variant("mlp")
+    cfg = E.train_config(v, 0, settings, E.run_dir(settings, v, 0)).replace(epochs=1)
+    train(cfg, progress=False)
+    with pytest.raises(TrainingPaused, match="deadline reached before epoch 1"):
+        train(cfg.replace(epochs=3), resume=True, progress=False, deadline=time.time() - 1)
+    with pytest.raises(E.Pending, match="time budget spent before mlp_ps10 seed 0"):
+        E.train_run(v, 0, settings, deadline=time.time() - 1)
+    assert not (E.run_dir(settings, v, 0) / E.DONE_FILE).is_file()
+    assert E.train_run(v, 0, settings)["epochs_run"] == 3  # QUICK epochs
+
+
+def test_time_budget_reports_what_finished_and_the_same_command_continues(
+    tmp_path: Path, one_thread
+):
+    data, out = tmp_path / "data", tmp_path / "results"
+    write_tiny_stores(data, samples=4)
+    argv = ["paper", "--data", str(data), "--out", str(out), *TINY]
+    assert E.main([*argv, "--time-budget", "0.001"]) == 0
+    first = json.loads((out / "results.json").read_text())
+    assert first["meta"]["complete"] is False and first["meta"]["pending"]
+    assert first["warnings"][0].startswith("incomplete: 24 of 24 runs")
+    assert "incomplete" in (out / "REPORT.md").read_text()
+    assert E.main(argv) == 0
+    done = json.loads((out / "results.json").read_text())
+    assert done["meta"]["complete"] and done["meta"]["n_trained_now"] == 24
+
+
+def test_matched_dense_runs_take_their_sources_budget(tmp_path: Path, one_thread):
+    data = tmp_path / "data"
+    write_tiny_stores(data, samples=4)
+    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True, hidden=8)
+    source = E.Variant("nri-rnn", "supervised")
+    steps = E.Variant("nri-rnn", "supervised", protocol="dense", match="steps")
+    seconds = E.Variant("nri-rnn", "supervised", protocol="dense", match="seconds")
+    assert steps.source == source and source.source is None
+    with pytest.raises(E.Pending, match="waits for nri-rnn_sup_d2_ps10"):
+        E.train_run(steps, 0, settings)
+    info = E.train_run(source, 0, settings)
+    assert info["train_steps"] > 0 and info["epoch_seconds"] > 0
+    cfg = E.train_config(steps, 0, settings, tmp_path / "x")
+    assert cfg.protocol == "dense" and cfg.max_steps == info["train_steps"]
+    assert cfg.eval_t0 == 51  # scored on the paper run's frames
+    assert E.train_config(seconds, 0, settings, tmp_path / "y").max_seconds == pytest.approx(
+        info["epoch_seconds"]
+    )
+    assert E.train_run(steps, 0, settings)["train_steps"] == info["train_steps"]
+    with pytest.raises(ValueError, match="match"):
+        E.Variant("nri-rnn", "supervised", match="steps")  # a paper-protocol run is the source
+
+
+def test_parallel_runs_train_matched_runs_after_their_sources(tmp_path: Path, one_thread):
+    data = tmp_path / "data"
+    write_tiny_stores(data, samples=4)
+    kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
+    par = E.ExperimentSettings(out=tmp_path / "par", jobs=2, **kw)
+    source = E.Variant("nri-rnn", "supervised")
+    matched = E.Variant("nri-rnn", "supervised", protocol="dense", match="steps")
+    evaluations = {source: [("test_base", 10)], matched: [("test_base", 10)]}
+    assert E._run_parallel(par, [matched, source], evaluations, [0]) == 2
+    done = json.loads((E.run_dir(par, matched, 0) / E.DONE_FILE).read_text())
+    src = json.loads((E.run_dir(par, source, 0) / E.DONE_FILE).read_text())
+    assert done["config"]["max_steps"] == src["train_steps"]
