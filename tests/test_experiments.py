@@ -658,7 +658,7 @@ def test_a_paused_run_resumes_where_it_stopped(tmp_path: Path, one_thread):
     from smgraph.train import TrainingPaused, train
 
     data = tmp_path / "data"
-    write_tiny_stores(data, samples=4)
+    write_split_stores(data, samples=4)
     settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True, hidden=8)
     v = E.Variant("mlp")
     cfg = E.train_config(v, 0, settings, E.run_dir(settings, v, 0)).replace(epochs=1)
@@ -675,7 +675,7 @@ def test_time_budget_reports_what_finished_and_the_same_command_continues(
     tmp_path: Path, one_thread
 ):
     data, out = tmp_path / "data", tmp_path / "results"
-    write_tiny_stores(data, samples=4)
+    write_split_stores(data, samples=4)
     argv = ["paper", "--data", str(data), "--out", str(out), *TINY]
     assert E.main([*argv, "--time-budget", "0.001"]) == 0
     first = json.loads((out / "results.json").read_text())
@@ -689,7 +689,7 @@ def test_time_budget_reports_what_finished_and_the_same_command_continues(
 
 def test_matched_dense_runs_take_their_sources_budget(tmp_path: Path, one_thread):
     data = tmp_path / "data"
-    write_tiny_stores(data, samples=4)
+    write_split_stores(data, samples=4)
     settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True, hidden=8)
     source = E.Variant("nri-rnn", "supervised")
     steps = E.Variant("nri-rnn", "supervised", protocol="dense", match="steps")
@@ -712,7 +712,7 @@ def test_matched_dense_runs_take_their_sources_budget(tmp_path: Path, one_thread
 
 def test_parallel_runs_train_matched_runs_after_their_sources(tmp_path: Path, one_thread):
     data = tmp_path / "data"
-    write_tiny_stores(data, samples=4)
+    write_split_stores(data, samples=4)
     kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
     par = E.ExperimentSettings(out=tmp_path / "par", jobs=2, **kw)
     source = E.Variant("nri-rnn", "supervised")

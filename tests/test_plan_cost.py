@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from test_data import write_tiny_stores
+from helpers import write_tiny_stores
 
 from smgraph import experiments as E
 from smgraph import plan_cost as C
