@@ -35,7 +35,7 @@ from softsim.model import FingerModel
 from softsim.settings import PREDICTORS
 from softsim.state import SimState
 
-__all__ = ["KERNEL_CHOICES", "MODULES", "BDF2Newton"]
+__all__ = ["KERNEL_CHOICES", "MODULES", "BDF2Newton", "SkipIfIdle", "replay"]
 
 #: Choices of the ``band_solver`` and ``element_kernel`` of :class:`BDF2Newton`.
 KERNEL_CHOICES = ("auto", "native", "warp")
@@ -63,6 +63,34 @@ def _do(ops: list | None, fn) -> None:
         fn()
     else:
         ops.append(fn)
+
+
+class SkipIfIdle:
+    """A mark in a recorded frame (:meth:`BDF2Newton.frame`): where no finger iterates any
+    more in this step (``count[0] == 0``, or no ``active`` flag set), the replay goes on at
+    ``end``, past the step's remaining iterations, which would change nothing."""
+
+    def __init__(self, count: np.ndarray | None, active: np.ndarray) -> None:
+        self.count, self.active = count, active  # host views of the device arrays
+        self.end = -1  # set once the step's iterations are recorded
+
+    def idle(self) -> bool:
+        """No finger is still iterating."""
+        return self.count[0] == 0 if self.count is not None else not self.active.any()
+
+
+def replay(ops: list) -> None:
+    """Run a frame recorded by :meth:`BDF2Newton.frame`: its launches and calls in order,
+    skipping a step's remaining iterations where a :class:`SkipIfIdle` finds no finger
+    iterating."""
+    i, n = 0, len(ops)
+    while i < n:
+        op = ops[i]
+        if type(op) is SkipIfIdle:
+            i = op.end if op.idle() else i + 1
+        else:
+            op()
+            i += 1
 
 
 class BDF2Newton:
@@ -328,7 +356,10 @@ class BDF2Newton:
     def frame(self, st: SimState, steps: int, h: float, ops: list | None = None) -> None:
         """The ``steps`` BDF2 steps of length ``h`` of one output frame, the cable going
         from ``st.cmd_from`` to ``st.cmd_to`` (pure Warp work: capturable as a graph, or
-        recorded into ``ops``)."""
+        recorded into ``ops`` and run by :func:`replay`). Recorded on the CPU, each step's
+        iterations after its first are preceded by a :class:`SkipIfIdle`: once no finger
+        iterates, the replay skips to the step's end (its later iterations would launch
+        kernels that every finger skips)."""
         s, batch = self.settings, st.batch
         nv = self.model.mesh.num_vertices
         k = 2.0 * h / 3.0  # BDF2's effective step
@@ -364,7 +395,13 @@ class BDF2Newton:
                 self._launch(ops, kernels.predict_tension, batch, [st.tension_hist], [st.tension])
             # a finger whose update moved no vertex more than newton_tolerance stops
             # iterating in this step; the others go on (iteration 0 runs them all)
+            skips = []
             for it in range(iterations):
+                if narrow and it > 0 and ops is not None and not self.device.is_cuda:
+                    skips.append(
+                        SkipIfIdle(st.count.numpy() if self.cpu_native else None, st.active.numpy())
+                    )
+                    ops.append(skips[-1])
                 self.iterate(st, st.target, coeffs, s.gravity, ops, narrowed=narrow and it > 0)
                 if narrow and it + 1 < iterations:
                     self._launch(
@@ -382,6 +419,8 @@ class BDF2Newton:
                             [st.active, batch],
                             [st.fingers, st.count],
                         )
+            for mark in skips:
+                mark.end = len(ops)
             self._launch(ops, kernels.bdf2_end, batch * nv, [st.u, st.u_ref, 1.0 / k], [st.v])
 
     def flag_nonfinite(self, st: SimState) -> None:

@@ -12,7 +12,7 @@ import numpy as np
 import warp as wp
 
 from softsim import kernels
-from softsim.integrator import BDF2Newton
+from softsim.integrator import BDF2Newton, replay
 from softsim.material import Material
 
 __all__ = ["Rollout"]
@@ -100,8 +100,7 @@ class Rollout:
             if self._ops is None:
                 self._ops = []
                 integ.frame(st, self.steps, self.h, self._ops)
-            for op in self._ops:
-                op()
+            replay(self._ops)
         wp.copy(st.cmd_from, st.cmd_to)
         integ.check(st, self.materials, f"at frame {self.frames}", self.index, self.steps)
         self.frames += 1

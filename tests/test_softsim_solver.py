@@ -284,3 +284,39 @@ def test_unstable_at_fewer_steps_names_pull_per_step():
     coarse = FingerSimulator(finger_mesh(), settings)
     with pytest.raises(FloatingPointError, match=r"at 1 step per frame.*pull_per_step \(now 100\)"):
         coarse.run([6e5], [0.45], np.full((1, 3), 6 * MAX_PULL))
+
+
+def test_replay_skips_the_iterations_no_finger_runs(sim, monkeypatch):
+    """A recorded CPU frame skips a step's remaining Newton iterations once every finger has
+    stopped (softsim.integrator.SkipIfIdle): the same trajectories, bit for bit, as the
+    replay of every launch, and on babbling most later iterations are skipped."""
+    import softsim.rollout
+    from softsim.integrator import SkipIfIdle
+
+    rng = np.random.default_rng(3)
+    t = np.arange(16) / 8.0
+    cable = MAX_PULL * (0.4 + 0.3 * np.sin(2 * np.pi * rng.uniform(0.05, 0.2, (6, 1)) * t))
+    e, nu = rng.uniform(3e5, 1.2e6, 6), rng.uniform(0.3, 0.49, 6)
+    marks = {"seen": 0, "idle": 0}
+    idle = SkipIfIdle.idle
+
+    def counted(self):
+        marks["seen"] += 1
+        out = idle(self)
+        marks["idle"] += out
+        return out
+
+    monkeypatch.setattr(SkipIfIdle, "idle", counted)
+    skipped = sim.run(e, nu, cable)
+    assert marks["seen"] > 0 and marks["idle"] > marks["seen"] / 2
+
+    def every_launch(ops):
+        for op in ops:
+            if type(op) is not SkipIfIdle:
+                op()
+
+    monkeypatch.setattr(softsim.rollout, "replay", every_launch)
+    full = sim.run(e, nu, cable)
+    np.testing.assert_array_equal(skipped.keypoints, full.keypoints)
+    np.testing.assert_array_equal(skipped.tension, full.tension)
+    np.testing.assert_array_equal(skipped.newton_iterations, full.newton_iterations)
