@@ -1624,14 +1624,21 @@ def _run_plan(
     i = 0
     # matched runs last: their sources train first
     ordered = [v for v in variants if v.source is None] + [v for v in variants if v.source]
+    progressed = trained_now > 0
+
+    def limit() -> float | None:
+        """The deadline, once this call has made progress: a call whose budget ran out
+        before anything finished (workers slow to start) still finishes one run."""
+        return deadline if progressed else None
+
     for seed in seeds:
         for v in ordered:
             i += 1
             was_done = (run_dir(settings, v, seed) / DONE_FILE).is_file()
-            if not was_done and not _past(deadline):
+            if not was_done and not _past(limit()):
                 _log(f"run {i}/{total}")
             try:
-                info = train_run(v, seed, settings, deadline)
+                info = train_run(v, seed, settings, limit())
             except Pending as exc:
                 pending.append(str(exc))
                 continue
@@ -1640,6 +1647,7 @@ def _run_plan(
                 pending.append(f"{v.key} seed {seed} (failed)")
                 continue
             trained_now += not was_done
+            progressed = progressed or not was_done
             record = {
                 "variant": v.to_dict(),
                 "seed": seed,
@@ -1660,11 +1668,13 @@ def _run_plan(
             if info.get("has_checkpoint") is False:
                 continue
             for split, steps in evaluations[v]:
+                cached = eval_path(settings, v, seed, split, steps).is_file()
                 try:
-                    res = evaluate_run(v, seed, split, steps, settings, deadline)
+                    res = evaluate_run(v, seed, split, steps, settings, limit())
                 except Pending as exc:
                     pending.append(str(exc))
                     continue
+                progressed = progressed or not cached
                 if "missing" in res:
                     warnings.append(f"{v.key} seed {seed}: {res['missing']}")
                     continue

@@ -680,11 +680,13 @@ def test_time_budget_reports_what_finished_and_the_same_command_continues(
     assert E.main([*argv, "--time-budget", "0.001"]) == 0
     first = json.loads((out / "results.json").read_text())
     assert first["meta"]["complete"] is False and first["meta"]["pending"]
-    assert first["warnings"][0].startswith("incomplete: 24 of 24 runs")
+    # a call whose budget is spent before anything finished still trains one run
+    assert first["meta"]["n_trained_now"] == 1 and len(first["runs"]) == 1
+    assert first["warnings"][0].startswith("incomplete: 23 of 24 runs")
     assert "incomplete" in (out / "REPORT.md").read_text()
     assert E.main(argv) == 0
     done = json.loads((out / "results.json").read_text())
-    assert done["meta"]["complete"] and done["meta"]["n_trained_now"] == 24
+    assert done["meta"]["complete"] and done["meta"]["n_trained_now"] == 23
 
 
 def test_matched_dense_runs_take_their_sources_budget(tmp_path: Path, one_thread):
