@@ -28,6 +28,7 @@ __all__ = [
     "ELEMENT_LANES",
     "corotated_element_system",
     "corotated_element_system_cpu",
+    "corotated_element_system_cpu_unfused",
     "element_band_slots",
     "jacobi_svd3",
     "shape_gradient",
@@ -271,7 +272,8 @@ def corotated_element_system(
 #: Tets per thread of :func:`corotated_element_system_cpu` (one AVX-512 vector of doubles).
 ELEMENT_LANES = 8
 
-_ELEMENT_SYSTEM_CPU = native.source("element_system_cpu.h", device="cpu")
+_ELEMENT_SYSTEM_CPU = native.source("fused_multiply_add.h", "element_system_cpu.h", device="cpu")
+_ELEMENT_SYSTEM_CPU_UNFUSED = native.source("element_system_cpu.h", device="cpu")
 
 
 def element_band_slots(
@@ -333,6 +335,16 @@ def _element_system_cpu(
 ): ...  # fmt: skip
 
 
+@wp.func_native(_ELEMENT_SYSTEM_CPU_UNFUSED)
+def _element_system_cpu_unfused(
+    u: wp.array(dtype=vec3), u_prev: wp.array(dtype=vec3), tets: wp.array(dtype=wp.vec4i),
+    dm_inv: wp.array(dtype=mat33), rest_volume: wp.array(dtype=real), mu: wp.array(dtype=real),
+    lam: wp.array(dtype=real), stiffness_damping: real, slots: wp.array(dtype=wp.int32),
+    num_tets: int, num_vertices: int, n: int, bw: int, vertex_force: wp.array(dtype=vec3),
+    inverted: wp.array(dtype=wp.int32), band: wp.array(dtype=real), tid: int,
+): ...  # fmt: skip
+
+
 @wp.kernel
 def corotated_element_system_cpu(
     u: wp.array(dtype=vec3),
@@ -362,10 +374,44 @@ def corotated_element_system_cpu(
     Unlike the Warp kernel it writes each vertex's summed elastic force,
     ``vertex_force[b V + v]`` [B * V] (tet by tet, corner by corner), instead of the
     corners' forces, and overwrites the band and the forces (thread k = 0 clears finger
-    b's first). Fingers with ``active[b] == 0`` are skipped."""
+    b's first). Fingers with ``active[b] == 0`` are skipped. Its products and sums may fuse
+    into multiply-adds (``SimSettings.fused_multiply_add``; the unfused twin is
+    :func:`corotated_element_system_cpu_unfused`)."""
     if active[wp.tid() // ((num_tets + ELEMENT_LANES - 1) // ELEMENT_LANES)] == 0:
         return
     _element_system_cpu(
+        u, u_prev, tets, dm_inv, rest_volume, mu, lam, stiffness_damping, slots,
+        num_tets, num_vertices, n, bw, vertex_force, inverted, band, wp.tid(),
+    )  # fmt: skip
+
+
+@wp.kernel
+def corotated_element_system_cpu_unfused(
+    u: wp.array(dtype=vec3),
+    u_prev: wp.array(dtype=vec3),
+    tets: wp.array(dtype=wp.vec4i),
+    dm_inv: wp.array(dtype=mat33),
+    rest_volume: wp.array(dtype=real),
+    mu: wp.array(dtype=real),
+    lam: wp.array(dtype=real),
+    stiffness_damping: real,
+    slots: wp.array(dtype=wp.int32),
+    num_tets: int,
+    num_vertices: int,
+    n: int,
+    bw: int,
+    active: wp.array(dtype=wp.int32),
+    # outputs
+    vertex_force: wp.array(dtype=vec3),
+    inverted: wp.array(dtype=wp.int32),
+    # in/out
+    band: wp.array(dtype=real),
+):
+    """:func:`corotated_element_system_cpu` with every multiplication and addition rounded
+    on its own (``SimSettings.fused_multiply_add=False``)."""
+    if active[wp.tid() // ((num_tets + ELEMENT_LANES - 1) // ELEMENT_LANES)] == 0:
+        return
+    _element_system_cpu_unfused(
         u, u_prev, tets, dm_inv, rest_volume, mu, lam, stiffness_damping, slots,
         num_tets, num_vertices, n, bw, vertex_force, inverted, band, wp.tid(),
     )  # fmt: skip

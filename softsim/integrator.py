@@ -140,6 +140,13 @@ class BDF2Newton:
         self.band_solver = band_solver
 
     @property
+    def _element_kernel_cpu(self):
+        """The C++ element kernel of the settings (fused multiply-adds or not)."""
+        if self.settings.fused_multiply_add:
+            return elements.corotated_element_system_cpu
+        return elements.corotated_element_system_cpu_unfused
+
+    @property
     def native_elements(self) -> bool:
         """The element forces and stiffness run as the C++ kernel (8 tets per thread)."""
         return self.element_kernel == "native"
@@ -245,7 +252,7 @@ class BDF2Newton:
         lanes = elements.ELEMENT_LANES
         self._launch(
             ops,
-            elements.corotated_element_system_cpu if native else elements.corotated_element_system,
+            self._element_kernel_cpu if native else elements.corotated_element_system,
             batch * (-(-ne // lanes)) if native else batch * ne,
             [st.u, st.u_ref, a.tets, a.dm_inv, a.vol, st.mu, st.lam, stiffness_damping,
              *((m.band_slots,) if native else (a.free_index, a.dofs)), ne, nv, n, bw, active],

@@ -74,6 +74,11 @@ class SimSettings:
     """Start each step's iterations from the linearly extrapolated cable tension."""
     predictor: str = "velocity"
     """First Newton iterate of a step, one of ``PREDICTORS``: "velocity" ``u_n + h v_n``."""
+    fused_multiply_add: bool = True
+    """The C++ element kernel (the CPU's) fuses multiplications and additions into
+    multiply-adds, one rounding instead of two, as CUDA's kernels do: faster, and the same
+    physics to rounding (False: each operation rounded on its own, the bits of the code
+    before)."""
     mirror: bool = True
     """Simulate the y >= 0 half of a mesh that is mirror-symmetric about y = 0, cable and
     keypoints on the plane (the finger's; :mod:`softsim.mirror`): it moves as the whole
@@ -101,8 +106,9 @@ class SimSettings:
             raise ValueError(
                 f"SimSettings.settle_tolerance must be > 0 m, got {self.settle_tolerance!r}"
             )
-        if not isinstance(self.mirror, bool):
-            raise ValueError(f"SimSettings.mirror must be a bool, got {self.mirror!r}")
+        for name in ("mirror", "fused_multiply_add"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"SimSettings.{name} must be a bool, got {getattr(self, name)!r}")
         if self.predictor not in PREDICTORS:
             raise ValueError(
                 f"SimSettings.predictor must be one of {PREDICTORS}, got {self.predictor!r}"

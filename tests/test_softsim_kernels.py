@@ -508,7 +508,7 @@ def _vertex_sums(sim, corner_forces, num_tets):
     return summed
 
 
-def _element_outputs(sim, st, damping, num_tets, native):
+def _element_outputs(sim, st, damping, num_tets, native, cpu_kernel=None):
     """(each vertex's summed elastic force [B, V, 3], band, inverted) over the first
     ``num_tets`` from the C++ element kernel (``native``, which sums them itself) or the
     Warp-language fused kernel (the reference; its corners' forces summed here)."""
@@ -519,7 +519,9 @@ def _element_outputs(sim, st, damping, num_tets, native):
     st.inverted.zero_()
     chunks = -(-num_tets // elements.ELEMENT_LANES)
     wp.launch(
-        elements.corotated_element_system_cpu if native else elements.corotated_element_system,
+        (cpu_kernel or elements.corotated_element_system_cpu)
+        if native
+        else elements.corotated_element_system,
         dim=b * chunks if native else b * num_tets,
         inputs=[
             st.u, st.u_ref, w.tets, w.dm_inv, w.vol, st.mu, st.lam,
@@ -548,14 +550,18 @@ def _assert_same_system(got, ref):
 
 @pytest.mark.parametrize("damping", [0.0, 0.1 / (2 / 3 / 32)])
 def test_native_element_kernel_matches_warp(sim, bent, damping):
-    """The C++ element kernel (8 tets per thread) against the Warp fused kernel on bent
-    fingers, over all tets and over a count that leaves a partly filled last chunk."""
+    """The C++ element kernel (8 tets per thread; with fused multiply-adds and without)
+    against the Warp fused kernel on bent fingers, over all tets and over a count that
+    leaves a partly filled last chunk."""
     ne = sim.mesh.num_tets
     st = _state(sim, *bent)
     for num_tets in (ne, ne - 3):
         assert num_tets % elements.ELEMENT_LANES != 0 or num_tets == ne
         ref = _element_outputs(sim, st, damping, num_tets, native=False)
         _assert_same_system(_element_outputs(sim, st, damping, num_tets, native=True), ref)
+        unfused = elements.corotated_element_system_cpu_unfused  # fused_multiply_add=False
+        got = _element_outputs(sim, st, damping, num_tets, native=True, cpu_kernel=unfused)
+        _assert_same_system(got, ref)
 
 
 def test_native_element_kernel_matches_warp_on_degenerate_tets(sim, bent):
