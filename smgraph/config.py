@@ -86,9 +86,13 @@ def paper_budget(model: str) -> PaperBudget:
 
 def paper_defaults(model: str, encoder_frames: int = 50) -> dict[str, Any]:
     """TrainConfig values of the paper protocol for ``model``: its budget, batch 32,
-    lr 5e-4, and the first predicted frame ``encoder_frames + 1`` (SMG: frame 51)."""
+    lr 5e-4, the first predicted frame ``encoder_frames + 1`` (SMG: frame 51) and, for
+    the NRI, PyTorch's default initialisation of the output layer (SMG's; ours starts
+    it at zero, ``ModelConfig.output_init``)."""
     b = paper_budget(model)
+    extra = {"output_init": "torch"} if model in NRI_MODELS else {}
     return {
+        "extra": extra,
         "protocol": "paper",
         "epochs": b.epochs,
         "patience": b.patience,

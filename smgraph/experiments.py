@@ -836,7 +836,7 @@ def train_config(variant: Variant, seed: int, settings: ExperimentSettings, out:
     if hidden is not None:
         kw["encoder_hidden"] = hidden
         kw["decoder_hidden"] = hidden
-        kw["extra"] = {"baseline_hidden": hidden}
+        kw["extra"] = {**kw.get("extra", {}), "baseline_hidden": hidden}
     if variant.source is not None:
         # scored on the paper run's frames (its first predicted frame), so the two compare
         kw["eval_t0"] = paper_defaults(variant.model)["eval_t0"]

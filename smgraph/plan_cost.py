@@ -79,7 +79,10 @@ def measure(
                 sizes = {
                     "encoder_hidden": hidden,
                     "decoder_hidden": hidden,
-                    "extra": {"baseline_hidden": hidden},
+                    "extra": {
+                        **paper_defaults(kw["model"])["extra"],
+                        "baseline_hidden": hidden,
+                    },
                 }
             cfg = TrainConfig(
                 **{

@@ -726,7 +726,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     skip = {"config", "resume", "no_progress"}
     for key, value in vars(args).items():
         if key not in skip and value is not None:
-            base[key] = value
+            base[key] = {**base.get("extra", {}), **value} if key == "extra" else value
     if args.patience == 0:
         base["patience"] = None
     return TrainConfig.from_dict(base)

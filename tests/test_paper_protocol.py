@@ -40,7 +40,7 @@ def paper_cfg(data: Path, out: Path, model: str = "nri-rnn", **kw) -> TrainConfi
         device="cpu",
         encoder_hidden=8,
         decoder_hidden=8,
-        extra={"baseline_hidden": 8},
+        extra={**base["extra"], "baseline_hidden": 8},
         batch_size=5,
     )
     base.update(kw)
@@ -73,7 +73,9 @@ def test_paper_budgets_are_smgs_script_defaults():
         "lr": 5e-4,
         "batch_size": 32,
         "eval_t0": 51,
+        "extra": {"output_init": "torch"},  # SMG's models keep nn.Linear's default init
     }
+    assert paper_defaults("mlp")["extra"] == {}  # our baselines keep their zero output layer
     assert set(PAPER_BUDGETS) == {"nri", "linear-paper", "mlp-paper", "lstm-paper"}
 
 
@@ -81,6 +83,10 @@ def test_cli_protocol_paper_takes_the_budget_and_flags_override():
     cfg = train_mod.config_from_args(train_mod.parser().parse_args(["--protocol", "paper"]))
     assert (cfg.protocol, cfg.epochs, cfg.patience, cfg.lr_decay_every) == ("paper", 220, 5, 100)
     assert cfg.eval_t0 == 51 and cfg.batch_size == 32
+    assert cfg.extra == {"output_init": "torch"}
+    args = ["--protocol", "paper", "--extra", '{"baseline_hidden": 8}']
+    cfg = train_mod.config_from_args(train_mod.parser().parse_args(args))
+    assert cfg.extra == {"output_init": "torch", "baseline_hidden": 8}  # merged, not replaced
     args = ["--protocol", "paper", "--model", "lstm-paper", "--epochs", "7"]
     cfg = train_mod.config_from_args(train_mod.parser().parse_args(args))
     assert (cfg.epochs, cfg.patience, cfg.lr_decay_every) == (7, 40, 200)
