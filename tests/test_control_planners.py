@@ -39,7 +39,7 @@ def _problem(e: int, f: int, h: int, seed: int = 0):
     kp0 = plant.keypoints(s0)
     kp_star = plant.keypoints(s_star)
     hist = History(np.repeat(kp0[:, None], 2, axis=1), np.zeros((e, 2, f)))
-    obj = Objective(fingertips(f), f, effort=0.0, smoothness=0.0)
+    obj = Objective(fingertips(f), f, effort=0.0, smoothness=0.0, curvature=0.0)
     targets = np.repeat(kp_star[:, None, fingertips(f)], h, axis=1)  # [E, H, F, 3]
     ctx = dyn.prepare(hist)
     tgt = torch.as_tensor(targets)
@@ -113,7 +113,7 @@ def _toy_task(e: int, f: int, frames: int, s_star: np.ndarray, history: int = 3)
 
 @pytest.mark.parametrize("kind", ["cem", "gradient"])
 def test_mpc_reaches_with_the_true_model_and_never_breaks_the_limits(kind) -> None:
-    e, f, frames = 3, 2, 25
+    e, f, frames = 3, 2, 40
     s_star = np.random.default_rng(2).uniform(5.0, 18.0, (e, f))
     task = _toy_task(e, f, frames, s_star)
     limits = CommandLimits(rate=0.4)  # tight: the rate limit is active most of the way
@@ -122,8 +122,9 @@ def test_mpc_reaches_with_the_true_model_and_never_breaks_the_limits(kind) -> No
         if kind == "cem"
         else GradientPlanner(GradientConfig(iterations=15, lr=0.5))
     )
-    mpc = MPC(ToyDynamics(f, A, B), planner, Objective(fingertips(f), f), limits,
-              MPCConfig(horizon=5, history=2))  # fmt: skip
+    # a light curvature weight: the toy's lag is shorter than the hand's
+    mpc = MPC(ToyDynamics(f, A, B), planner, Objective(fingertips(f), f, curvature=1.0),
+              limits, MPCConfig(horizon=5, history=2))  # fmt: skip
     res = run_episodes(ToyPlant(e, f, A, B), mpc, task, limits)
     steps = res.commands[:, task.history :]
     assert limits.violation(steps, res.commands[:, task.history - 1]) < 1e-12
@@ -134,13 +135,13 @@ def test_mpc_reaches_with_the_true_model_and_never_breaks_the_limits(kind) -> No
 
 
 def test_drift_correction_removes_the_offset_of_a_wrong_model() -> None:
-    e, f, frames = 2, 2, 40
+    e, f, frames = 2, 2, 60
     s_star = np.array([[8.0, 14.0], [11.0, 6.0]])
     task = _toy_task(e, f, frames, s_star)
     finals = {}
     for corr in ("none", "drift"):
         mpc = MPC(ToyDynamics(f, A, 0.75 * B), CEMPlanner(CEMConfig(samples=32, iterations=3)),
-                  Objective(fingertips(f), f), CommandLimits(),
+                  Objective(fingertips(f), f, curvature=0.0), CommandLimits(),
                   MPCConfig(horizon=5, history=2, correction=corr))  # fmt: skip
         res = run_episodes(ToyPlant(e, f, A, B), mpc, task)
         finals[corr] = episode_metrics(res)["final_error_mean"]
@@ -159,11 +160,11 @@ def test_pid_and_open_loop_on_the_toy_hand() -> None:
 
 
 def test_simulator_dynamics_plans_on_forks_of_the_plant() -> None:
-    e, f, frames = 2, 2, 15
+    e, f, frames = 2, 2, 30
     s_star = np.array([[8.0, 14.0], [11.0, 6.0]])
     task = _toy_task(e, f, frames, s_star)
     plant = ToyPlant(e, f, A, B)
-    mpc = MPC(SimulatorDynamics(plant), CEMPlanner(CEMConfig(samples=24, iterations=2)),
+    mpc = MPC(SimulatorDynamics(plant), CEMPlanner(CEMConfig(samples=48, iterations=3)),
               Objective(fingertips(f), f), config=MPCConfig(horizon=4, history=2))  # fmt: skip
     m = episode_metrics(run_episodes(plant, mpc, task))
     assert m["final_error_median"] < 0.2
@@ -190,3 +191,19 @@ def test_targets_out_of_reach_or_of_the_wrong_shape_are_clear_errors() -> None:
         mpc.act(hist, good * 1e3)
     with pytest.raises(ValueError, match="nodes must be in"):
         Objective(np.array([0, 6]), f)
+
+
+def test_the_cost_terms_by_hand() -> None:
+    f = 2
+    obj = Objective(fingertips(f), f, effort=0.5, smoothness=2.0, curvature=3.0)
+    pred = torch.zeros(1, 1, 2, 6, 3)
+    pred[0, 0, :, 2, 0] = torch.tensor([1.0, 3.0])  # finger 0's tip at x = 1, then 3
+    targets = torch.zeros(1, 2, 2, 3)
+    plans = torch.tensor([[[[1.0, 0.0], [3.0, 0.0]]]])  # [E, K, H, F]
+    prev, prev2 = torch.tensor([[0.0, 0.0]]), torch.tensor([[1.0, 0.0]])
+    cost = obj.per_finger(pred, targets, plans, prev, prev2)
+    # finger 0: tracking (1 + 9) / 2, effort 0.5 (1 + 9) / 2, changes 1, 2: 2 (1 + 4) / 2,
+    # second differences (1 - 0 + 1) = 2, (3 - 2 + 0) = 1: 3 (4 + 1) / 2
+    assert cost[0, 0, 0].item() == pytest.approx(5.0 + 2.5 + 5.0 + 7.5)
+    # finger 1 rests where it was: free of cost
+    assert cost[0, 0, 1].item() == 0.0

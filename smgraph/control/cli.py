@@ -89,6 +89,7 @@ class ControlConfig:
     gradient: GradientConfig = field(default_factory=GradientConfig)
     simulator_cem: CEMConfig | None = None
     smoothness: float = 0.01
+    curvature: float = 10.0
     effort: float = 0.0
 
     def __post_init__(self) -> None:
@@ -188,7 +189,9 @@ def _machine() -> dict[str, Any]:
 
 
 def _objective(cfg: ControlConfig, n_fingers: int, nodes: np.ndarray) -> Objective:
-    return Objective(nodes, n_fingers, effort=cfg.effort, smoothness=cfg.smoothness)
+    return Objective(
+        nodes, n_fingers, effort=cfg.effort, smoothness=cfg.smoothness, curvature=cfg.curvature
+    )
 
 
 def _planner(kind: str, cfg: ControlConfig) -> GradientPlanner | CEMPlanner:
@@ -384,8 +387,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=40, help="control frames per episode")
     p.add_argument("--rate", type=float, default=1.0, help="rate limit, mm per frame")
     p.add_argument("--correction", default="drift", choices=CORRECTIONS)
-    p.add_argument("--samples", type=int, default=64, help="CEM samples per iteration")
-    p.add_argument("--elites", type=int, default=8)
+    p.add_argument("--curvature", type=float, default=10.0,
+                   help="weight of the plans' squared second differences")  # fmt: skip
+    p.add_argument("--samples", type=int, default=32, help="CEM samples per iteration")
+    p.add_argument("--elites", type=int, default=6)
     p.add_argument("--iterations", type=int, default=3, help="CEM iterations")
     p.add_argument("--grad-iterations", type=int, default=10)
     p.add_argument("--grad-candidates", type=int, default=4)
@@ -442,6 +447,7 @@ def config_from_args(args: argparse.Namespace) -> ControlConfig:
             iterations=args.grad_iterations, candidates=args.grad_candidates, seed=args.seed
         ),
         simulator_cem=sim_cem,
+        curvature=args.curvature,
     )
 
 

@@ -113,6 +113,9 @@ class MPC:
         self._expected = None
         self._drift = None
         self.last_prediction = None
+        reset = getattr(self.planner, "reset", None)
+        if callable(reset):
+            reset()
 
     def _update_drift(self, observed: np.ndarray) -> None:
         if self.config.correction == "none" or self._expected is None:
@@ -132,6 +135,9 @@ class MPC:
         latest = hist.positions[:, -1]
         tgt = torch.as_tensor(check_targets(targets, latest, self.objective, h))
         previous = torch.as_tensor(hist.commands[:, -1], dtype=torch.float64)
+        previous2 = torch.as_tensor(
+            hist.commands[:, -2 if hist.n_frames > 1 else -1], dtype=torch.float64
+        )
         e, f = previous.shape
         if f != self.objective.n_fingers:
             raise ValueError(
@@ -153,7 +159,9 @@ class MPC:
             pred = self.dynamics.rollout(context, plans).to(torch.float64)
             if drift is not None:
                 pred = pred + drift
-            return self.objective.per_finger(pred, tgt, plans.to(torch.float64), previous)
+            return self.objective.per_finger(
+                pred, tgt, plans.to(torch.float64), previous, previous2
+            )
 
         if self._plan is None:
             init = previous[:, None].expand(e, h, f).clone()

@@ -9,10 +9,15 @@ Cost of finger f under a plan, over the H planned frames:
 
     c_f = mean_h sum_{m of finger f} |p_h,m - target_h,m|^2            (mm^2)
           + effort * mean_h u_h,f^2 + smoothness * mean_h (u_h,f - u_h-1,f)^2
+          + curvature * mean_h (u_h,f - 2 u_h-1,f + u_h-2,f)^2
 
-with ``u_-1`` the last applied command. The total cost is the sum over fingers; the
-per-finger split lets the sampling planner select each finger's commands on its own
-terms (the hand's fingers never touch).
+with ``u_-1``, ``u_-2`` the last two applied commands. The curvature term keeps plans
+as smooth as the motions a model was trained on (ramps cost nothing, a zig-zag a
+lot): without it a planner finds commands that flip every frame, whose effect a
+learned model extrapolates wrongly, and the hand chatters about its target.
+
+The total cost is the sum over fingers; the per-finger split lets the sampling
+planner select each finger's commands on its own terms (the fingers never touch).
 """
 
 from __future__ import annotations
@@ -41,13 +46,14 @@ class Objective:
 
     nodes: int [M] controlled node indices (distinct). n_fingers: F of the hand.
     effort: weight of the squared command (mm^2 per mm^2). smoothness: weight of the
-    squared command change.
+    squared command change. curvature: weight of the squared second difference.
     """
 
     nodes: np.ndarray
     n_fingers: int
     effort: float = 0.0
     smoothness: float = 0.01
+    curvature: float = 10.0
 
     def __post_init__(self) -> None:
         nodes = np.asarray(self.nodes)
@@ -60,7 +66,7 @@ class Objective:
             )
         if np.unique(nodes).size != nodes.size:
             raise ValueError(f"nodes must be distinct, got {nodes}")
-        for name in ("effort", "smoothness"):
+        for name in ("effort", "smoothness", "curvature"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"Objective.{name} must be a finite number >= 0, got {v!r}")
@@ -72,10 +78,16 @@ class Objective:
         return self.nodes // N_PHALANGES
 
     def per_finger(
-        self, predicted: Tensor, targets: Tensor, plans: Tensor, previous: Tensor
+        self,
+        predicted: Tensor,
+        targets: Tensor,
+        plans: Tensor,
+        previous: Tensor,
+        previous2: Tensor | None = None,
     ) -> Tensor:
         """Cost [E, K, F] of plans [E, K, H, F] predicted to give keypoints [E, K, H, N, 3],
-        against targets [E, H, M, 3], after the commands ``previous`` [E, F]."""
+        against targets [E, H, M, 3], after the commands ``previous`` [E, F] (and
+        ``previous2`` before them; default: ``previous``)."""
         e, k, _, f = plans.shape
         sel = predicted[..., torch.as_tensor(self.nodes), :]  # [E, K, H, M, 3]
         sq = ((sel - targets[:, None].to(sel.dtype)) ** 2).sum(-1).mean(2)  # [E, K, M]
@@ -83,10 +95,17 @@ class Objective:
         cost = track
         if self.effort:
             cost = cost + self.effort * (plans**2).mean(2)
-        if self.smoothness:
+        if self.smoothness or self.curvature:
             prev = previous[:, None, None].expand(e, k, 1, f).to(plans.dtype)
-            du = torch.diff(torch.cat([prev, plans], dim=2), dim=2)
-            cost = cost + self.smoothness * (du**2).mean(2)
+            p2 = previous if previous2 is None else previous2
+            prev2 = p2[:, None, None].expand(e, k, 1, f).to(plans.dtype)
+            seq = torch.cat([prev2, prev, plans], dim=2)
+            if self.smoothness:
+                du = torch.diff(seq[:, :, 1:], dim=2)
+                cost = cost + self.smoothness * (du**2).mean(2)
+            if self.curvature:
+                ddu = torch.diff(seq, n=2, dim=2)
+                cost = cost + self.curvature * (ddu**2).mean(2)
         return cost
 
     def distances(self, keypoints: np.ndarray, targets: np.ndarray) -> np.ndarray:

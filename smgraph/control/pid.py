@@ -112,7 +112,7 @@ class PID:
 
 #: The gains :func:`tune_pid` tries by default: kp x ki, kd = 0.
 DEFAULT_GRID: tuple[PIDGains, ...] = tuple(
-    PIDGains(kp, ki, 0.0) for kp in (0.1, 0.25, 0.5) for ki in (0.05, 0.15, 0.4)
+    PIDGains(kp, ki, 0.0) for kp in (0.0, 0.1, 0.3, 0.6) for ki in (0.1, 0.25, 0.5, 1.0)
 )
 
 

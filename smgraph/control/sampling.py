@@ -5,15 +5,15 @@ Each iteration draws K plans ``[E, K, H, F]`` (mm) per episode around a Gaussian
 with coefficient ``correlation``, default 0: independent per frame; correlated noise
 finds smooth deviations but not a plan's sharp turns), projects them onto the command
 limits, scores them all in one batched rollout and refits the Gaussian to the
-cheapest ``elites``. The first sample of every iteration is the current mean itself,
-so the returned plan is never worse than the warm start.
+cheapest ``elites``. The first sample of every iteration is the current mean itself.
+The plan returned is the last refitted mean (default) or the cheapest sample seen.
 
 ``per_finger`` (default): the cost is a sum over fingers (the hand's fingers never
-touch), so each finger's elites are chosen on its own cost term, and the returned
-plan takes each finger's commands from the candidate that was cheapest for that
-finger. Every candidate still moves all fingers at once through the model, so one
-rollout of K candidates scores K plans of every finger. ``per_finger=False`` ranks
-whole plans by their total cost.
+touch), so each finger's elites are chosen on its own cost term (and with
+``result="best"`` the returned plan takes each finger's commands from the candidate
+that was cheapest for that finger). Every candidate still moves all fingers at once
+through the model, so one rollout of K candidates scores K plans of every finger.
+``per_finger=False`` ranks whole plans by their total cost.
 """
 
 from __future__ import annotations
@@ -39,19 +39,29 @@ class CEMConfig:
     refitted to (1 <= elites <= samples). iterations: >= 1. init_std: the initial
     spread, mm. min_std: the smallest spread kept, mm. correlation: AR(1) coefficient
     of the noise along the horizon, in [0, 1). per_finger: see the module docstring.
-    seed: seeds the samples.
+    result: ``"mean"`` returns the Gaussian refitted after the last iteration (the
+    elites' mean: it averages out which samples happened to score best on a model's
+    small errors), ``"best"`` the cheapest sample seen. warm_std: from the second call
+    on (until :meth:`CEMPlanner.reset`) the spread starts from the last call's final
+    spread, shifted by a frame like the plan, kept within ``[warm_std, 1] x init_std``
+    (0: always ``init_std``): a plan that has converged is refined, not searched for
+    anew, so successive commands do not jitter. seed: seeds the samples.
     """
 
-    samples: int = 64
-    elites: int = 8
+    samples: int = 32
+    elites: int = 6
     iterations: int = 3
     init_std: float = 2.0
     min_std: float = 0.05
     correlation: float = 0.0
     per_finger: bool = True
+    result: str = "mean"
+    warm_std: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.result not in ("mean", "best"):
+            raise ValueError(f"CEMConfig.result must be 'mean' or 'best', got {self.result!r}")
         for name, lo in (("samples", 2), ("elites", 1), ("iterations", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
@@ -62,6 +72,8 @@ class CEMConfig:
             )
         if not (self.init_std > 0 and self.min_std >= 0):
             raise ValueError("CEMConfig.init_std must be > 0 and min_std >= 0 (mm)")
+        if not 0.0 <= self.warm_std <= 1.0:
+            raise ValueError(f"CEMConfig.warm_std must be in [0, 1], got {self.warm_std}")
         if not 0.0 <= self.correlation < 1.0:
             raise ValueError(f"CEMConfig.correlation must be in [0, 1), got {self.correlation}")
 
@@ -74,6 +86,11 @@ class CEMPlanner:
     def __init__(self, config: CEMConfig | None = None) -> None:
         self.config = config or CEMConfig()
         self._gen = torch.Generator().manual_seed(self.config.seed)
+        self._std: Tensor | None = None
+
+    def reset(self) -> None:
+        """Forget the last spread (a new batch of episodes)."""
+        self._std = None
 
     def _noise(self, e: int, k: int, h: int, f: int, dtype: torch.dtype) -> Tensor:
         rho = self.config.correlation
@@ -91,8 +108,8 @@ class CEMPlanner:
     def plan(
         self, cost_fn: CostFn, init: Tensor, previous: Tensor, limits: CommandLimits
     ) -> tuple[Tensor, Tensor]:
-        """The cheapest plan found: [E, H, F] mm and its cost [E] (the sum of the per-finger
-        costs of the candidates it was assembled from).
+        """The plan [E, H, F] mm (``config.result``) and the cost [E] of the cheapest
+        samples seen (the sum of each finger's cheapest).
 
         cost_fn: plans [E, K, H, F] -> per-finger cost [E, K, F].
         init: the warm start [E, H, F]; previous: the last applied commands [E, F].
@@ -103,6 +120,9 @@ class CEMPlanner:
         prev = previous[:, None]
         mean = limits.project(init, previous)
         std = torch.full_like(mean, cfg.init_std)
+        if cfg.warm_std > 0 and self._std is not None and self._std.shape == mean.shape:
+            shifted = torch.cat([self._std[:, 1:], self._std[:, -1:]], dim=1)
+            std = shifted.clamp(cfg.warm_std * cfg.init_std, cfg.init_std)
         best = mean.clone()
         best_cost = torch.full((e, f), float("inf"), dtype=init.dtype)
         for _ in range(cfg.iterations):
@@ -123,5 +143,8 @@ class CEMPlanner:
             el = samples.gather(1, idx[:, :, None, :].expand(e, n_el, h, f))  # [E, n_el, H, F]
             mean = el.mean(1)
             std = el.std(1, unbiased=False).clamp_min(cfg.min_std) if n_el > 1 else std
+        self._std = std
+        if cfg.result == "mean":  # its cost stays the best sample's: no extra rollout
+            best = limits.project(mean, previous)
         total = best_cost[:, :1] if not cfg.per_finger else best_cost
         return best, total.sum(-1)
