@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from smgraph.checkpoint import atomic_write_text
 from smgraph.control.dynamics import History, LearnedDynamics, load_dynamics
 from smgraph.control.episode import EpisodeResult, episode_metrics, run_episodes
 from smgraph.control.gradient import GradientConfig, GradientPlanner
@@ -58,7 +59,9 @@ BASELINES = ("open-loop", "pid", "simulator")
 class ControlConfig:
     """Everything a ``python -m smgraph.control`` run does.
 
-    runs: training run directories (one MPC per run and planner). data: the folder of
+    runs: training run directories (one MPC per run and planner). labels: their names
+    in the tables (default: the model's name, and the run's folder where two share
+    it). data: the folder of
     split stores. split: where the episodes' hands come from. task: ``reach`` or
     ``track``. episodes: E. nodes: ``"tips"`` or ``"all"`` (the whole hand's pose).
     planners: planners of the learned MPCs. baselines: among ``open-loop``, ``pid``,
@@ -70,6 +73,7 @@ class ControlConfig:
     """
 
     runs: list[str]
+    labels: list[str] | None = None
     data: str = "data"
     split: str = "test_base"
     task: str = "reach"
@@ -107,6 +111,8 @@ class ControlConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        if self.labels is not None and len(self.labels) != len(self.runs):
+            raise ValueError(f"{len(self.labels)} labels for {len(self.runs)} runs")
         if self.timing_steps < 0:
             raise ValueError(f"timing_steps must be >= 0, got {self.timing_steps}")
         if self.mpc.history > self.task_config.history:
@@ -240,6 +246,12 @@ def run_control(
     nodes = None if cfg.nodes == "tips" else np.arange(n)
     # the learned models first: a bad run fails before any simulation
     dynamics = [load_dynamics(r, n, f) for r in cfg.runs]
+    names = [d.name for d in dynamics]
+    for i, d in enumerate(dynamics):
+        if cfg.labels is not None:
+            d.name = cfg.labels[i]
+        elif names.count(d.name) > 1:
+            d.name = f"{d.name} {Path(cfg.runs[i]).name}"
     for r, dyn in zip(cfg.runs, dynamics, strict=True):
         if dyn.history_frames > cfg.mpc.history:
             raise ValueError(
@@ -321,12 +333,12 @@ def run_control(
             f"{m['wall_s']:.0f} s")  # fmt: skip
         if timed and cfg.timing_steps:
             report["timing"][name] = time_controller(ctrl, res, task, cfg.timing_steps)
+        if json_path is not None:  # after every controller: a long run keeps what it did
+            atomic_write_text(json.dumps(report, indent=2) + "\n", json_path)
     if plots_dir is not None:
         report["plots"] = _plots(Path(plots_dir), report, results, task)
     if json_path is not None:
-        path = Path(json_path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(report, indent=2) + "\n")
+        atomic_write_text(json.dumps(report, indent=2) + "\n", json_path)
     return report
 
 
@@ -372,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Control simulated hands with trained models (MPC) against baselines.",
     )
     p.add_argument("runs", nargs="*", help="training run directories (one MPC each)")
+    p.add_argument("--labels", help="comma list: the runs' names in the table")
     p.add_argument("--data", default="data", help="directory of split stores")
     p.add_argument("--split", default="test_base", help="split the episodes' hands come from")
     p.add_argument("--task", default="reach", choices=TASKS)
@@ -428,6 +441,7 @@ def config_from_args(args: argparse.Namespace) -> ControlConfig:
                           iterations=args.sim_iterations or cem.iterations)  # fmt: skip
     return ControlConfig(
         runs=list(args.runs),
+        labels=list(_csv(args.labels)) if args.labels else None,
         data=args.data,
         split=args.split,
         task=args.task,

@@ -111,7 +111,8 @@ def run_episodes(
 def episode_metrics(result: EpisodeResult) -> dict[str, Any]:
     """Summary of a run (mm, N, ms; over every episode and controlled node).
 
-    ``final_error_median`` / ``_mean`` / ``_p90``: the distance at the last control frame;
+    ``final_error_median`` / ``_mean`` / ``_p90``: the distance at the last control frame
+    (``final_errors`` [E][M]: each node's);
     ``mean_error``: the distance averaged over control frames 1 .. frames (tracking
     quality, or how fast a reach gets there); ``error_over_time_mean`` and ``_median``
     [frames + 1]: per control frame; ``effort_mm``: the mean command over the control
@@ -133,6 +134,7 @@ def episode_metrics(result: EpisodeResult) -> dict[str, Any]:
         "final_error_median": float(np.median(final)),
         "final_error_mean": float(final.mean()),
         "final_error_p90": float(np.percentile(final, 90)),
+        "final_errors": err[:, -1].tolist(),
         "mean_error": float(err[:, 1:].mean()),
         "initial_error_mean": float(err[:, 0].mean()),
         "error_over_time_mean": err.mean(axis=(0, 2)).tolist(),

@@ -45,12 +45,19 @@ class MPCConfig:
     horizon: H, planned frames (>= 1). history: frames of history read (>= the
     dynamics' own need). correction: ``"drift"`` or ``"none"`` (module docstring).
     correction_gain: weight of the newest miss in the average, in (0, 1].
+    integral: integral action, >= 0 (0: off): the controlled nodes' targets are shifted
+    by ``integral`` times the running sum of their observed misses (target - observed,
+    mm), so a steady offset that the model leaves is driven to zero as a PID's integral
+    term drives it; a node's miss is summed only while it is within ``integral_zone`` mm
+    of its target (no wind-up during the approach).
     """
 
     horizon: int = 10
     history: int = 50
     correction: str = "drift"
     correction_gain: float = 0.5
+    integral: float = 0.0
+    integral_zone: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("horizon", "history"):
@@ -59,6 +66,8 @@ class MPCConfig:
                 raise ValueError(f"MPCConfig.{name} must be an int >= 1, got {v!r}")
         if self.correction not in CORRECTIONS:
             raise ValueError(f"MPCConfig.correction must be one of {CORRECTIONS}")
+        if not (isinstance(self.integral, int | float) and 0.0 <= self.integral < 10.0):
+            raise ValueError(f"MPCConfig.integral must be in [0, 10), got {self.integral!r}")
         if not 0.0 < self.correction_gain <= 1.0:
             raise ValueError(
                 f"MPCConfig.correction_gain must be in (0, 1], got {self.correction_gain}"
@@ -101,6 +110,7 @@ class MPC:
         self._plan: Tensor | None = None
         self._expected: np.ndarray | None = None
         self._drift: np.ndarray | None = None
+        self._offset: np.ndarray | None = None
         self.last_prediction: np.ndarray | None = None
 
     @property
@@ -112,6 +122,7 @@ class MPC:
         self._plan = None
         self._expected = None
         self._drift = None
+        self._offset = None
         self.last_prediction = None
         reset = getattr(self.planner, "reset", None)
         if callable(reset):
@@ -133,7 +144,16 @@ class MPC:
         h = self.config.horizon
         hist = history.last(self.config.history)
         latest = hist.positions[:, -1]
-        tgt = torch.as_tensor(check_targets(targets, latest, self.objective, h))
+        tgt_np = check_targets(targets, latest, self.objective, h)
+        if self.config.integral > 0:
+            # the miss now: the target of the frame just observed is the one the last step
+            # aimed at, approximated by the first target ahead
+            miss = tgt_np[:, 0] - latest[:, self.objective.nodes]
+            near = np.linalg.norm(miss, axis=-1, keepdims=True) < self.config.integral_zone
+            step = self.config.integral * miss * near
+            self._offset = step if self._offset is None else self._offset + step
+            tgt_np = tgt_np + self._offset[:, None]
+        tgt = torch.as_tensor(tgt_np)
         previous = torch.as_tensor(hist.commands[:, -1], dtype=torch.float64)
         previous2 = torch.as_tensor(
             hist.commands[:, -2 if hist.n_frames > 1 else -1], dtype=torch.float64
