@@ -77,6 +77,7 @@ __all__ = [
     "default_arrays",
     "jsonable",
     "open_store",
+    "store_info",
     "validate_store",
     "write_samples",
     "write_store",
@@ -671,9 +672,7 @@ def _load(group: zarr.Group, name: str, where: str) -> np.ndarray:
         raise StoreError(f"{where}: array {name} unreadable ({type(exc).__name__}: {exc})") from exc
 
 
-def _validate(group: zarr.Group, require_complete: bool) -> dict[str, np.ndarray]:
-    where = _where(group)
-    attrs = dict(group.attrs)
+def _check_schema(attrs: Mapping[str, Any], where: str) -> None:
     if "schema_version" not in attrs:
         raise StoreError(f"{where}: not a store (no schema_version attribute)")
     if attrs["schema_version"] != SCHEMA_VERSION:
@@ -681,6 +680,12 @@ def _validate(group: zarr.Group, require_complete: bool) -> dict[str, np.ndarray
             f"{where}: schema_version {attrs['schema_version']!r} is not supported "
             f"(this software reads version {SCHEMA_VERSION})"
         )
+
+
+def _validate(group: zarr.Group, require_complete: bool) -> dict[str, np.ndarray]:
+    where = _where(group)
+    attrs = dict(group.attrs)
+    _check_schema(attrs, where)
     for key in ("split", "fps", "frames"):
         if key not in attrs:
             raise StoreError(f"{where}: attribute {key!r} missing")
@@ -748,6 +753,26 @@ def validate_store(path: str | os.PathLike, require_complete: bool = True) -> di
         n_fingers=data["actions"].shape[2],
         n_complete=int(data["complete"].sum()),
     )
+    return info
+
+
+def store_info(path: str | os.PathLike) -> dict[str, Any]:
+    """The attributes and sizes of a store from its metadata alone, no array read:
+    the group attributes plus ``n_samples``, ``n_frames``, ``n_nodes`` and
+    ``n_fingers``. Raises :class:`StoreError` for a directory that is not a store of
+    this schema version (the arrays themselves are checked by :func:`validate_store`)."""
+    group = _open_group(path, mode="r")
+    where = _where(group)
+    info = dict(group.attrs)
+    _check_schema(info, where)
+    shapes = {}
+    for name in ("positions", "actions"):
+        try:
+            shapes[name] = tuple(int(x) for x in group[name].shape)
+        except KeyError:
+            raise StoreError(f"{where}: arrays missing: [{name!r}]") from None
+    s, t, n = shapes["positions"][:3]
+    info.update(n_samples=s, n_frames=t, n_nodes=n, n_fingers=shapes["actions"][-1])
     return info
 
 

@@ -525,12 +525,15 @@ def test_a_cached_run_ignores_only_where_and_how_fast_it_ran(tmp_path: Path, mon
 
 
 def _fake_store(path: Path, samples: int, seed: int) -> None:
-    import numpy as np
-    import zarr
+    from softsim.store import write_store
 
-    group = zarr.open_group(str(path), mode="w")
-    group.create_array("positions", data=np.zeros((samples, 2, 3, 3), np.float32))
-    group.attrs.update({"seed": seed, "protocol": {"n_configs": 2}})
+    arrays = {
+        "positions": np.zeros((samples, 2, 3, 3), np.float32),
+        "actions": np.zeros((samples, 2, 1), np.float32),
+        "edges": np.zeros((samples, 3, 3), np.uint8),
+    }
+    attrs = {"split": path.stem, "fps": 8.0, "seed": seed, "protocol": {"n_configs": 2}}
+    write_store(path, arrays, attrs, overwrite=True)
 
 
 def test_a_cached_run_or_evaluation_is_not_reused_for_other_data(tmp_path: Path, monkeypatch):
@@ -640,8 +643,8 @@ def test_parallel_runs_equal_sequential_ones(tmp_path: Path, one_thread):
     seq = E.ExperimentSettings(out=tmp_path / "seq", **kw)
     variants = [E.Variant("linear")]
     evaluations = {v: [("test_base", 10)] for v in variants}
-    assert E._run_parallel(par, variants, evaluations, [0]) == 1
-    assert E._run_parallel(par, variants, evaluations, [0]) == 0  # all cached
+    assert E.run_parallel(par, variants, evaluations, [0]) == 1
+    assert E.run_parallel(par, variants, evaluations, [0]) == 0  # all cached
     for v in variants:
         E.train_run(v, 0, seq)
         a = E.evaluate_run(v, 0, "test_base", 10, par)
@@ -720,7 +723,7 @@ def test_parallel_runs_train_matched_runs_after_their_sources(tmp_path: Path, on
     source = E.Variant("nri-rnn", "supervised")
     matched = E.Variant("nri-rnn", "supervised", protocol="dense", match="steps")
     evaluations = {source: [("test_base", 10)], matched: [("test_base", 10)]}
-    assert E._run_parallel(par, [matched, source], evaluations, [0]) == 2
+    assert E.run_parallel(par, [matched, source], evaluations, [0]) == 2
     done = json.loads((E.run_dir(par, matched, 0) / E.DONE_FILE).read_text())
     src = json.loads((E.run_dir(par, source, 0) / E.DONE_FILE).read_text())
     assert done["config"]["max_steps"] == src["train_steps"]
