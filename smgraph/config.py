@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from softsim.device import check_device
+
 #: The authors' baselines (``joaodalmeida/SMG``, ``models/linear_baseline.py`` and
 #: ``models/lstm_baseline.py``), see :mod:`smgraph.models.paper_baselines`.
 PAPER_MODEL_NAMES = ("linear-paper", "mlp-paper", "lstm-paper")
@@ -42,7 +44,6 @@ SMG_BURN_IN_MODELS = ("nri-rnn", "lstm-paper")
 DEFAULT_BURN_IN = {"lstm": 50, "lstm-paper": 50}
 EDGE_MODES = ("supervised", "unsupervised")
 NORMALISATIONS = ("minmax", "standard", "scalar")
-DEVICES = ("auto", "cpu", "cuda")
 PROTOCOLS = ("dense", "paper")
 
 
@@ -150,7 +151,8 @@ class TrainConfig:
         permute_nodes: shuffle the node order of every training sample (augmentation;
             edges are permuted to match).
         seed: seeds the model initialisation, the loader shuffles and the Gumbel noise.
-        device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
+        device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA when available;
+            :mod:`softsim.device`).
         max_train_batches, max_valid_batches: cap the batches per epoch (``None``: all).
         threads: torch intra-op CPU threads (``None``: torch's default, one per core).
             On a small, busy machine 1 can be several times faster than the default.
@@ -262,7 +264,7 @@ class TrainConfig:
         _check_choice("model", self.model, MODEL_NAMES)
         _check_choice("edges", self.edges, EDGE_MODES)
         _check_choice("normalisation", self.normalisation, NORMALISATIONS)
-        _check_choice("device", self.device, DEVICES)
+        check_device(self.device)
         _check_choice("protocol", self.protocol, PROTOCOLS)
         for name in ("skip_first", "use_velocity", "permute_nodes", "smg_burn_in", "tf32"):
             if not isinstance(getattr(self, name), bool):

@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from softsim.device import add_device_argument
+
 #: One representative run per model family: (family, Variant keyword arguments).
 FAMILIES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("last", {"model": "last"}),
@@ -191,12 +193,13 @@ def _log(msg: str) -> None:
     print(f"[plan_cost] {msg}", file=sys.stderr, flush=True)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``python -m smgraph.plan_cost``."""
     p = argparse.ArgumentParser(prog="python -m smgraph.plan_cost", description=__doc__)
     p.add_argument("--data", type=Path, required=True, help="directory of the split stores")
     p.add_argument("--json", type=Path, help="write the measurement and the estimate here")
     p.add_argument("--batches", type=int, default=3, help="training batches timed per family")
-    p.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"))
+    add_device_argument(p, default="cpu", help="where the timed runs train and evaluate")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--hidden", type=int, help="every hidden width (default: the models' own)")
@@ -209,7 +212,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="family -> epochs, JSON, e.g. '{\"nri-rnn\": 40}'",
     )
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m smgraph.plan_cost``; returns the exit status."""
+    args = build_parser().parse_args(argv)
     typical = dict(args.epochs_typical or {})
     if args.results is not None:
         typical.update(_typical_from_results(args.results))

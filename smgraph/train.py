@@ -70,6 +70,7 @@ from smgraph.data import (
     train_window_range,
 )
 from smgraph.models.base import DynamicsModel, ModelConfig, ModelInput, ModelOutput
+from softsim.device import add_device_argument
 
 #: Fields that may change when a run is resumed (everything else must match).
 RESUMABLE_FIELDS = (
@@ -644,8 +645,8 @@ def _floats(text: str) -> list[float]:
     return [float(x) for x in text.replace(",", " ").split()]
 
 
-def parser() -> argparse.ArgumentParser:
-    """The command-line interface."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface (every flag defaults to ``None``: the config's value)."""
     p = argparse.ArgumentParser(
         prog="python -m smgraph.train", description="Train a dynamics model on the stores."
     )
@@ -680,7 +681,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--normalisation", help="minmax | standard")
     p.add_argument("--permute-nodes", action="store_true", default=None)
     p.add_argument("--seed", type=int)
-    p.add_argument("--device", help="auto | cpu | cuda")
+    add_device_argument(p, default=None, help=f"where the run trains (default {d.device})")
     p.add_argument("--max-train-batches", type=int)
     p.add_argument("--max-valid-batches", type=int)
     p.add_argument("--threads", type=int, help="torch CPU threads (default: one per core)")
@@ -734,7 +735,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m smgraph.train``; returns the exit status."""
-    args = parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
         run_dir = train(cfg, resume=args.resume, progress=not args.no_progress)

@@ -18,6 +18,7 @@ import re
 
 __all__ = [
     "DEFAULT_DEVICE",
+    "DEVICE_FORMS",
     "DEVICE_HELP",
     "add_device_argument",
     "check_device",
@@ -27,6 +28,8 @@ __all__ = [
 
 DEFAULT_DEVICE = "auto"
 DEVICE_HELP = "cpu, cuda, cuda:N (the N-th GPU) or auto (a GPU where there is one; default)"
+#: The four forms, for a flag whose default is another one.
+DEVICE_FORMS = "cpu, cuda, cuda:N (the N-th GPU) or auto (a GPU where there is one)"
 _FORM = re.compile(r"cpu|cuda|cuda:\d+|auto")
 
 
@@ -73,6 +76,17 @@ def _argument(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_device_argument(parser: argparse.ArgumentParser) -> None:
-    """``--device`` (:data:`DEFAULT_DEVICE`, :data:`DEVICE_HELP`), checked as it is parsed."""
-    parser.add_argument("--device", type=_argument, default=DEFAULT_DEVICE, help=DEVICE_HELP)
+def add_device_argument(
+    parser: argparse.ArgumentParser,
+    default: str | None = DEFAULT_DEVICE,
+    help: str | None = None,
+) -> None:
+    """``--device``, checked as it is parsed. ``default``: :data:`DEFAULT_DEVICE`
+    (help :data:`DEVICE_HELP`) unless a command needs another; ``help``: what the flag
+    places where (the four forms and the default are added)."""
+    if help is None and default == DEFAULT_DEVICE:
+        text = DEVICE_HELP
+    else:
+        text = (f"{help}: " if help else "") + DEVICE_FORMS
+        text += f"; default {default}" if default is not None else ""
+    parser.add_argument("--device", type=_argument, default=default, help=text)

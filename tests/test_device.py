@@ -79,11 +79,54 @@ def test_torch_and_warp_resolve_with_their_own_gpu_count():
         "softsim.tools.realism",
         "softsim.tools.render",
         "smgraph.evaluate",
+        "smgraph.experiments",
     ],
 )
 def test_every_device_flag_is_the_shared_one(command):
     import importlib
 
     module = importlib.import_module(command)
-    action = next(a for a in module.build_parser()._actions if "--device" in a.option_strings)
+    action = _device_action(module.build_parser())
     assert action.default == DEFAULT_DEVICE and action.help == DEVICE_HELP
+
+
+def _device_action(parser: argparse.ArgumentParser) -> argparse.Action:
+    """The ``--device`` action of ``parser`` or of its first subcommand that has one."""
+    for a in parser._actions:
+        if "--device" in a.option_strings:
+            return a
+        if isinstance(a, argparse._SubParsersAction):
+            return _device_action(next(iter(a.choices.values())))
+    raise AssertionError("no --device flag")
+
+
+@pytest.mark.parametrize(
+    ("command", "default"),
+    [("smgraph.train", None), ("smgraph.control.cli", "cpu"), ("smgraph.plan_cost", "cpu")],
+)
+def test_flags_with_another_default_check_the_same_four_forms(command, default, capsys):
+    import importlib
+
+    parser = importlib.import_module(command).build_parser()
+    args = ["--data", "d"] if command == "smgraph.plan_cost" else []
+    assert parser.parse_args(args).device == default
+    assert parser.parse_args([*args, "--device", "cuda:2"]).device == "cuda:2"
+    with pytest.raises(SystemExit):
+        parser.parse_args([*args, "--device", "gpu"])
+    assert "cuda:N" in capsys.readouterr().err
+
+
+def test_smgraph_configs_take_every_device_form():
+    from smgraph.config import TrainConfig
+    from smgraph.control.cli import ControlConfig
+    from smgraph.experiments import ExperimentSettings
+
+    for make in (
+        lambda d: TrainConfig(device=d),
+        lambda d: ExperimentSettings(device=d),
+        lambda d: ControlConfig(runs=[], device=d),
+    ):
+        for name in ("cpu", "cuda", "cuda:1", "auto"):
+            assert make(name).device == name
+        with pytest.raises(ValueError, match="cuda:N"):
+            make("gpu")

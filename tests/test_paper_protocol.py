@@ -80,15 +80,15 @@ def test_paper_budgets_are_smgs_script_defaults():
 
 
 def test_cli_protocol_paper_takes_the_budget_and_flags_override():
-    cfg = train_mod.config_from_args(train_mod.parser().parse_args(["--protocol", "paper"]))
+    cfg = train_mod.config_from_args(train_mod.build_parser().parse_args(["--protocol", "paper"]))
     assert (cfg.protocol, cfg.epochs, cfg.patience, cfg.lr_decay_every) == ("paper", 220, 5, 100)
     assert cfg.eval_t0 == 51 and cfg.batch_size == 32
     assert cfg.extra == {"output_init": "torch"}
     args = ["--protocol", "paper", "--extra", '{"baseline_hidden": 8}']
-    cfg = train_mod.config_from_args(train_mod.parser().parse_args(args))
+    cfg = train_mod.config_from_args(train_mod.build_parser().parse_args(args))
     assert cfg.extra == {"output_init": "torch", "baseline_hidden": 8}  # merged, not replaced
     args = ["--protocol", "paper", "--model", "lstm-paper", "--epochs", "7"]
-    cfg = train_mod.config_from_args(train_mod.parser().parse_args(args))
+    cfg = train_mod.config_from_args(train_mod.build_parser().parse_args(args))
     assert (cfg.epochs, cfg.patience, cfg.lr_decay_every) == (7, 40, 200)
     assert TrainConfig().protocol == "dense"
     with pytest.raises(ValueError, match="prediction_steps must be >= 2"):

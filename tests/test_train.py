@@ -79,7 +79,7 @@ def test_config_json_round_trip(tmp_path: Path) -> None:
         ({"prior": [0.5, 0.5]}, "prior applies to unsupervised NRI only"),
         ({"dropout": 1.0}, r"dropout must be in \[0, 1\)"),
         ({"burn_in": 60}, "eval_t0=55 must be >= burn_in=60"),
-        ({"device": "tpu"}, "device must be one of"),
+        ({"device": "tpu"}, "device must be cpu, cuda, cuda:N or auto"),
         ({"extra": {"bogus": 1}}, "not model options"),
         ({"model": "mlp", "skip_first": True}, "skip_first applies to NRI"),
     ],

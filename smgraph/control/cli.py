@@ -48,6 +48,7 @@ from smgraph.control.plant import HandBatch, Plant, SoftsimPlant
 from smgraph.control.sampling import CEMConfig, CEMPlanner
 from smgraph.control.simulator import SimulatorDynamics
 from smgraph.control.tasks import TASKS, Task, TaskConfig, make_task
+from softsim.device import add_device_argument, check_device, warp_device
 
 __all__ = ["ControlConfig", "load_hands", "main", "make_plant", "run_control"]
 
@@ -68,8 +69,8 @@ class ControlConfig:
     ``simulator``. pid_gains: None tunes them on the training split's hands
     (``pid_tune_episodes`` of them). timing_steps: control steps of one episode timed
     per MPC. threads: torch intra-op threads. device: the simulator's Warp device
-    ("cpu", "cuda"; the models plan on the CPU). The remaining fields are the parts'
-    configs.
+    (``cpu``, ``cuda``, ``cuda:N`` or ``auto``, :mod:`softsim.device`; the models plan
+    on the CPU). The remaining fields are the parts' configs.
     """
 
     runs: list[str]
@@ -99,6 +100,7 @@ class ControlConfig:
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {self.task!r}")
+        check_device(self.device)
         if self.nodes not in ("tips", "all"):
             raise ValueError(f"nodes must be 'tips' or 'all', got {self.nodes!r}")
         for p in self.planners:
@@ -265,8 +267,10 @@ def run_control(
     obj = _objective(cfg, f, task.nodes)
     rate = plant_rate(task, cfg.limits)
 
+    device = cfg.device if make_fn is not None else warp_device(cfg.device)
+
     def make(h: HandBatch) -> Plant:
-        return make_fn(h) if make_fn is not None else make_plant(h, rate, task.fps, cfg.device)
+        return make_fn(h) if make_fn is not None else make_plant(h, rate, task.fps, device)
 
     report: dict[str, Any] = {
         "task": cfg.task,
@@ -287,7 +291,7 @@ def run_control(
         def make_tune(h: HandBatch) -> Plant:
             if make_fn is not None:
                 return make_fn(h)
-            return make_plant(h, tune_rate, task.fps, cfg.device)
+            return make_plant(h, tune_rate, task.fps, device)
 
         pid_gains, rows = tune_pid(make_tune, tune_task, limits=cfg.limits)
         report["pid_tuning"] = rows
@@ -411,7 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim-iterations", type=int, help="CEM iterations of the true-simulator MPC")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
-    p.add_argument("--device", default="cpu", help="the simulator's device: cpu or cuda")
+    add_device_argument(p, default="cpu", help="the simulator's Warp device")
     p.add_argument("--timing-steps", type=int, default=10)
     p.add_argument("--json", dest="json_path", help="write the report here")
     p.add_argument("--plots", action="store_true", help="write figures and a GIF")

@@ -19,6 +19,7 @@ from smgraph.experiments.plan import plan_evaluations
 from smgraph.experiments.runner import RESULTS_FILE, run_paper
 from smgraph.experiments.settings import OVERRIDES, ExperimentSettings, settings_plan
 from smgraph.report import write_report
+from softsim.device import add_device_argument
 
 __all__ = ["build_parser", "main", "print_plan", "settings_from_args"]
 
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument(
             "--seeds", type=int, default=None, help="number of seeds (default 3, quick 1)"
         )
-        sp.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+        add_device_argument(sp)
         sp.add_argument(
             "--jobs", type=int, default=1, help="runs trained at once, one process each (default 1)"
         )

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from smgraph.config import MODEL_NAMES, PROTOCOLS
 from smgraph.experiments.plan import TableSpec, paper_plan
+from softsim.device import check_device
 
 __all__ = ["OVERRIDES", "QUICK", "QUICK_DATA", "ExperimentSettings", "settings_plan"]
 
@@ -32,7 +33,8 @@ class ExperimentSettings:
 
     data: directory of the zarr stores (generated there when missing). out: results
     directory. quick: tiny data, tiny models, few epochs (a few-minute look).
-    seeds: seeds 0..seeds-1 (mean and std over them). device: ``auto``/``cpu``/``cuda``.
+    seeds: seeds 0..seeds-1 (mean and std over them). device: ``cpu``, ``cuda``,
+    ``cuda:N`` or ``auto`` (:mod:`softsim.device`).
     protocol: the training protocol of the paper's tables (``"paper"``: the authors'
     budget, :func:`smgraph.config.paper_defaults`; ``"dense"``: ours).
     The remaining fields override the mode's defaults (``None`` keeps them): epochs,
@@ -84,8 +86,7 @@ class ExperimentSettings:
             self.seeds = 1 if self.quick else 3
         if self.threads is None and self.quick:
             self.threads = 1
-        if self.device not in ("auto", "cpu", "cuda"):
-            raise ValueError(f"device must be one of auto, cpu, cuda; got {self.device!r}")
+        check_device(self.device)
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, got {self.protocol!r}")
         for name in ("seeds", *OVERRIDES, "bench_repeats", "threads", "jobs", "train_subset"):
