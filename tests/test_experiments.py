@@ -727,3 +727,19 @@ def test_parallel_runs_train_matched_runs_after_their_sources(tmp_path: Path, on
     done = json.loads((E.run_dir(par, matched, 0) / E.DONE_FILE).read_text())
     src = json.loads((E.run_dir(par, source, 0) / E.DONE_FILE).read_text())
     assert done["config"]["max_steps"] == src["train_steps"]
+
+
+def test_skipped_models_are_neither_trained_nor_evaluated(tmp_path: Path, one_thread):
+    data = tmp_path / "data"
+    write_split_stores(data, samples=4)
+    kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
+    settings = E.ExperimentSettings(out=tmp_path / "out", jobs=2, skip_models=("mlp",), **kw)
+    variants = [E.Variant("linear"), E.Variant("mlp")]
+    evaluations = {v: [("test_base", 10)] for v in variants}
+    assert E.run_parallel(settings, variants, evaluations, [0]) == 1
+    assert (E.run_dir(settings, variants[0], 0) / E.DONE_FILE).is_file()
+    assert not E.run_dir(settings, variants[1], 0).exists()
+    args = E.build_parser().parse_args(["plan", "--skip-models", "lstm-paper,mlp"])
+    assert E.settings_from_args(args).skip_models == ("lstm-paper", "mlp")
+    with pytest.raises(ValueError, match="skip_models"):
+        E.ExperimentSettings(skip_models=("nope",))

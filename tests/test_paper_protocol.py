@@ -387,6 +387,32 @@ def test_lstm_paper_is_two_layers_of_width_n_times_hidden():
     assert model.fc1_1.bias[0].item() == pytest.approx(0.1)  # SMG's init_weights
 
 
+@pytest.mark.parametrize("smg_burn_in", [False, True])
+def test_lstm_paper_runs_its_true_frames_as_one_sequence_like_frame_by_frame(smg_burn_in):
+    """The burn-in in one LSTM call gives the frame-by-frame rollout's predictions and
+    gradients (to rounding)."""
+    model = _paper_model("lstm-paper", lstm_burn_in=5, smg_burn_in=smg_burn_in)
+    inp = _rand_input(model, 4)
+    truth = model.burn_in + 1 if smg_burn_in else model.burn_in
+
+    def frame_by_frame() -> torch.Tensor:
+        state, preds = None, []
+        for t in range(model.burn_in - 1 + 4):
+            x = inp.positions[:, :, t] if t < truth else preds[-1]
+            nxt, state = model._step(x, inp.actions[:, t + 1], state)
+            if t >= model.burn_in - 1:
+                preds.append(nxt)
+        return torch.stack(preds, dim=2)
+
+    fast = model(inp, 4).predictions
+    ref = frame_by_frame()
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-6)
+    g_fast = torch.autograd.grad(fast.square().sum(), list(model.parameters()))
+    g_ref = torch.autograd.grad(ref.square().sum(), list(model.parameters()))
+    for a, b in zip(g_fast, g_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.parametrize("name", ["linear-paper", "mlp-paper", "lstm-paper"])
 def test_paper_baselines_train_under_the_paper_protocol(data: Path, tmp_path: Path, name):
     run = train(paper_cfg(data, tmp_path / name, model=name, epochs=2), progress=False)

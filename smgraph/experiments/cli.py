@@ -88,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
             help="comma-separated models trained on the CPU whatever --device says (on a GPU "
             "machine: the small baselines, e.g. last,linear,mlp)",
         )
+        sp.add_argument(
+            "--skip-models",
+            default="",
+            help="comma-separated models whose runs this call does not train or evaluate "
+            "(their cells stay pending; e.g. lstm-paper, left for a machine with time for it)",
+        )
         overrides = {
             "epochs": "most epochs per run (default: the training default, 100; quick 3)",
             "max-train-batches": "training batches per epoch at most (a budget; default all)",
@@ -139,6 +145,7 @@ def settings_from_args(args: argparse.Namespace) -> ExperimentSettings:
         "time_budget": args.time_budget,
         "train_subset": args.train_subset,
         "cpu_models": tuple(m for m in args.cpu_models.split(",") if m.strip()),
+        "skip_models": tuple(m for m in args.skip_models.split(",") if m.strip()),
     }
     for name in OVERRIDES:
         kw[name] = getattr(args, name)

@@ -169,38 +169,50 @@ def run_parallel(
     deadline: float | None = None,
 ) -> int:
     """Train and evaluate every missing run in ``settings.jobs`` processes; returns how
-    many were trained. Runs matched to another run's budget go in a second wave, once
-    their sources are done. The results land in the cache, which the caller then reads.
+    many were trained. A run matched to another run's budget starts once its source is
+    done (or, if the source is not done when nothing else is left, last). The results
+    land in the cache, which the caller then reads. Runs of ``settings.skip_models``
+    are left out.
 
     The longest runs start first (the authors' LSTM, then the NRI-rnn, ...), so the
-    last wave is not one long run alone."""
+    last runs are not one long run alone."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     order = {m: i for i, m in enumerate(("lstm-paper", "nri-rnn", "nri-mlp", "lstm"))}
-
-    def todo(wave: int) -> list[tuple[Variant, int]]:
-        items = [
+    items = sorted(
+        (
             (v, s)
             for s in seeds
             for v in variants
-            if (v.source is not None) == (wave == 1) and _incomplete(settings, v, s, evaluations[v])
-        ]
-        return sorted(items, key=lambda vs: order.get(vs[0].model, len(order)))
+            if v.model not in settings.skip_models and _incomplete(settings, v, s, evaluations[v])
+        ),
+        key=lambda vs: order.get(vs[0].model, len(order)),
+    )
+    if not items or past(deadline):
+        return 0
+
+    def source_done(v: Variant, s: int) -> bool:
+        return v.source is None or (run_dir(settings, v.source, s) / DONE_FILE).is_file()
 
     trained = 0
+    log(f"{len(items)} runs on {settings.jobs} processes")
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=settings.jobs, mp_context=ctx) as pool:
-        for wave in (0, 1):
-            items = todo(wave)
-            if not items or past(deadline):
-                continue
-            log(f"{len(items)} runs on {settings.jobs} processes")
-            futures = {
-                pool.submit(_train_and_evaluate, v, s, evaluations[v], settings, deadline): (v, s)
-                for v, s in items
-            }
-            for f, (v, s) in futures.items():
+        running: dict[Any, tuple[Variant, int]] = {}
+        while items or running:
+            ready = [vs for vs in items if source_done(*vs)] or ([] if running else items)
+            if past(deadline):
+                ready = []
+            for v, s in ready:
+                items.remove((v, s))
+                job = pool.submit(_train_and_evaluate, v, s, evaluations[v], settings, deadline)
+                running[job] = (v, s)
+            if not running:
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for f in finished:
+                v, s = running.pop(f)
                 try:
                     trained += f.result()
                 except Exception as exc:  # reported by the sequential pass, which retries it
@@ -250,6 +262,9 @@ def _run_plan(
         for v in ordered:
             i += 1
             was_done = (run_dir(settings, v, seed) / DONE_FILE).is_file()
+            if not was_done and v.model in settings.skip_models:
+                pending.append(f"{v.key} seed {seed} (skipped: skip_models)")
+                continue
             if not was_done and not past(limit()):
                 log(f"run {i}/{total}")
             try:

@@ -50,7 +50,9 @@ class ExperimentSettings:
     is written from what finished, and the same command continues), cpu_models (models
     trained and evaluated on the CPU whatever ``device`` says: on a GPU machine the
     small baselines run faster on its cores than through kernel launches, beside the
-    GPU's runs).
+    GPU's runs), skip_models (models whose runs this call neither trains nor
+    evaluates, e.g. a long baseline left for a machine with the time for it: their
+    cells stay pending, finished runs of them are still read from the cache).
     """
 
     data: Path = Path("data")
@@ -78,6 +80,7 @@ class ExperimentSettings:
     train_subset: int | None = None
     time_budget: float | None = None
     cpu_models: tuple[str, ...] = ()
+    skip_models: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         self.data = Path(self.data)
@@ -99,10 +102,12 @@ class ExperimentSettings:
             raise ValueError(
                 f"time_budget must be a number of seconds > 0, got {self.time_budget!r}"
             )
-        self.cpu_models = tuple(self.cpu_models)
-        bad = sorted(set(self.cpu_models) - set(MODEL_NAMES))
-        if bad:
-            raise ValueError(f"cpu_models {bad} are not models; choose from {MODEL_NAMES}")
+        for name in ("cpu_models", "skip_models"):
+            models = tuple(getattr(self, name))
+            setattr(self, name, models)
+            bad = sorted(set(models) - set(MODEL_NAMES))
+            if bad:
+                raise ValueError(f"{name} {bad} are not models; choose from {MODEL_NAMES}")
         self.prediction_steps = tuple(int(p) for p in self.prediction_steps)
         if not self.prediction_steps or min(self.prediction_steps) < 2:
             raise ValueError(

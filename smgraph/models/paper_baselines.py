@@ -126,15 +126,22 @@ class LSTMPaper(_FixedN):
             nn.init.xavier_normal_(m.weight)
             nn.init.constant_(m.bias, 0.1)
 
+    def _steps(self, x: Tensor, a: Tensor, state: tuple[Tensor, Tensor] | None):
+        """T steps whose inputs are known in advance, in one LSTM call: x [B, N, T, D],
+        a [B, T, F] -> (x_next [B, N, T, D], state)."""
+        b, n, t, d = x.shape
+        ins = torch.cat([x, a.unsqueeze(1).expand(b, n, t, a.shape[-1])], dim=-1)
+        h = torch.relu(self.fc1_1(ins))
+        h = torch.relu(self.fc1_2(self.drop(h)))  # [B, N, T, H]
+        h = h.permute(2, 0, 1, 3).reshape(t, b, -1)  # [T, B, N*H], node-major as SMG's
+        h, state = self.rnn(h, state)
+        h = self.fc2_2(torch.relu(self.fc2_1(h)))  # [T, B, N*D]
+        return x + h.view(t, b, n, d).permute(1, 2, 0, 3), state
+
     def _step(self, x: Tensor, a: Tensor, state: tuple[Tensor, Tensor] | None):
         """x [B, N, D], a [B, F] -> (x_next [B, N, D], state)."""
-        b, n, d = x.shape
-        ins = torch.cat([x, a.unsqueeze(1).expand(b, n, a.shape[-1])], dim=-1)
-        h = torch.relu(self.fc1_1(ins))
-        h = torch.relu(self.fc1_2(self.drop(h))).reshape(1, b, -1)
-        h, state = self.rnn(h, state)
-        h = self.fc2_2(torch.relu(self.fc2_1(h[0])))
-        return x + h.view(b, n, d), state
+        nxt, state = self._steps(x.unsqueeze(2), a.unsqueeze(1), state)
+        return nxt[:, :, 0], state
 
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
@@ -146,11 +153,13 @@ class LSTMPaper(_FixedN):
                 f">= {bi + 1} frames, got {inp.positions.shape[2]}"
             )
         pos, acts = inp.positions, inp.actions
-        state = None
-        preds: list[Tensor] = []
-        for t in range(bi - 1 + steps):
-            x = pos[:, :, t] if t < truth_until else preds[-1]
-            nxt, state = self._step(x, acts[:, t + 1], state)
-            if t >= bi - 1:
-                preds.append(nxt)
+        total = bi - 1 + steps
+        # the steps fed with the truth run as one sequence (one LSTM call, and one weight
+        # gradient in the backward pass instead of one per frame), then the rollout
+        known = min(truth_until, total)
+        nxt, state = self._steps(pos[:, :, :known], acts[:, 1 : known + 1], None)
+        preds = list(nxt[:, :, bi - 1 :].unbind(2))
+        for t in range(known, total):
+            nxt1, state = self._step(preds[-1], acts[:, t + 1], state)
+            preds.append(nxt1)
         return ModelOutput(predictions=torch.stack(preds, dim=2))
