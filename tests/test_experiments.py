@@ -743,3 +743,15 @@ def test_skipped_models_are_neither_trained_nor_evaluated(tmp_path: Path, one_th
     assert E.settings_from_args(args).skip_models == ("lstm-paper", "mlp")
     with pytest.raises(ValueError, match="skip_models"):
         E.ExperimentSettings(skip_models=("nope",))
+
+
+def test_a_plan_with_skipped_models_reports_them_pending(tmp_path: Path, one_thread):
+    data, out = tmp_path / "data", tmp_path / "results"
+    write_split_stores(data, samples=4)
+    argv = ["paper", "--data", str(data), "--out", str(out), *TINY]
+    assert E.main([*argv, "--skip-models", "lstm-paper"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["meta"]["complete"] is False
+    assert res["meta"]["pending"] == ["lstm-paper_ps10 seed 0 (skipped: skip_models)"]
+    assert res["warnings"][0].startswith("incomplete: 1 of 24 runs")
+    assert "(--skip-models)" in res["warnings"][0]

@@ -247,6 +247,7 @@ def _run_plan(
     evals: dict[EvalKey, dict[str, Any]] = {}
     runs: dict[str, Any] = {}
     pending: list[str] = []
+    skipped: list[str] = []  # runs of settings.skip_models, left for a later call
     total = len(variants) * len(seeds)
     i = 0
     # matched runs last: their sources train first
@@ -263,7 +264,7 @@ def _run_plan(
             i += 1
             was_done = (run_dir(settings, v, seed) / DONE_FILE).is_file()
             if not was_done and v.model in settings.skip_models:
-                pending.append(f"{v.key} seed {seed} (skipped: skip_models)")
+                skipped.append(f"{v.key} seed {seed} (skipped: skip_models)")
                 continue
             if not was_done and not past(limit()):
                 log(f"run {i}/{total}")
@@ -312,21 +313,27 @@ def _run_plan(
                 record["evaluations"][f"{split}@{steps}"] = res
 
     bench = None
+    # timed once everything else this call may do is done (skipped runs do not wait for
+    # it), so a chunked plan times it last
     if (settings.out / BENCH_FILE).is_file() or (not pending and not past(deadline)):
-        try:  # timed once everything else is done, so a chunked plan times it last
+        try:
             bench = run_bench(settings)
         except (subprocess.CalledProcessError, RuntimeError, OSError) as exc:
             warnings.append(f"the inference benchmark failed ({exc}); Table 6 has no numbers")
     elif settings.bench:
         pending.append("the inference benchmark (Table 6)")
     n_runs = total
-    if pending:
+    if pending or skipped:
+        why = " and ".join(
+            w for w, items in (("time budget", pending), ("--skip-models", skipped)) if items
+        )
         warnings.insert(
             0,
             f"incomplete: {n_runs - len(runs)} of {n_runs} runs and "
             f"{sum(1 for p in pending if 'evaluating' in p)} evaluations of finished runs are "
-            "still to do (time budget); run the same command again to continue.",
+            f"still to do ({why}); run the same command again to continue.",
         )
+    pending = pending + skipped
 
     report_tables = build_tables(tables, evals, seeds, runs)
     report_tables.insert(5, speed_table(bench))
