@@ -787,9 +787,17 @@ def render_report(
             "wall_time",
             "n_runs",
             "n_trained_now",
+            "trained_on",
         ):
             if key in meta:
                 out.append(f"- **{key}**: {meta[key]}")
+        if len(meta.get("invocations", [])) > 1:
+            out.append("- **invocations** (this results directory was filled over several calls):")
+            for inv in meta["invocations"]:
+                out.append(
+                    f"  - {inv.get('started')}: {inv.get('trained_now')} runs trained on "
+                    f"{inv.get('device')} ({inv.get('machine')}), {inv.get('wall_seconds')} s"
+                )
         if "datasets" in meta:
             sizes = ", ".join(f"{k} {v}" for k, v in meta["datasets"].items())
             out.append(f"- **datasets** (samples): {sizes}")

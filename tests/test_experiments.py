@@ -690,6 +690,12 @@ def test_time_budget_reports_what_finished_and_the_same_command_continues(
     assert E.main(argv) == 0
     done = json.loads((out / "results.json").read_text())
     assert done["meta"]["complete"] and done["meta"]["n_trained_now"] == 23
+    # the history of calls and where each run trained are kept
+    assert [i["trained_now"] for i in done["meta"]["invocations"]] == [1, 23]
+    assert done["meta"]["trained_on"].startswith("24 runs on auto (")  # device as given
+    assert "- **invocations**" in (out / "REPORT.md").read_text()
+    run = next((out / "runs").glob("*/seed0"))
+    assert "CPU threads" in json.loads((run / "done.json").read_text())["machine"]
 
 
 def test_matched_dense_runs_take_their_sources_budget(tmp_path: Path, one_thread):

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from smgraph.experiments.datasets import check_identity, store_identity
-from smgraph.experiments.journal import log, write_json
+from smgraph.experiments.journal import log, machine, write_json
 from smgraph.experiments.plan import PAPER_NODE_SLOTS, Variant
 from smgraph.experiments.settings import QUICK, ExperimentSettings
 
@@ -128,6 +128,7 @@ def train_run(
         "stop": rows[-1].get("stop") if rows else None,
         "config": cfg.to_dict(),
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+        "machine": machine(),
         "diverged": diverged,
         "has_checkpoint": (rdir / BEST_FILE).is_file(),
         "data": identity,

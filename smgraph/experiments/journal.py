@@ -4,12 +4,14 @@ JSON files written atomically (a reader never sees half a ``done.json``)."""
 from __future__ import annotations
 
 import json
+import os
+import platform
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-__all__ = ["log", "write_json"]
+__all__ = ["log", "machine", "write_json"]
 
 
 def log(msg: str) -> None:
@@ -17,6 +19,28 @@ def log(msg: str) -> None:
     print(
         f"[experiments {datetime.now(UTC).strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True
     )
+
+
+def machine() -> str:
+    """The machine in words: the CPU model, its threads and the GPU if torch sees one."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    text = f"{cpu}, {os.cpu_count()} CPU threads"
+    try:
+        import torch
+
+        text += (
+            f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
+        )
+    except Exception:  # torch missing or CUDA broken: the CPU is still named
+        pass
+    return text
 
 
 def write_json(path: Path, value: Any) -> None:

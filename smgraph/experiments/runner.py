@@ -9,8 +9,6 @@ the figures and ``results.json`` from what the cache holds.
 from __future__ import annotations
 
 import dataclasses
-import os
-import platform
 import subprocess
 import time
 from collections.abc import Mapping, Sequence
@@ -30,7 +28,7 @@ from smgraph.experiments.cache import (
     train_run,
 )
 from smgraph.experiments.datasets import dataset_sizes, ensure_datasets
-from smgraph.experiments.journal import log, write_json
+from smgraph.experiments.journal import log, machine, write_json
 from smgraph.experiments.plan import TableSpec, Variant, plan_evaluations, plan_variants
 from smgraph.experiments.settings import ExperimentSettings, settings_plan
 from smgraph.experiments.speed import BENCH_FILE, run_bench, speed_table
@@ -42,21 +40,37 @@ __all__ = ["RESULTS_FILE", "run_paper", "run_parallel", "training_summary"]
 RESULTS_FILE = "results.json"
 
 
-def _machine() -> str:
-    text = (
-        f"{platform.machine()} {platform.processor() or platform.system()}, "
-        f"{os.cpu_count()} CPU threads"
-    )
-    try:
-        import torch
+def _past_invocations(out: Path) -> list[dict[str, Any]]:
+    """The invocations recorded in ``out``'s previous ``results.json`` (a results
+    directory filled over several calls, on several machines, keeps their history)."""
+    import json
 
-        if torch.cuda.is_available():
-            text += f", GPU {torch.cuda.get_device_name(0)}"
-        else:
-            text += ", no GPU"
-    except Exception:  # torch missing or CUDA broken: the report still names the CPU
-        pass
-    return text
+    path = out / RESULTS_FILE
+    try:
+        meta = json.loads(path.read_text())["meta"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    if "invocations" in meta:
+        return list(meta["invocations"])
+    keys = ("started", "machine", "device", "wall_seconds")
+    return [{**{k: meta.get(k) for k in keys}, "trained_now": meta.get("n_trained_now")}]
+
+
+def _trained_on(runs: Mapping[str, Any], out: Path) -> str:
+    """Where the runs trained, counted from their ``done.json`` (device and machine)."""
+    import json
+    from collections import Counter
+
+    where: Counter[str] = Counter()
+    for key in runs:
+        variant, _, seed = key.rpartition("/seed")
+        try:
+            done = json.loads((out / "runs" / variant / f"seed{seed}" / DONE_FILE).read_text())
+        except (OSError, ValueError):
+            continue
+        device = done.get("config", {}).get("device", "?")
+        where[f"{device} ({done['machine']})" if done.get("machine") else device] += 1
+    return ", ".join(f"{n} runs on {w}" for w, n in where.most_common()) or "-"
 
 
 def training_summary(settings: ExperimentSettings) -> str:
@@ -350,12 +364,21 @@ def _run_plan(
             if r["epochs_run"] is not None and r["variant"]["model"] != "last"
         }
     )
+    invocation = {
+        "started": started.isoformat(timespec="seconds"),
+        "machine": machine(),
+        "device": settings.device,
+        "tf32": settings.tf32,
+        "jobs": settings.jobs,
+        "trained_now": trained_now,
+        "wall_seconds": round(wall, 1),
+    }
     meta = {
         "mode": settings.mode(),
         "protocol": settings.protocol,
         "seeds": len(seeds),
         "device": settings.device,
-        "machine": _machine(),
+        "machine": machine(),
         "data": str(settings.data)
         + (
             f" (generated now in {generation_seconds:.0f} s: {', '.join(generated)})"
@@ -381,6 +404,8 @@ def _run_plan(
         f"{len(seeds)} seeds), {sum(len(e) for e in evaluations.values()) * len(seeds)} "
         "evaluations",
         "n_trained_now": trained_now,
+        "trained_on": _trained_on(runs, settings.out),
+        "invocations": [*_past_invocations(settings.out), invocation],
         "complete": not pending,
         "pending": pending,
         "settings": {
