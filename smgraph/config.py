@@ -24,9 +24,12 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from softsim.device import check_device
+
+if TYPE_CHECKING:
+    from smgraph.models.base import ModelConfig
 
 #: The authors' baselines (``joaodalmeida/SMG``, ``models/linear_baseline.py`` and
 #: ``models/lstm_baseline.py``), see :mod:`smgraph.models.paper_baselines`.
@@ -172,6 +175,13 @@ class TrainConfig:
         extra: further :class:`~smgraph.models.base.ModelConfig` options passed to the
             model as they are (e.g. ``{"baseline_hidden": 64, "action_frames": 2}``); see
             :func:`extra_model_fields`.
+
+    The model fields (``model``, ``edge_types``, ``skip_first``, the hidden widths,
+    ``tau``, ``dropout``, ``use_velocity``, ``encoder_frames``, ``smg_burn_in`` and
+    ``extra``) stay flat, beside the training fields, so every ``config.json`` written
+    so far loads and compares as it is (the experiments cache compares these dicts);
+    :meth:`model_config` builds the :class:`~smgraph.models.base.ModelConfig` from them
+    once the data's sizes are known, and its checks are the model fields' checks.
     """
 
     data: str = "data"
@@ -266,7 +276,7 @@ class TrainConfig:
         _check_choice("normalisation", self.normalisation, NORMALISATIONS)
         check_device(self.device)
         _check_choice("protocol", self.protocol, PROTOCOLS)
-        for name in ("skip_first", "use_velocity", "permute_nodes", "smg_burn_in", "tf32"):
+        for name in ("permute_nodes", "tf32"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.edge_types not in (2, 3) or isinstance(self.edge_types, bool):
@@ -278,9 +288,6 @@ class TrainConfig:
             ("epochs", 0),
             ("batch_size", 1),
             ("lr_decay_every", 1),
-            ("encoder_hidden", 1),
-            ("decoder_hidden", 1),
-            ("encoder_frames", 1),
             ("decoder_start", 0),
             ("train_stride", 1),
             ("eval_t0", 1),
@@ -305,11 +312,6 @@ class TrainConfig:
             or self.max_seconds <= 0
         ):
             raise ValueError(f"max_seconds must be a finite number > 0, got {self.max_seconds!r}")
-        if self.smg_burn_in and self.model not in SMG_BURN_IN_MODELS:
-            raise ValueError(
-                f"smg_burn_in applies to {list(SMG_BURN_IN_MODELS)} only (SMG's recurrent "
-                f"burn-in loop), model is {self.model!r}"
-            )
         if self.protocol == "paper" and self.permute_nodes:
             raise ValueError(
                 "permute_nodes is a dense-protocol augmentation; SMG's windows keep the order"
@@ -319,14 +321,12 @@ class TrainConfig:
                 "the paper protocol trains on prediction_steps - 1 targets (SMG's window); "
                 f"prediction_steps must be >= 2, got {self.prediction_steps}"
             )
-        for name in ("lr", "tau", "variance"):
+        for name in ("lr", "variance"):
             value = getattr(self, name)
             if not _is_real(value) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if not _is_real(self.lr_gamma) or not 0 < self.lr_gamma <= 1:
             raise ValueError(f"lr_gamma must be in (0, 1], got {self.lr_gamma!r}")
-        if not _is_real(self.dropout) or not 0 <= self.dropout < 1:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout!r}")
         if self.prior is not None:
             if not self.is_nri or self.edges != "unsupervised":
                 raise ValueError(
@@ -351,6 +351,45 @@ class TrainConfig:
         bad = sorted(set(self.extra) - set(allowed))
         if bad:
             raise ValueError(f"extra keys {bad} are not model options; allowed: {list(allowed)}")
+        # the model's own fields are checked where they are defined: by the ModelConfig they
+        # make (the data's sizes do not enter its checks)
+        self.model_config(n_nodes=2, n_actions=1, n_dims=3)
+
+    # -- the model ------------------------------------------------------------------
+
+    def model_config(self, n_nodes: int, n_actions: int, n_dims: int) -> ModelConfig:
+        """The :class:`~smgraph.models.base.ModelConfig` of this run on data of N
+        nodes, F action channels and D coordinates: the model fields here, the
+        resolved burn-in, ``extra`` on top."""
+        from smgraph.models.base import ModelConfig
+
+        burn_in = self.resolved_burn_in
+        values: dict[str, Any] = {
+            "name": self.model,
+            "n_nodes": n_nodes,
+            "n_dims": n_dims,
+            "n_actions": n_actions,
+            "edge_types": self.edge_types,
+            "skip_first": self.skip_first,
+            "encoder_hidden": self.encoder_hidden,
+            "decoder_hidden": self.decoder_hidden,
+            "tau": self.tau,
+            "dropout": self.dropout,
+            "use_velocity": self.use_velocity,
+            "encoder_frames": self.encoder_frames,
+            "smg_burn_in": self.smg_burn_in,
+        }
+        if self.model in ("lstm", "lstm-paper"):
+            values["lstm_burn_in"] = burn_in
+        else:
+            values["burn_in"] = burn_in
+            values["history"] = min(5, burn_in)
+        if self.model == "lstm-paper":
+            from smgraph.models.paper_baselines import PAPER_LSTM_LAYERS
+
+            values["lstm_layers"] = PAPER_LSTM_LAYERS
+        values.update(self.extra)
+        return ModelConfig(**values)
 
     # -- JSON -----------------------------------------------------------------------
 

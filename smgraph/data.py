@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from smgraph.config import NORMALISATIONS, TrainConfig
-from smgraph.models.base import ModelInput
+from smgraph.models.base import ModelConfig, ModelInput
 from softsim.device import resolve_device as resolve_device_name
 
 NORMALISER_VERSION = 1
@@ -270,6 +270,109 @@ class SplitData:
     def n_nodes(self) -> int:
         return int(self.positions.shape[2])
 
+    @property
+    def n_actions(self) -> int:
+        """F', the action channels after padding."""
+        return int(self.actions.shape[-1])
+
+    def train_loader(self, cfg: TrainConfig, burn_in: int) -> Any:
+        """The training windows of ``cfg`` over this split: every window in the decoder's
+        part, shuffled (dense), or one window a hand at SMG's frames in store order
+        (paper); ``burn_in`` is the model's."""
+        frames = self.n_frames
+        if cfg.protocol == "paper":
+            steps = train_steps_for(cfg, frames)
+            start = eval_start(frames, burn_in, steps, cfg.eval_t0)
+            return self._fixed_loader(cfg, burn_in + steps, cfg.batch_size, start)
+        lo, hi = train_window_range(frames, burn_in, cfg.prediction_steps, cfg.decoder_start)
+        return make_loader(
+            self,
+            window=cfg.window,
+            batch_size=cfg.batch_size,
+            start_min=lo,
+            start_max=hi,
+            stride=cfg.train_stride,
+            context=context_window(cfg, frames),
+            shuffle=True,
+            permute_nodes=cfg.permute_nodes,
+            seed=cfg.seed,
+            with_edges=self.edges is not None,
+        )
+
+    def valid_loader(self, cfg: TrainConfig, burn_in: int) -> Any:
+        """The validation windows of ``cfg``: first predicted frames ``eval_t0, eval_t0 +
+        valid_stride, ...`` (dense), or one window a hand to the last frame (paper)."""
+        frames = self.n_frames
+        if cfg.protocol == "paper":
+            steps = valid_steps_for(cfg, frames)
+            start = eval_start(frames, burn_in, steps, cfg.eval_t0)
+            return self._fixed_loader(cfg, burn_in + steps, cfg.batch_size, start)
+        first = eval_start(frames, burn_in, cfg.prediction_steps, cfg.eval_t0)
+        return make_loader(
+            self,
+            window=cfg.window,
+            batch_size=max(cfg.batch_size, 64),
+            start_min=first,
+            start_max=frames - cfg.prediction_steps - burn_in,
+            stride=cfg.valid_stride,
+            context=context_window(cfg, frames),
+            shuffle=False,
+            with_edges=self.edges is not None,
+        )
+
+    def _fixed_loader(self, cfg: TrainConfig, window: int, batch_size: int, start: int) -> Any:
+        """One window a hand at ``start``, store order (SMG's unshuffled DataLoader)."""
+        return make_loader(
+            self,
+            window=window,
+            batch_size=batch_size,
+            start_min=start,
+            start_max=start,
+            context=context_window(cfg, self.n_frames),
+            shuffle=False,
+            with_edges=self.edges is not None,
+        )
+
+
+@dataclass
+class TrainingData:
+    """What a training run reads: the train and valid splits normalised with the
+    training statistics, and the training data's statistics in every scoring
+    normalisation (:data:`SCORING_MODES`)."""
+
+    train: SplitData
+    valid: SplitData
+    normaliser: Normaliser
+    scoring: dict[str, Normaliser]
+
+    @classmethod
+    def load(cls, cfg: TrainConfig, normaliser: Normaliser | None = None) -> TrainingData:
+        """Read ``cfg.data``'s train (its first ``train_subset`` hands) and valid stores;
+        ``normaliser``: the statistics of a resumed run (default: fitted on the training
+        hands in ``cfg.normalisation``). Supervised NRI without true edges is an error."""
+        raw = subset_raw(read_raw(cfg.data, "train"), cfg.train_subset)
+        if normaliser is None:
+            normaliser = Normaliser.fit(raw["positions"], raw["actions"], cfg.normalisation)
+        scoring = scoring_normalisers(raw["positions"], raw["actions"])
+        train = prepare_split("train", raw, normaliser)
+        del raw
+        valid = prepare_split("valid", read_raw(cfg.data, "valid"), normaliser, train.n_actions)
+        if cfg.is_nri and cfg.edges == "supervised" and train.edges is None:
+            raise ValueError("supervised NRI needs the true edges, the train store has none")
+        return cls(train, valid, normaliser, scoring)
+
+    def model_config(self, cfg: TrainConfig) -> ModelConfig:
+        """``cfg``'s model on these data's sizes (N and F of the train split, D)."""
+        return cfg.model_config(self.train.n_nodes, self.train.n_actions, self.normaliser.n_dims)
+
+    def loaders(self, cfg: TrainConfig, burn_in: int) -> tuple[Any, Any]:
+        """(training loader, validation loader) for a model of ``burn_in`` frames."""
+        return self.train.train_loader(cfg, burn_in), self.valid.valid_loader(cfg, burn_in)
+
+    def steps(self, cfg: TrainConfig) -> tuple[int, int]:
+        """Predicted frames per (training, validation) window."""
+        return train_steps_for(cfg, self.train.n_frames), valid_steps_for(cfg, self.valid.n_frames)
+
 
 def store_path(data: str | Path, split: str) -> Path:
     """``data/<split>.zarr``; a clear error when it does not exist."""
@@ -368,6 +471,19 @@ def eval_start(frames: int, burn_in: int, steps: int, t0: int) -> int:
             f"steps must be in [1, {frames - t0}] for t0={t0} and {frames} frames, got {steps}"
         )
     return t0 - burn_in
+
+
+def train_steps_for(cfg: TrainConfig, frames: int) -> int:
+    """Predicted frames per training window on trajectories of ``frames`` frames."""
+    if cfg.paper_to_end:
+        return frames - cfg.eval_t0
+    return cfg.train_steps
+
+
+def valid_steps_for(cfg: TrainConfig, frames: int) -> int:
+    """Predicted frames per validation window: ``prediction_steps`` (dense), the whole
+    rest of the trajectory from ``eval_t0`` (paper, as SMG's 49-step validation)."""
+    return frames - cfg.eval_t0 if cfg.protocol == "paper" else cfg.prediction_steps
 
 
 def context_window(cfg: TrainConfig, frames: int) -> tuple[int, int] | None:

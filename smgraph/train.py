@@ -55,20 +55,7 @@ from smgraph.config import (
     differing_fields,
     paper_defaults,
 )
-from smgraph.data import (
-    Normaliser,
-    SplitData,
-    batch_to_input,
-    context_window,
-    eval_start,
-    make_loader,
-    prepare_split,
-    read_raw,
-    resolve_device,
-    scoring_normalisers,
-    subset_raw,
-    train_window_range,
-)
+from smgraph.data import Normaliser, TrainingData, batch_to_input, resolve_device
 from smgraph.models.base import DynamicsModel, ModelConfig, ModelInput, ModelOutput
 from softsim.device import add_device_argument
 
@@ -102,37 +89,6 @@ class TrainingPaused(RuntimeError):
 
 
 # -- model construction ----------------------------------------------------------------
-
-
-def model_config_for(cfg: TrainConfig, n_nodes: int, n_actions: int, n_dims: int) -> ModelConfig:
-    """The :class:`ModelConfig` of a run on data with these sizes."""
-    burn_in = cfg.resolved_burn_in
-    values: dict[str, Any] = {
-        "name": cfg.model,
-        "n_nodes": n_nodes,
-        "n_dims": n_dims,
-        "n_actions": n_actions,
-        "edge_types": cfg.edge_types,
-        "skip_first": cfg.skip_first,
-        "encoder_hidden": cfg.encoder_hidden,
-        "decoder_hidden": cfg.decoder_hidden,
-        "tau": cfg.tau,
-        "dropout": cfg.dropout,
-        "use_velocity": cfg.use_velocity,
-        "encoder_frames": cfg.encoder_frames,
-    }
-    if cfg.model in ("lstm", "lstm-paper"):
-        values["lstm_burn_in"] = burn_in
-    else:
-        values["burn_in"] = burn_in
-        values["history"] = min(5, burn_in)
-    if cfg.model == "lstm-paper":
-        from smgraph.models.paper_baselines import PAPER_LSTM_LAYERS
-
-        values["lstm_layers"] = PAPER_LSTM_LAYERS
-    values["smg_burn_in"] = cfg.smg_burn_in
-    values.update(cfg.extra)
-    return ModelConfig(**values)
 
 
 def build(model_cfg: ModelConfig) -> DynamicsModel:
@@ -198,81 +154,6 @@ def loss_terms(
     with torch.no_grad():
         parts["mse"] = torch.mean((out.predictions - target) ** 2)
     return loss, parts, out
-
-
-# -- data ------------------------------------------------------------------------------
-
-
-def train_steps_for(cfg: TrainConfig, frames: int) -> int:
-    """Predicted frames per training window on trajectories of ``frames`` frames."""
-    if cfg.paper_to_end:
-        return frames - cfg.eval_t0
-    return cfg.train_steps
-
-
-def valid_steps_for(cfg: TrainConfig, frames: int) -> int:
-    """Predicted frames per validation window: ``prediction_steps`` (dense), the whole
-    rest of the trajectory from ``eval_t0`` (paper, as SMG's 49-step validation)."""
-    return frames - cfg.eval_t0 if cfg.protocol == "paper" else cfg.prediction_steps
-
-
-def _paper_loaders(
-    cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int
-) -> tuple[Any, Any]:
-    """One window per hand at fixed frames, store order (SMG's unshuffled DataLoader)."""
-    loaders = []
-    for split, is_train in ((train, True), (valid, False)):
-        frames = split.n_frames
-        steps = train_steps_for(cfg, frames) if is_train else valid_steps_for(cfg, frames)
-        start = eval_start(frames, burn_in, steps, cfg.eval_t0)
-        loaders.append(
-            make_loader(
-                split,
-                window=burn_in + steps,
-                batch_size=cfg.batch_size,
-                start_min=start,
-                start_max=start,
-                context=context_window(cfg, frames),
-                shuffle=False,
-                with_edges=split.edges is not None,
-            )
-        )
-    return loaders[0], loaders[1]
-
-
-def _loaders(cfg: TrainConfig, train: SplitData, valid: SplitData, burn_in: int) -> tuple[Any, Any]:
-    if cfg.protocol == "paper":
-        return _paper_loaders(cfg, train, valid, burn_in)
-    frames = train.n_frames
-    lo, hi = train_window_range(frames, burn_in, cfg.prediction_steps, cfg.decoder_start)
-    train_loader = make_loader(
-        train,
-        window=cfg.window,
-        batch_size=cfg.batch_size,
-        start_min=lo,
-        start_max=hi,
-        stride=cfg.train_stride,
-        context=context_window(cfg, frames),
-        shuffle=True,
-        permute_nodes=cfg.permute_nodes,
-        seed=cfg.seed,
-        with_edges=train.edges is not None,
-    )
-    vframes = valid.n_frames
-    first = eval_start(vframes, burn_in, cfg.prediction_steps, cfg.eval_t0)
-    last = vframes - cfg.prediction_steps - burn_in
-    valid_loader = make_loader(
-        valid,
-        window=cfg.window,
-        batch_size=max(cfg.batch_size, 64),
-        start_min=first,
-        start_max=last,
-        stride=cfg.valid_stride,
-        context=context_window(cfg, vframes),
-        shuffle=False,
-        with_edges=valid.edges is not None,
-    )
-    return train_loader, valid_loader
 
 
 def _prior_tensor(cfg: TrainConfig, device: torch.device) -> torch.Tensor | None:
@@ -434,23 +315,15 @@ def train(
         torch.set_float32_matmul_precision("high")
     _seed_everything(cfg.seed)
 
-    raw_train = subset_raw(read_raw(cfg.data, "train"), cfg.train_subset)
+    data = TrainingData.load(
+        cfg, None if state is None else Normaliser.from_dict(state["normaliser"])
+    )
+    normaliser = data.normaliser
     if state is None:
-        normaliser = Normaliser.fit(raw_train["positions"], raw_train["actions"], cfg.normalisation)
+        model_cfg = data.model_config(cfg)
     else:
-        normaliser = Normaliser.from_dict(state["normaliser"])
-    scoring = scoring_normalisers(raw_train["positions"], raw_train["actions"])
-    train_data = prepare_split("train", raw_train, normaliser)
-    n_actions = train_data.actions.shape[-1]
-    valid_data = prepare_split("valid", read_raw(cfg.data, "valid"), normaliser, n_actions)
-    del raw_train
-    if cfg.is_nri and cfg.edges == "supervised" and train_data.edges is None:
-        raise ValueError("supervised NRI needs the true edges, the train store has none")
-
-    model_cfg = model_config_for(cfg, train_data.n_nodes, n_actions, normaliser.n_dims)
-    if state is not None:
         model_cfg = ModelConfig.from_dict(state["model_config"])
-    check_nodes(model_cfg, valid_data.n_nodes, "the valid store")
+    check_nodes(model_cfg, data.valid.n_nodes, "the valid store")
     model = build(model_cfg).to(device)
     if model.burn_in != cfg.resolved_burn_in:
         raise ValueError(
@@ -464,9 +337,8 @@ def train(
         if optimizer is not None
         else None
     )
-    train_loader, valid_loader = _loaders(cfg, train_data, valid_data, model.burn_in)
-    steps_train = train_steps_for(cfg, train_data.n_frames)
-    steps_valid = valid_steps_for(cfg, valid_data.n_frames)
+    train_loader, valid_loader = data.loaders(cfg, model.burn_in)
+    steps_train, steps_valid = data.steps(cfg)
     criterion = CRITERION[cfg.protocol]
     prior = _prior_tensor(cfg, device)
 
@@ -496,7 +368,7 @@ def train(
     cfg.to_json(run_dir / CONFIG_FILE)
     normaliser.save_json(run_dir / NORMALISER_FILE)
     atomic_write_text(
-        json.dumps({k: v.to_dict() for k, v in scoring.items()}, indent=2) + "\n",
+        json.dumps({k: v.to_dict() for k, v in data.scoring.items()}, indent=2) + "\n",
         run_dir / SCORING_FILE,
     )
 

@@ -19,7 +19,15 @@ from helpers import write_tiny_stores
 import smgraph.train as train_mod
 from smgraph.checkpoint import load_checkpoint
 from smgraph.config import PAPER_BUDGETS, TrainConfig, paper_budget, paper_defaults
-from smgraph.data import Normaliser, pad_node_slots, prepare_split, read_raw, subset_raw
+from smgraph.data import (
+    Normaliser,
+    pad_node_slots,
+    prepare_split,
+    read_raw,
+    subset_raw,
+    train_steps_for,
+    valid_steps_for,
+)
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.train import paper_should_stop, train
 
@@ -108,7 +116,7 @@ def test_paper_windows_are_smgs_fixed_frames_once_per_hand_in_store_order(data: 
     norm = Normaliser.fit(raw["positions"], raw["actions"], "minmax")
     tr = prepare_split("train", raw, norm)
     va = prepare_split("valid", read_raw(data, "valid"), norm)
-    train_loader, valid_loader = train_mod._loaders(cfg, tr, va, 5)
+    train_loader, valid_loader = tr.train_loader(cfg, 5), va.valid_loader(cfg, 5)
     for epoch in (0, 3):
         batches = list(train_loader.epoch(epoch))
         samples = torch.cat([b.sample for b in batches]).tolist()
@@ -121,14 +129,14 @@ def test_paper_windows_are_smgs_fixed_frames_once_per_hand_in_store_order(data: 
     vb = list(valid_loader.epoch(0))
     assert sum(len(x) for x in vb) == va.n_samples
     assert all(x.positions.shape[2] == 54 and (x.start == 46).all() for x in vb)
-    assert train_mod.train_steps_for(cfg, 100) == 9
-    assert train_mod.valid_steps_for(cfg, 100) == 49
+    assert train_steps_for(cfg, 100) == 9
+    assert valid_steps_for(cfg, 100) == 49
     # the authors' linear/MLP baselines roll out to the last frame in training
     lin = paper_cfg(data, data / "unused", model="linear-paper")
-    assert train_mod.train_steps_for(lin, 100) == 49
+    assert train_steps_for(lin, 100) == 49
     # our dense protocol is unchanged
     dense = TrainConfig(data=str(data))
-    assert train_mod.train_steps_for(dense, 100) == 10 and dense.window == 15
+    assert train_steps_for(dense, 100) == 10 and dense.window == 15
 
 
 def test_paper_training_visits_each_hand_once_per_epoch(data: Path, tmp_path: Path):
@@ -379,7 +387,7 @@ def test_linear_paper_reads_five_frames_of_states_and_six_of_actions():
 
 def test_lstm_paper_is_two_layers_of_width_n_times_hidden():
     cfg = TrainConfig(model="lstm-paper", extra={"baseline_hidden": 256})
-    mcfg = train_mod.model_config_for(cfg, 12, 4, 3)
+    mcfg = cfg.model_config(12, 4, 3)
     assert mcfg.lstm_layers == 2 and mcfg.lstm_burn_in == 50
     model = _paper_model("lstm-paper", n=12, lstm_layers=2, lstm_burn_in=5)
     assert model.rnn.num_layers == 2 and model.rnn.hidden_size == 12 * 6

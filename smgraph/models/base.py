@@ -10,6 +10,7 @@ from the state of frame ``t`` reads ``actions[:, t + 1]`` (and, with
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -173,12 +174,21 @@ class ModelConfig:
             value = getattr(self, field)
             if not isinstance(value, int) or isinstance(value, bool) or value < lo:
                 raise ValueError(f"ModelConfig.{field} must be an int >= {lo}, got {value!r}")
+        for field in (
+            "skip_first",
+            "use_velocity",
+            "encoder_batchnorm",
+            "hard_eval",
+            "smg_burn_in",
+        ):
+            if not isinstance(getattr(self, field), bool):
+                raise TypeError(f"ModelConfig.{field} must be a bool, got {getattr(self, field)!r}")
         if self.skip_first and self.edge_types < 2:
             raise ValueError("ModelConfig.skip_first needs edge_types >= 2")
-        if not self.tau > 0:
-            raise ValueError(f"ModelConfig.tau must be > 0, got {self.tau}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout}")
+        if not _is_real(self.tau) or not math.isfinite(self.tau) or not self.tau > 0:
+            raise ValueError(f"ModelConfig.tau must be > 0 and finite, got {self.tau!r}")
+        if not _is_real(self.dropout) or not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ModelConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if self.action_frames not in (1, 2):
             raise ValueError(f"ModelConfig.action_frames must be 1 or 2, got {self.action_frames}")
         if self.name in ("linear", "mlp", "linear-paper", "mlp-paper") and (
@@ -200,6 +210,10 @@ class ModelConfig:
         if unknown:
             raise ValueError(f"unknown ModelConfig fields: {sorted(unknown)}")
         return cls(**data)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 class DynamicsModel(nn.Module):
