@@ -65,6 +65,7 @@ from softsim.chunks import (
 from softsim.cli import add_sim_argument, settings_with
 from softsim.device import add_device_argument, warp_device
 from softsim.hand import HandGeometry
+from softsim.machine import cpu_model
 from softsim.protocol import (
     ELASTICITIES_TRAIN,
     ELASTICITIES_UNSEEN,
@@ -628,7 +629,7 @@ def run_summary(run: RunReport, cfg: GenerateConfig) -> dict:
         "machine": {
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
-            "processor": platform.processor(),
+            "cpu": cpu_model(),
             "load_average_1min": os.getloadavg()[0],
         },
     }

@@ -31,6 +31,7 @@ from softsim.generate import (
     split_attrs,
 )
 from softsim.hand import hand_edges
+from softsim.machine import cpu_model
 from softsim.mesh import FingerGeometry, finger_mesh
 from softsim.protocol import SPLITS, ProtocolConfig, split_plan
 from softsim.settings import EXECUTION_FIELDS, SimSettings
@@ -244,6 +245,7 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     assert summary["newton_iterations_per_step"] is None  # nothing simulated
     assert summary["substeps_per_frame"] is None
     assert summary["device"] == "cpu" and summary["machine"]["cpus"] >= 1
+    assert summary["machine"]["cpu"] == cpu_model()  # the model's name, not "" on Linux
 
 
 @given(

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from softsim.machine import cpu_model
 from softsim.solver import SimSettings
 from softsim.tools import bench
 
@@ -15,6 +16,7 @@ def test_benchmark_rows_and_profile(tmp_path):
     bench.main(["--json", str(out), *args])
     d = json.loads(out.read_text())
     assert d["band_solver"] == "native" and d["settings"]["cpu_threads"] == 1
+    assert d["cpu"] == cpu_model()
     (row,) = d["results"]
     assert row["batch"] == 2 and len(row["wall_s_all"]) == 2
     assert row["wall_s"] == min(row["wall_s_all"]) > 0

@@ -42,7 +42,6 @@ import collections
 import contextlib
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -56,6 +55,7 @@ from softsim import protocol
 from softsim.cable import MAX_PULL
 from softsim.cli import add_sim_argument, settings_with
 from softsim.device import add_device_argument, warp_device
+from softsim.machine import cpu_model
 from softsim.mesh import finger_mesh
 from softsim.solver import KERNEL_CHOICES, FingerSimulator
 
@@ -228,7 +228,7 @@ def benchmark(
     return {
         "device": str(sim.device),
         "device_name": sim.device.name,
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
         "load_average": os.getloadavg(),
         "warp_version": wp.__version__,
