@@ -67,7 +67,16 @@ def test_command_line_writes_the_figure_and_the_numbers(tmp_path, capsys):
     assert code == 0 and out.stat().st_size > 10_000
     data = json.loads(js.read_text())
     assert len(data["fingers"]) == 3 and data["frames"] == 4
+    assert data["fingers"][0]["case"] == "full pull at 1 Hz"
     assert "within the 2 % bound" in capsys.readouterr().out
+    # --corners: the pull at each of the four material corners, then the babbling finger
+    code = convergence.main(["--out", str(out), "--json", str(js), "--frames", "3",
+                             "--refine", "2", "--corners", "--sim", "cpu_threads=1"])  # fmt: skip
+    fingers = json.loads(js.read_text())["fingers"]
+    assert code == 0 and len(fingers) == 5
+    corners = [(f["youngs_modulus"], f["poisson_ratio"]) for f in fingers[:4]]
+    assert corners == list(convergence.MATERIAL_CORNERS)
+    assert fingers[4]["case"].startswith("babbling")
     for bad in (["--frames", "1"], ["--sim", "substep=2"]):
         with pytest.raises(SystemExit):
             convergence.main(["--out", str(out), *bad])

@@ -13,9 +13,10 @@ any settings, materials and cable commands:
 and draws it (``plot_convergence``). The command line checks the production settings
 (or ``--sim KEY=VALUE`` overrides) on the fastest motion, a full 1 Hz pull, at the
 stiffest material corner and on a babbling trial of the datasets, and writes the figure
-and the numbers::
+and the numbers; ``--corners`` runs the pull at all four :data:`MATERIAL_CORNERS`::
 
     python -m softsim.tools.convergence --out docs/img/convergence.png --json convergence.json
+    python -m softsim.tools.convergence --corners --out c.png --json c.json
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "BOUND",
+    "MATERIAL_CORNERS",
     "ConvergenceResult",
     "check_convergence",
     "keypoint_gap",
@@ -48,6 +50,11 @@ __all__ = [
 
 #: The accuracy bound: a fraction of the distal keypoint's travel.
 BOUND = 0.02
+
+#: (Young's modulus Pa, Poisson ratio) at the corners of the simulator's checked material
+#: range (``tests/test_softsim_physics.py`` asserts the bound at each): soft, middle,
+#: stiff, stiff and near-incompressible.
+MATERIAL_CORNERS = ((3e5, 0.30), (6e5, 0.45), (1.2e6, 0.30), (1.2e6, 0.49))
 
 MM = 1000.0  # metres -> millimetres for display
 
@@ -241,10 +248,11 @@ def plot_convergence(result: ConvergenceResult, titles: list[str] | None = None)
     return fig
 
 
-def _default_cases(frames: int, fps: float):
+def _default_cases(frames: int, fps: float, corners: bool = False):
     """(E [B], nu [B], cable [B, T], titles): the fastest motion at the stiff,
-    near-incompressible corner and at the soft one, and the busiest babbling finger (the
-    largest command range) of the training split's first 8 hands, at its own material."""
+    near-incompressible corner and at the soft one (``corners``: at every one of
+    :data:`MATERIAL_CORNERS`), and the busiest babbling finger (the largest command range)
+    of the training split's first 8 hands, at its own material."""
     from softsim import protocol
     from softsim.cable import MAX_PULL
     from softsim.tools.realism import full_pull_signal
@@ -256,13 +264,12 @@ def _default_cases(frames: int, fps: float):
         (h, f, c * 1e-3) for h in hands for f, c in enumerate(protocol.sample_actions(h, cfg))
     ]
     hand, finger, babble = max(commands, key=lambda x: np.ptp(x[2]))
-    cable = np.stack([pull, pull, babble])
-    e = np.array([1.2e6, 3e5, hand.youngs_modulus])
-    nu = np.array([0.49, 0.30, hand.poisson_ratio])
-    titles = [
-        "full pull at 1 Hz",
-        "full pull at 1 Hz",
-        f"babbling (train hand {hands.index(hand)}, finger {finger})",
+    materials = MATERIAL_CORNERS if corners else ((1.2e6, 0.49), (3e5, 0.30))
+    cable = np.stack([pull] * len(materials) + [babble])
+    e = np.array([m[0] for m in materials] + [hand.youngs_modulus])
+    nu = np.array([m[1] for m in materials] + [hand.poisson_ratio])
+    titles = ["full pull at 1 Hz"] * len(materials) + [
+        f"babbling (train hand {hands.index(hand)}, finger {finger})"
     ]
     return e, nu, cable, titles
 
@@ -278,6 +285,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=40, help="frames per trial (>= 2)")
     p.add_argument("--fps", type=float, default=8.0, help="frame rate, Hz")
     p.add_argument("--refine", type=int, default=4, help="reference refinement (>= 1)")
+    p.add_argument(
+        "--corners",
+        action="store_true",
+        help="the pull at all four material corners (3e5/0.30, 6e5/0.45, 1.2e6/0.30, "
+        "1.2e6/0.49 Pa/-) instead of the stiff and the soft one",
+    )
     add_device_argument(p)
     p.add_argument("--dpi", type=int, default=110, help="dots per inch")
     add_sim_argument(p)
@@ -292,14 +305,16 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--frames must be >= 2, got {a.frames}")
     try:
         settings = settings_with(dict(a.sim))
-        e, nu, cable, titles = _default_cases(a.frames, a.fps)
+        e, nu, cable, titles = _default_cases(a.frames, a.fps, a.corners)
         device = warp_device(a.device)
         res = check_convergence(e, nu, cable, settings, a.refine, a.fps, device=device)
     except ValueError as err:
         p.error(str(err))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     plot_convergence(res, titles).savefig(a.out, dpi=a.dpi)
-    for title, f in zip(titles, res.summary()["fingers"], strict=True):
+    summary = res.summary()
+    for title, f in zip(titles, summary["fingers"], strict=True):
+        f["case"] = title
         verdict = "within" if f["error"] < BOUND else "OUTSIDE"
         print(
             f"{title:28s} E={f['youngs_modulus']:g} nu={f['poisson_ratio']:g}: "
@@ -310,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.json is not None:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = a.json.with_suffix(a.json.suffix + ".tmp")
-        tmp.write_text(json.dumps(res.summary(), indent=1))
+        tmp.write_text(json.dumps(summary, indent=1))
         tmp.replace(a.json)
     return 0 if np.all(res.error < BOUND) else 1
 
