@@ -47,6 +47,7 @@ import torch
 from smgraph import _native
 from smgraph.models import ModelConfig, ModelInput, build_model
 from smgraph.models.nri_inference import PRECISIONS, bf16_supported
+from softsim.machine import cpu_model
 
 __all__ = [
     "PAPER_TABLE_VII_MS",
@@ -665,7 +666,7 @@ def machine() -> dict[str, Any]:
     """The processor, platform, Python and torch versions, the CPU capability torch and the
     native int8 rollout use, logical CPUs and the load average: a report's ``machine``."""
     return {
-        "processor": _cpu_name(),
+        "processor": cpu_model(),
         "platform": platform.platform(),
         "python": platform.python_version(),
         "torch": torch.__version__,
@@ -681,16 +682,6 @@ def _loadavg() -> list[float] | None:
         return [round(x, 2) for x in os.getloadavg()]
     except OSError:
         return None
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _table(report: dict[str, Any]) -> str:

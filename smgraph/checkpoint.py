@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import os
 import random
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import torch
 
@@ -21,30 +22,25 @@ REQUIRED_KEYS = ("version", "model", "model_config", "train_config", "normaliser
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     """``torch.save`` ``obj`` to ``path`` atomically (tmp file + fsync + ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    path = _atomic_write(path, "wb", lambda f: torch.save(obj, f))
     _fsync_dir(path.parent)
     return path
 
 
 def atomic_write_text(text: str, path: str | Path) -> Path:
     """Write a text file atomically."""
+    return _atomic_write(path, "w", lambda f: f.write(text))
+
+
+def _atomic_write(path: str | Path, mode: str, write: Callable[[IO[Any]], Any]) -> Path:
+    """``write`` an open temporary sibling of ``path`` (``.<name>.<pid>.tmp``), fsync it
+    and rename it onto ``path``; the temporary file never outlives a failure."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(tmp, "w") as f:
-            f.write(text)
+        with open(tmp, mode) as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from softsim.device import add_device_argument
+from softsim.machine import cpu_model
 
 #: One representative run per model family: (family, Variant keyword arguments).
 FAMILIES: tuple[tuple[str, dict[str, Any]], ...] = (
@@ -238,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     report = {
         "machine": {
-            "processor": _cpu_name(),
+            "processor": cpu_model(),
             "cpu_threads": os.cpu_count(),
             "torch": torch.__version__,
             "device": args.device,
@@ -264,16 +265,6 @@ def main(argv: list[str] | None = None) -> int:
         f"(typical) / {t['max']:.1f} h (every budget spent)"
     )
     return 0
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 if __name__ == "__main__":

@@ -483,14 +483,18 @@ def test_quick_pipeline_end_to_end_and_resumes(tmp_path: Path, one_thread):
     assert (out / "REPORT.md").read_text() == text
 
 
+def _diverge(cfg, resume=False, progress=True, deadline=None):
+    """A stand-in for :func:`smgraph.train.train` whose loss is NaN at once."""
+    import smgraph.train as T
+
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    raise T.TrainingDiverged("non-finite training loss nan at epoch 0 batch 0")
+
+
 def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
     import smgraph.train as T
 
-    def diverge(cfg, resume=False, progress=True, deadline=None):
-        Path(cfg.out).mkdir(parents=True, exist_ok=True)
-        raise T.TrainingDiverged("non-finite training loss nan at epoch 0 batch 0")
-
-    monkeypatch.setattr(T, "train", diverge)
+    monkeypatch.setattr(T, "train", _diverge)
     settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out", quick=True)
     info = E.train_run(E.Variant("linear"), 0, settings)
     assert "non-finite" in info["diverged"] and info["has_checkpoint"] is False
@@ -504,11 +508,7 @@ def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
 def test_a_cached_run_ignores_only_where_and_how_fast_it_ran(tmp_path: Path, monkeypatch):
     import smgraph.train as T
 
-    def diverge(cfg, resume=False, progress=True, deadline=None):
-        Path(cfg.out).mkdir(parents=True, exist_ok=True)
-        raise T.TrainingDiverged("non-finite training loss nan at epoch 0 batch 0")
-
-    monkeypatch.setattr(T, "train", diverge)
+    monkeypatch.setattr(T, "train", _diverge)
     settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out", quick=True)
     E.train_run(E.Variant("linear"), 0, settings)
     done_path = E.run_dir(settings, E.Variant("linear"), 0) / E.DONE_FILE

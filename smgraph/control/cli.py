@@ -49,6 +49,7 @@ from smgraph.control.sampling import CEMConfig, CEMPlanner
 from smgraph.control.simulator import SimulatorDynamics
 from smgraph.control.tasks import TASKS, Task, TaskConfig, make_task
 from softsim.device import add_device_argument, check_device, warp_device
+from softsim.machine import cpu_model
 
 __all__ = ["ControlConfig", "load_hands", "main", "make_plant", "run_control"]
 
@@ -179,16 +180,8 @@ def plant_rate(task: Task, limits: CommandLimits) -> float:
 
 
 def _machine() -> dict[str, Any]:
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     return {
-        "cpu": cpu,
+        "cpu": cpu_model(),
         "cores": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "python": platform.python_version(),

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+
+from softsim.machine import cpu_model
 
 __all__ = ["log", "machine", "write_json"]
 
@@ -23,15 +24,7 @@ def log(msg: str) -> None:
 
 def machine() -> str:
     """The machine in words: the CPU model, its threads and the GPU if torch sees one."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    text = f"{cpu}, {os.cpu_count()} CPU threads"
+    text = f"{cpu_model()}, {os.cpu_count()} CPU threads"
     try:
         import torch
 

@@ -614,7 +614,7 @@ class NRIModel(DynamicsModel):
 
     def _rollout(self, pos, actions, rel, senders, receivers, groups, steps: int) -> Tensor:
         """Burn-in + autoregressive rollout on node-major flat tensors -> [B, N, steps, D]."""
-        bi, vel = self.burn_in, self.cfg.use_velocity
+        bi = self.burn_in
         b, n, _, d = pos.shape
         # SMG's RNNDecoder feeds the truth while step <= burn_in_steps: one frame more
         truth = bi + 1 if self.cfg.smg_burn_in and steps > 1 else bi
@@ -650,15 +650,26 @@ class NRIModel(DynamicsModel):
             acts = self._step_actions(actions, bi - 1, steps, n)
             x = frames[bi - 1]
             prev = frames[bi - 2] if bi >= 2 else None
-            for s in range(steps):
-                parts = [x]
-                if vel:
-                    parts.append(x - prev if prev is not None else torch.zeros_like(x))
-                parts.append(acts[s])
-                delta = dec.step(torch.cat(parts, dim=1), b, n, rel, senders, receivers, groups)
-                prev, x = x, x + delta
-                preds.append(x)
+            preds = self._mlp_steps(x, prev, acts, steps, b, n, rel, senders, receivers, groups)
         return torch.stack(preds, dim=1).view(b, n, steps, d)
+
+    def _mlp_steps(
+        self, x, prev, acts, steps: int, b: int, n: int, rel, senders, receivers, groups
+    ) -> list[Tensor]:
+        """The MLP decoder's autoregressive steps from state ``x`` [B*N, D] (``prev``: the
+        frame before, ``None`` at the first) with actions ``acts`` [steps, B*N, F]: the
+        ``steps`` predicted states."""
+        dec, vel = self.decoder, self.cfg.use_velocity
+        preds = []
+        for s in range(steps):
+            parts = [x]
+            if vel:
+                parts.append(x - prev if prev is not None else torch.zeros_like(x))
+            parts.append(acts[s])
+            delta = dec.step(torch.cat(parts, dim=1), b, n, rel, senders, receivers, groups)
+            prev, x = x, x + delta
+            preds.append(x)
+        return preds
 
     def _gru_frame(
         self,
@@ -779,13 +790,5 @@ class NRIModel(DynamicsModel):
                 preds.append(x)
         else:
             acts = self._step_actions(actions, bi - 1, steps, n)
-            vel = self.cfg.use_velocity
-            for s in range(steps):
-                parts = [x]
-                if vel:
-                    parts.append(x - prev if prev is not None else torch.zeros_like(x))
-                parts.append(acts[s])
-                delta = dec.step(torch.cat(parts, dim=1), bb, n, rel, senders, receivers, groups)
-                prev, x = x, x + delta
-                preds.append(x)
+            preds = self._mlp_steps(x, prev, acts, steps, bb, n, rel, senders, receivers, groups)
         return torch.stack(preds, dim=1).view(bb, n, steps, d)
