@@ -36,6 +36,7 @@ import math
 import random
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -275,6 +276,58 @@ def _trim_metrics(path: Path, last_epoch: int) -> None:
     atomic_write_text("".join(f"{line}\n" for line in keep), path)
 
 
+@dataclass
+class _Progress:
+    """Where a run stands after its last completed epoch (the start: nothing done yet).
+
+    next_epoch: the epoch to run next. best_valid, best_epoch: the lowest validation
+    criterion so far and its epoch; bad_epochs: epochs since. rises, previous: SMG's
+    rule, epochs of rising loss in a row and the previous epoch's loss (0 before epoch
+    0). steps, seconds: gradient steps and training seconds so far. stopped: why the
+    run stopped (``None``: it goes on).
+    """
+
+    next_epoch: int = 0
+    best_valid: float = math.inf
+    best_epoch: int = -1
+    bad_epochs: int = 0
+    rises: int = 0
+    previous: float = 0.0
+    steps: int = 0
+    seconds: float = 0.0
+    stopped: str | None = None
+
+    @classmethod
+    def of_checkpoint(cls, state: dict[str, Any], criterion: str) -> _Progress:
+        """The progress a ``last.pt`` checkpoint recorded (``criterion``: the
+        protocol's early-stopping key of the epoch's metrics)."""
+        last = state.get("metrics") or {}
+        return cls(
+            next_epoch=state["epoch"] + 1,
+            best_valid=state["best_valid"],
+            best_epoch=state["best_epoch"],
+            bad_epochs=state["bad_epochs"],
+            rises=int(last.get("valid_rises", 0)),
+            previous=float(last.get(criterion, 0.0)),
+            steps=int(last.get("steps", 0)),
+            seconds=float(last.get("train_seconds_total", 0.0)),
+            stopped=last.get("stop"),
+        )
+
+
+def _optimiser(cfg: TrainConfig, model: DynamicsModel) -> tuple[Any, Any]:
+    """Adam at ``cfg.lr`` with the step decay, or ``(None, None)`` for a model with
+    nothing to learn."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    if not params:
+        return None, None
+    optimizer = torch.optim.Adam(params, lr=cfg.lr)
+    scheduler = torch.optim.lr_scheduler.StepLR(
+        optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_gamma
+    )
+    return optimizer, scheduler
+
+
 def train(
     cfg: TrainConfig,
     resume: bool = False,
@@ -330,36 +383,20 @@ def train(
             f"model {cfg.model!r} has burn_in={model.burn_in}, the config asks for "
             f"{cfg.resolved_burn_in}"
         )
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=cfg.lr) if params else None
-    scheduler = (
-        torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_gamma)
-        if optimizer is not None
-        else None
-    )
+    optimizer, scheduler = _optimiser(cfg, model)
     train_loader, valid_loader = data.loaders(cfg, model.burn_in)
     steps_train, steps_valid = data.steps(cfg)
     criterion = CRITERION[cfg.protocol]
     prior = _prior_tensor(cfg, device)
 
-    start_epoch, best_valid, best_epoch, bad_epochs = 0, math.inf, -1, 0
-    # SMG's rule: epochs of rising loss in a row, the previous loss (0 before epoch 0)
-    rises, previous = 0, 0.0
-    total_steps, total_seconds, stopped = 0, 0.0, None
+    at = _Progress()
     if state is not None:
         model.load_state_dict(state["model"])
         if optimizer is not None and state["optimizer"] is not None:
             optimizer.load_state_dict(state["optimizer"])
         if scheduler is not None and state["scheduler"] is not None:
             scheduler.load_state_dict(state["scheduler"])
-        start_epoch = state["epoch"] + 1
-        best_valid, best_epoch = state["best_valid"], state["best_epoch"]
-        bad_epochs = state["bad_epochs"]
-        last = state.get("metrics") or {}
-        rises, previous = int(last.get("valid_rises", 0)), float(last.get(criterion, 0.0))
-        total_steps = int(last.get("steps", 0))
-        total_seconds = float(last.get("train_seconds_total", 0.0))
-        stopped = last.get("stop")
+        at = _Progress.of_checkpoint(state, criterion)
         set_rng_state(state["rng"])
         _trim_metrics(metrics_path, state["epoch"])
     else:
@@ -382,9 +419,9 @@ def train(
             epoch=epoch,
             optimizer=optimizer,
             scheduler=scheduler,
-            best_valid=best_valid,
-            best_epoch=best_epoch,
-            bad_epochs=bad_epochs,
+            best_valid=at.best_valid,
+            best_epoch=at.best_epoch,
+            bad_epochs=at.bad_epochs,
             metrics=metrics,
         )
 
@@ -400,14 +437,14 @@ def train(
     def budget_left(running: float = 0.0) -> bool:
         """Whether max_steps / max_seconds allow another batch (``running``: seconds of
         the epoch in progress)."""
-        if cfg.max_steps is not None and total_steps >= cfg.max_steps:
+        if cfg.max_steps is not None and at.steps >= cfg.max_steps:
             return False
-        return cfg.max_seconds is None or total_seconds + running < cfg.max_seconds
+        return cfg.max_seconds is None or at.seconds + running < cfg.max_seconds
 
-    for epoch in range(start_epoch, epochs):
-        if stopped or not budget_left():
+    for epoch in range(at.next_epoch, epochs):
+        if at.stopped or not budget_left():
             break
-        if cfg.protocol == "dense" and cfg.patience is not None and bad_epochs >= cfg.patience:
+        if cfg.protocol == "dense" and cfg.patience is not None and at.bad_epochs >= cfg.patience:
             break
         if deadline is not None and time.time() >= deadline:
             raise TrainingPaused(f"deadline reached before epoch {epoch} of {run_dir}")
@@ -441,7 +478,7 @@ def train(
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
-                total_steps += 1
+                at.steps += 1
             b = inp.positions.shape[0]
             seen += b
             batches_done += 1
@@ -460,29 +497,29 @@ def train(
         record.update(validate(cfg, model, valid_loader, device, steps_valid))
         record["valid_seconds"] = time.perf_counter() - vtic
         value = record[criterion]
-        improved = value < best_valid
-        rises = rises + 1 if value > previous else 0
-        previous = value
+        improved = value < at.best_valid
+        at.rises = at.rises + 1 if value > at.previous else 0
+        at.previous = value
         if improved:
-            best_valid, best_epoch, bad_epochs = value, epoch, 0
+            at.best_valid, at.best_epoch, at.bad_epochs = value, epoch, 0
         else:
-            bad_epochs += 1
+            at.bad_epochs += 1
         seconds = time.perf_counter() - tic
-        total_seconds += seconds
+        at.seconds += seconds
         if cfg.protocol == "paper":
-            stopped = paper_should_stop(epoch, best_epoch, rises, cfg.patience)
-        if stopped is None and not budget_left():
-            stopped = "training budget spent (max_steps / max_seconds)"
+            at.stopped = paper_should_stop(epoch, at.best_epoch, at.rises, cfg.patience)
+        if at.stopped is None and not budget_left():
+            at.stopped = "training budget spent (max_steps / max_seconds)"
         record.update(
             {
                 "lr": optimizer.param_groups[0]["lr"] if optimizer is not None else 0.0,
-                "best_epoch": best_epoch,
-                f"best_{criterion}": best_valid,
-                "valid_rises": rises,
-                "steps": total_steps,
+                "best_epoch": at.best_epoch,
+                f"best_{criterion}": at.best_valid,
+                "valid_rises": at.rises,
+                "steps": at.steps,
                 "seconds": seconds,
-                "train_seconds_total": total_seconds,
-                "stop": stopped,
+                "train_seconds_total": at.seconds,
+                "stop": at.stopped,
             }
         )
         if improved:
@@ -493,8 +530,8 @@ def train(
         if progress:
             print(
                 f"epoch {epoch + 1}/{epochs}: train loss {record.get('train_loss', 0.0):.4g} "
-                f"{criterion} {value:.4g} (best {best_valid:.4g} @ {best_epoch + 1})"
-                + (f"; stopping: {stopped}" if stopped else ""),
+                f"{criterion} {value:.4g} (best {at.best_valid:.4g} @ {at.best_epoch + 1})"
+                + (f"; stopping: {at.stopped}" if at.stopped else ""),
                 file=sys.stderr,
             )
     return run_dir
