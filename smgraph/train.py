@@ -31,6 +31,7 @@ epoch, written atomically each epoch; ``--resume`` continues from it) and
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import random
@@ -554,67 +555,64 @@ def _floats(text: str) -> list[float]:
     return [float(x) for x in text.replace(",", " ").split()]
 
 
+#: Help of the flags whose field name does not say it all (every TrainConfig field is a
+#: flag: ``--prediction-steps`` sets ``prediction_steps``; the fields are documented on
+#: :class:`~smgraph.config.TrainConfig`).
+FLAG_HELP = {
+    "data": "directory of split stores",
+    "out": "run directory",
+    "model": "model name",
+    "edges": "supervised | unsupervised (NRI)",
+    "prior": "edge-type prior, e.g. '0.9,0.1'",
+    "train_stride": "spacing of training window starts",
+    "eval_t0": "first predicted frame of validation windows",
+    "patience": "epochs without improvement; 0: no early stop",
+    "normalisation": "minmax | standard | scalar",
+    "device": "where the run trains",
+    "threads": "torch CPU threads (default: one per core)",
+    "protocol": "dense (every window, the default) | paper (the authors' budget: one window "
+    "a hand at fixed frames, their epochs, lr decay and early-stopping rule; the flags "
+    "given still override)",
+    "train_subset": "train on the first K hands only",
+    "smg_burn_in": "feed the truth while step <= burn-in, as SMG's recurrent decoders "
+    "(nri-rnn, lstm-paper)",
+    "max_steps": "stop after this many gradient steps",
+    "max_seconds": "stop after this much training time",
+    "tf32": "TF32 matrix products on CUDA",
+    "extra": "model options as JSON, e.g. '{\"baseline_hidden\": 64}'",
+}
+#: How a flag's text becomes a field's value, by the field's annotation.
+_FLAG_TYPES = {"str": str, "int": int, "int | None": int, "float": float, "float | None": float}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The command-line interface (every flag defaults to ``None``: the config's value)."""
+    """The command-line interface: ``--config``, one flag per :class:`TrainConfig` field
+    (every one defaults to ``None``: the config's value), ``--resume``, ``--no-progress``."""
     p = argparse.ArgumentParser(
         prog="python -m smgraph.train", description="Train a dynamics model on the stores."
     )
-    d = TrainConfig()
     p.add_argument("--config", help="a config.json to start from (flags override it)")
-    p.add_argument("--data", help=f"directory of split stores (default {d.data})")
-    p.add_argument("--out", help=f"run directory (default {d.out})")
-    p.add_argument("--model", help=f"model name (default {d.model})")
-    p.add_argument("--edges", help="supervised | unsupervised (NRI)")
-    p.add_argument("--edge-types", type=int)
-    p.add_argument("--skip-first", action="store_true", default=None)
-    p.add_argument("--prior", type=_floats, help="edge-type prior, e.g. '0.9,0.1'")
-    p.add_argument("--prediction-steps", type=int)
-    p.add_argument("--burn-in", type=int)
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--train-stride", type=int, help="spacing of training window starts")
-    p.add_argument("--lr", type=float)
-    p.add_argument("--lr-decay-every", type=int)
-    p.add_argument("--lr-gamma", type=float)
-    p.add_argument("--encoder-hidden", type=int)
-    p.add_argument("--decoder-hidden", type=int)
-    p.add_argument("--tau", type=float)
-    p.add_argument("--dropout", type=float)
-    p.add_argument("--use-velocity", action="store_true", default=None)
-    p.add_argument("--variance", type=float)
-    p.add_argument("--encoder-frames", type=int)
-    p.add_argument("--decoder-start", type=int)
-    p.add_argument("--eval-t0", type=int, help="first predicted frame of validation windows")
-    p.add_argument("--valid-stride", type=int)
-    p.add_argument("--patience", type=int, help="epochs without improvement; 0: no early stop")
-    p.add_argument("--normalisation", help="minmax | standard")
-    p.add_argument("--permute-nodes", action="store_true", default=None)
-    p.add_argument("--seed", type=int)
-    add_device_argument(p, default=None, help=f"where the run trains (default {d.device})")
-    p.add_argument("--max-train-batches", type=int)
-    p.add_argument("--max-valid-batches", type=int)
-    p.add_argument("--threads", type=int, help="torch CPU threads (default: one per core)")
-    p.add_argument(
-        "--protocol",
-        choices=PROTOCOLS,
-        help="dense (every window, the default) | paper (the authors' budget: one window a "
-        "hand at fixed frames, their epochs, lr decay and early-stopping rule; the flags "
-        "given still override)",
-    )
-    p.add_argument("--train-subset", type=int, help="train on the first K hands only")
-    p.add_argument(
-        "--smg-burn-in",
-        action="store_true",
-        default=None,
-        help="feed the truth while step <= burn-in, as SMG's recurrent decoders (nri-rnn, "
-        "lstm-paper)",
-    )
-    p.add_argument("--max-steps", type=int, help="stop after this many gradient steps")
-    p.add_argument("--max-seconds", type=float, help="stop after this much training time")
-    p.add_argument("--tf32", action="store_true", default=None, help="TF32 matrix products on CUDA")
-    p.add_argument(
-        "--extra", type=json.loads, help="model options as JSON, e.g. '{\"baseline_hidden\": 64}'"
-    )
+    defaults = TrainConfig()
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        text = FLAG_HELP.get(f.name)
+        default = getattr(defaults, f.name)
+        if f.name == "device":
+            add_device_argument(p, default=None, help=f"{text} (default {default})")
+        elif f.type == "bool":
+            p.add_argument(flag, action="store_true", default=None, help=text)
+        elif f.name == "prior":
+            p.add_argument(flag, type=_floats, help=text)
+        elif f.name == "extra":
+            p.add_argument(flag, type=json.loads, help=text)
+        elif f.name == "protocol":
+            p.add_argument(flag, choices=PROTOCOLS, help=text)
+        elif f.type in _FLAG_TYPES:
+            if text is not None and isinstance(default, str):
+                text += f" (default {default})"
+            p.add_argument(flag, type=_FLAG_TYPES[f.type], help=text)
+        else:
+            raise TypeError(f"TrainConfig.{f.name}: no flag for a field of type {f.type}")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p

@@ -294,3 +294,18 @@ def test_cli_trains_end_to_end(
     assert [r["epoch"] for r in metrics(out)] == [0, 1]
     assert train_mod.main(["--data", str(data), "--edge-types", "5"]) == 2
     assert "edge_types must be 2 or 3" in capsys.readouterr().err
+
+
+def test_every_config_field_is_a_flag() -> None:
+    import dataclasses
+
+    from smgraph.train import build_parser, config_from_args
+
+    parser = build_parser()
+    dests = {a.dest for a in parser._actions}
+    assert {f.name for f in dataclasses.fields(TrainConfig)} <= dests
+    args = parser.parse_args(
+        ["--lr-gamma", "0.25", "--prior", "0.9,0.1", "--edges", "unsupervised"]
+    )
+    cfg = config_from_args(args)
+    assert cfg.lr_gamma == 0.25 and cfg.prior == [0.9, 0.1] and cfg.epochs == TrainConfig().epochs
