@@ -120,7 +120,7 @@ def predict(
     Returns history [S, N, burn_in, D], truth / prediction [S, N, steps, D],
     edge_pred / edge_true [S, E] (or None), sample [S].
     """
-    from smgraph.train import edge_targets
+    from smgraph.losses import edge_targets
 
     burn = model.burn_in
     out_lists: dict[str, list[np.ndarray]] = {

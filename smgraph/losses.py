@@ -6,17 +6,25 @@ hyper-parameters (variance 5e-5, KL weight 1) carry over:
 * ``nll_gaussian``  = sum over (N, S, D) of (pred - target)^2 / (2 variance), divided
   by B * N, i.e. summed over steps and coordinates, averaged over batch and nodes;
 * ``kl_categorical`` = sum over (E, K) of q (log q - log prior), divided by B * n_nodes.
+
+:func:`loss_terms` is the training objective of one batch for a
+:class:`~smgraph.config.TrainConfig` (see :mod:`smgraph.train`).
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["edge_cross_entropy", "kl_categorical", "nll_gaussian"]
+if TYPE_CHECKING:
+    from smgraph.config import TrainConfig
+    from smgraph.models.base import DynamicsModel, ModelInput, ModelOutput
+
+__all__ = ["edge_cross_entropy", "edge_targets", "kl_categorical", "loss_terms", "nll_gaussian"]
 
 _EPS = 1e-16
 
@@ -75,3 +83,46 @@ def edge_cross_entropy(logits: Tensor, true_labels: Tensor) -> Tensor:
             f"and {tuple(true_labels.shape)}"
         )
     return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), true_labels.reshape(-1).long())
+
+
+def edge_targets(inp: ModelInput) -> torch.Tensor:
+    """True edge labels [B, E] over ``graph.fully_connected(N)``."""
+    from smgraph.graph import edges_to_labels, fully_connected
+
+    assert inp.edges is not None
+    senders, receivers = fully_connected(inp.positions.shape[1], inp.positions.device)
+    return edges_to_labels(inp.edges, senders, receivers)
+
+
+def loss_terms(
+    cfg: TrainConfig,
+    model: DynamicsModel,
+    inp: ModelInput,
+    prior: torch.Tensor | None,
+    steps: int | None = None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor], ModelOutput]:
+    """The training objective of one batch of ``steps`` predicted frames (default
+    ``cfg.train_steps``) and its parts (detached scalar tensors, for logging; read with
+    ``.item()`` once per epoch so a GPU is not synchronised per part)."""
+    steps = cfg.train_steps if steps is None else steps
+    burn = model.burn_in
+    target = inp.positions[:, :, burn : burn + steps]
+    if cfg.is_nri and cfg.edges == "supervised":
+        out = model(inp, steps, edge_source="true")
+        nll = nll_gaussian(out.predictions, target, cfg.variance)
+        ce = edge_cross_entropy(out.edge_logits, edge_targets(inp))
+        loss = nll + ce
+        parts = {"nll": nll.detach(), "edge_ce": ce.detach()}
+    elif cfg.is_nri:
+        out = model(inp, steps, edge_source="inferred")
+        nll = nll_gaussian(out.predictions, target, cfg.variance)
+        kl = kl_categorical(out.edge_prob, prior, inp.positions.shape[1])
+        loss = nll + kl
+        parts = {"nll": nll.detach(), "kl": kl.detach()}
+    else:
+        out = model(inp, steps, edge_source="inferred")
+        loss = nll_gaussian(out.predictions, target, cfg.variance)
+        parts = {"nll": loss.detach()}
+    with torch.no_grad():
+        parts["mse"] = torch.mean((out.predictions - target) ** 2)
+    return loss, parts, out

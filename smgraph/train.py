@@ -1,6 +1,6 @@
 """The one training loop for every model: ``python -m smgraph.train``.
 
-Objectives (per batch, all in normalised units):
+Objectives (per batch, all in normalised units; :func:`smgraph.losses.loss_terms`):
 
 - supervised NRI: ``nll + edge_ce``. The encoder is trained with the cross-entropy of
   its edge logits against the true edges, and the decoder decodes along the *true*
@@ -58,7 +58,8 @@ from smgraph.config import (
     paper_defaults,
 )
 from smgraph.data import Normaliser, TrainingData, batch_to_input, resolve_device
-from smgraph.models.base import DynamicsModel, ModelConfig, ModelInput, ModelOutput
+from smgraph.losses import edge_targets, loss_terms, nll_gaussian
+from smgraph.models.base import DynamicsModel, ModelConfig
 from softsim.device import add_device_argument
 
 #: Fields that may change when a run is resumed (everything else must match).
@@ -108,54 +109,6 @@ def check_nodes(model_cfg: ModelConfig, n_nodes: int, what: str) -> None:
             f"n_nodes={model_cfg.n_nodes} (its input is the flattened node vector); "
             "graph models (nri-*) and 'last' take any number of nodes"
         )
-
-
-# -- objectives ------------------------------------------------------------------------
-
-
-def edge_targets(inp: ModelInput) -> torch.Tensor:
-    """True edge labels [B, E] over ``graph.fully_connected(N)``."""
-    from smgraph.graph import edges_to_labels, fully_connected
-
-    assert inp.edges is not None
-    senders, receivers = fully_connected(inp.positions.shape[1], inp.positions.device)
-    return edges_to_labels(inp.edges, senders, receivers)
-
-
-def loss_terms(
-    cfg: TrainConfig,
-    model: DynamicsModel,
-    inp: ModelInput,
-    prior: torch.Tensor | None,
-    steps: int | None = None,
-) -> tuple[torch.Tensor, dict[str, torch.Tensor], ModelOutput]:
-    """The training objective of one batch of ``steps`` predicted frames (default
-    ``cfg.train_steps``) and its parts (detached scalar tensors, for logging; read with
-    ``.item()`` once per epoch so a GPU is not synchronised per part)."""
-    from smgraph.losses import edge_cross_entropy, kl_categorical, nll_gaussian
-
-    steps = cfg.train_steps if steps is None else steps
-    burn = model.burn_in
-    target = inp.positions[:, :, burn : burn + steps]
-    if cfg.is_nri and cfg.edges == "supervised":
-        out = model(inp, steps, edge_source="true")
-        nll = nll_gaussian(out.predictions, target, cfg.variance)
-        ce = edge_cross_entropy(out.edge_logits, edge_targets(inp))
-        loss = nll + ce
-        parts = {"nll": nll.detach(), "edge_ce": ce.detach()}
-    elif cfg.is_nri:
-        out = model(inp, steps, edge_source="inferred")
-        nll = nll_gaussian(out.predictions, target, cfg.variance)
-        kl = kl_categorical(out.edge_prob, prior, inp.positions.shape[1])
-        loss = nll + kl
-        parts = {"nll": nll.detach(), "kl": kl.detach()}
-    else:
-        out = model(inp, steps, edge_source="inferred")
-        loss = nll_gaussian(out.predictions, target, cfg.variance)
-        parts = {"nll": loss.detach()}
-    with torch.no_grad():
-        parts["mse"] = torch.mean((out.predictions - target) ** 2)
-    return loss, parts, out
 
 
 def _prior_tensor(cfg: TrainConfig, device: torch.device) -> torch.Tensor | None:
@@ -209,7 +162,6 @@ def validate(
     relabelling for the whole split when unsupervised). ``valid_nll`` is SMG's: the
     NLL of each batch (summed over nodes' steps and coordinates, / (B N)), averaged over
     batches."""
-    from smgraph.losses import nll_gaussian
     from smgraph.metrics import edge_accuracy
 
     model.eval()
