@@ -140,7 +140,16 @@ class MPC:
 
         history: the episodes' recent frames (at least ``config.history``).
         targets: [E, H, M, 3] mm, the controlled nodes' targets for the next H frames.
+
+        A planner that needs no gradient (CEM) plans under ``torch.inference_mode``:
+        less bookkeeping per tensor op than ``no_grad``.
         """
+        if getattr(self.planner, "needs_gradient", False):
+            return self._act(history, targets)
+        with torch.inference_mode():
+            return self._act(history, targets)
+
+    def _act(self, history: History, targets: np.ndarray) -> np.ndarray:
         h = self.config.horizon
         hist = history.last(self.config.history)
         latest = hist.positions[:, -1]
