@@ -35,23 +35,44 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
     return path
 
 
+def _colors(n: int) -> list[Any]:
+    """n distinct line colours: tab10 up to 10 lines, tab20 up to 20 (a hue's dark and
+    light shade side by side), a continuous map beyond."""
+    if n <= 10:
+        return [f"C{i}" for i in range(n)]
+    if n <= 20:
+        cmap = plt.get_cmap("tab20")
+        return [cmap(i) for i in range(n)]
+    cmap = plt.get_cmap("turbo")
+    return [cmap(i / (n - 1)) for i in range(n)]
+
+
+def _legend(ax: plt.Axes, lines: int, fontsize: float = 7) -> None:
+    """Inside the axes for a few lines, beside them for many."""
+    if lines <= 6:
+        ax.legend(fontsize=fontsize, loc="upper right")
+    else:
+        ax.legend(fontsize=fontsize, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+
+
 def plot_error_over_time(
     metrics: Sequence[dict[str, Any]], path: str | Path, fps: float = 8.0, title: str = ""
 ) -> Path:
     """Mean (line) and median (dashed) distance to target per control frame, per controller;
     ``metrics`` are :func:`smgraph.control.episode.episode_metrics` dicts."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    colors = _colors(len(metrics))
     for i, m in enumerate(metrics):
         mean = np.asarray(m["error_over_time_mean"])
         t = np.arange(mean.size) / fps
-        color = f"C{i % 10}"
+        color = colors[i]
         ax.plot(t, mean, color=color, label=m["controller"])
         ax.plot(t, m["error_over_time_median"], color=color, ls="--", lw=0.8)
     ax.set_yscale("log")
     ax.set_xlabel("time since control started (s)")
     ax.set_ylabel("distance to target (mm)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper right")
+    _legend(ax, len(metrics))
     ax.set_title(title or "controlled nodes' distance to target (mean; dashed: median)", fontsize=9)
     return _save(fig, path)
 
@@ -62,16 +83,17 @@ def plot_commands(
     """One panel per finger: episode ``episode``'s commands (mm) under each controller."""
     f = results[0].commands.shape[2]
     fig, axes = plt.subplots(1, f, figsize=(2.6 * f, 2.8), sharey=True, squeeze=False)
+    colors = _colors(len(results))
     for j in range(f):
         ax = axes[0, j]
         for i, r in enumerate(results):
             c = r.commands[episode, r.history - 1 :, j]
-            ax.plot(np.arange(c.size) / fps, c, color=f"C{i % 10}", label=r.controller, lw=1)
+            ax.plot(np.arange(c.size) / fps, c, color=colors[i], label=r.controller, lw=1)
         ax.set_title(f"finger {j}", fontsize=9)
         ax.set_xlabel("time (s)")
         ax.grid(True, alpha=0.3)
     axes[0, 0].set_ylabel("cable command (mm)")
-    axes[0, -1].legend(fontsize=6)
+    _legend(axes[0, -1], len(results), fontsize=6)
     return _save(fig, path)
 
 
