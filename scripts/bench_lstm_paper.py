@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import torch
 
 from smgraph.models import build_model
 from smgraph.models.base import ModelConfig, ModelInput
+from softsim.machine import cpu_model
 
 
 def frame_by_frame(model, inp: ModelInput, steps: int) -> torch.Tensor:
@@ -60,9 +60,7 @@ def main() -> int:
     ways = {"sequence": lambda: model(inp, a.steps).predictions,
             "frame_by_frame": lambda: frame_by_frame(model, inp, a.steps)}  # fmt: skip
     out: dict = {
-        "device": torch.cuda.get_device_name(dev)
-        if dev.type == "cuda"
-        else platform.processor() or platform.machine(),
+        "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else cpu_model(),
         "torch": torch.__version__,
         "parameters": sum(p.numel() for p in model.parameters()),
         "batch": a.batch,

@@ -304,6 +304,9 @@ class RunReport:
     substeps_per_frame: float | None = None
     """Mean BDF2 steps per frame of the simulated trials (``SimSettings.steps_per_frame``);
     None when nothing was simulated."""
+    cpu_s: float | None = None
+    """CPU time of the process over the run, every thread (``time.process_time``): on a
+    shared host it moves less than ``wall_s`` with the other jobs' load."""
 
 
 @dataclass
@@ -354,7 +357,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
     :func:`pack_chunks` into simulator calls of at most ``cfg.fingers_per_call``
     finger trials; after a pack's calls each of its chunks is written whole.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sims = _Simulators(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
     jobs = {s: _open_split(s, cfg, sims) for s in cfg.splits}
@@ -436,6 +439,7 @@ def generate(cfg: GenerateConfig) -> RunReport:
         time.perf_counter() - t0,
         iterations / steps if steps else None,
         steps / frames if steps else None,
+        time.process_time() - c0,
     )
 
 
@@ -573,7 +577,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"total: {summary['samples']} samples, {summary['finger_trials']} finger trials "
         f"simulated in {run.calls} simulator call{'s' if run.calls != 1 else ''} ({each} "
-        f"each), {run.wall_s:.1f} s wall, "
+        f"each), {run.wall_s:.1f} s wall ({run.cpu_s or 0.0:.1f} s of CPU time), "
         f"{summary['finger_seconds_per_second']:.1f} finger-seconds per second on "
         f"{cfg.device} ({cfg.workers} worker{'s' if cfg.workers > 1 else ''}){newton}; "
         "a split's wall s is its share by finger trials of the calls it shared"
@@ -615,6 +619,7 @@ def run_summary(run: RunReport, cfg: GenerateConfig) -> dict:
         "finger_trials": trials,
         "wall_s": wall_s,
         "wall_s_attribution": WALL_ATTRIBUTION,
+        "cpu_s": run.cpu_s,
         "calls": run.calls,
         "finger_seconds_per_second": trials * trial_s / wall_s if wall_s > 0 else float("nan"),
         "newton_iterations_per_step": run.newton_iterations_per_step,

@@ -244,6 +244,7 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     assert summary["calls"] == 0 and "share" in summary["wall_s_attribution"]
     assert summary["newton_iterations_per_step"] is None  # nothing simulated
     assert summary["substeps_per_frame"] is None
+    assert summary["cpu_s"] >= 0
     assert summary["device"] == "cpu" and summary["machine"]["cpus"] >= 1
     assert summary["machine"]["cpu"] == cpu_model()  # the model's name, not "" on Linux
 
@@ -350,6 +351,7 @@ def test_packed_generation_writes_the_split_by_split_stores(
     assert len(sizes) < sum(-(-r.samples // CHUNK) for r in run.splits) or batch < 8
     if workers == 1:  # shares of sequential packs add up to at most the wall time
         assert sum(r.wall_s for r in run.splits) <= run.wall_s
+    assert run.cpu_s is not None and run.cpu_s > 0  # the simulation's threads' CPU time
     for split in splits:
         packed = open_store(tmp_path / f"{split}.zarr")
         whole = open_store(ref.out / f"{split}.zarr")
