@@ -34,7 +34,7 @@ from softsim.kernels import real, vec3
 from softsim.material import Material
 from softsim.mesh import TetMesh, finger_mesh
 from softsim.rollout import Rollout
-from softsim.settings import EXECUTION_FIELDS, SimSettings
+from softsim.settings import EXECUTION_FIELDS, SimConfig
 from softsim.solver import FingerSimulator
 from softsim.state import CARRIED
 
@@ -125,12 +125,12 @@ class ClosedLoop:
             [E, F] (:mod:`softsim.hand`); keypoints come in the hand frame. None: bare
             fingers, each in its own frame (then the materials are [E, F]).
         geometry: the slot layout (default :class:`softsim.hand.HandGeometry`).
-        settings: the integrator's (default :class:`SimSettings`).
+        settings: the integrator's (default :class:`SimConfig`).
         device: a Warp device ("cpu", "cuda", "cuda:0").
         fps: frame rate [Hz]; a step is 1 / fps s.
         max_change: the most a command may change in one frame [mm] (the controller's rate
             limit), or None. Every frame takes the BDF2 steps ``run`` takes for a command
-            whose largest change in a frame is this (``SimSettings.steps_for_change``);
+            whose largest change in a frame is this (``SimConfig.steps_for_change``);
             None: ``settings.substeps`` (what ``run`` takes for its fastest commands, and
             for every command with ``pull_per_step=0``).
         mesh: the finger mesh (default :func:`softsim.mesh.finger_mesh`).
@@ -153,7 +153,7 @@ class ClosedLoop:
         slots=None,
         *,
         geometry: HandGeometry | None = None,
-        settings: SimSettings | None = None,
+        settings: SimConfig | None = None,
         device: str = "cpu",
         fps: float = 8.0,
         max_change: float | None = None,

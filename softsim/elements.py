@@ -375,7 +375,7 @@ def corotated_element_system_cpu(
     ``vertex_force[b V + v]`` [B * V] (tet by tet, corner by corner), instead of the
     corners' forces, and overwrites the band and the forces (thread k = 0 clears finger
     b's first). Fingers with ``active[b] == 0`` are skipped. Its products and sums may fuse
-    into multiply-adds (``SimSettings.fused_multiply_add``; the unfused twin is
+    into multiply-adds (``SimConfig.fused_multiply_add``; the unfused twin is
     :func:`corotated_element_system_cpu_unfused`)."""
     if active[wp.tid() // ((num_tets + ELEMENT_LANES - 1) // ELEMENT_LANES)] == 0:
         return
@@ -408,7 +408,7 @@ def corotated_element_system_cpu_unfused(
     band: wp.array(dtype=real),
 ):
     """:func:`corotated_element_system_cpu` with every multiplication and addition rounded
-    on its own (``SimSettings.fused_multiply_add=False``)."""
+    on its own (``SimConfig.fused_multiply_add=False``)."""
     if active[wp.tid() // ((num_tets + ELEMENT_LANES - 1) // ELEMENT_LANES)] == 0:
         return
     _element_system_cpu_unfused(

@@ -115,7 +115,7 @@ class GenerateConfig:
             :data:`CUDA_FINGERS_PER_CALL` on CUDA, 0 on the CPU (whose cost is linear in
             the batch, so per-chunk calls keep memory and progress fine-grained).
         workers: packs of chunks simulated at once, one thread and simulator each (>= 1).
-        sim_overrides: field values replacing :class:`softsim.solver.SimSettings` defaults.
+        sim_overrides: field values replacing :class:`softsim.solver.SimConfig` defaults.
         band_solver: the simulator's factor / solve kernels (``FingerSimulator``'s
             ``band_solver``: "auto", "native" or "warp"); the same results on each.
         overwrite: replace existing stores instead of resuming them.
@@ -299,10 +299,10 @@ class RunReport:
     wall_s: float
     newton_iterations_per_step: float | None = None
     """Mean Newton iterations per finger and step of the simulated trials (at most
-    ``SimSettings.iterations_at`` their steps; fewer where ``newton_tolerance`` stopped
+    ``SimConfig.iterations_at`` their steps; fewer where ``newton_tolerance`` stopped
     them); None when nothing was simulated."""
     substeps_per_frame: float | None = None
-    """Mean BDF2 steps per frame of the simulated trials (``SimSettings.steps_per_frame``);
+    """Mean BDF2 steps per frame of the simulated trials (``SimConfig.steps_per_frame``);
     None when nothing was simulated."""
     cpu_s: float | None = None
     """CPU time of the process over the run, every thread (``time.process_time``): on a
@@ -509,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="packs of chunks simulated at once, a thread each (default 1: the simulator "
-        "splits a CPU batch over SimSettings.cpu_threads)",
+        "splits a CPU batch over SimConfig.cpu_threads)",
     )
     add_sim_argument(p)
     p.add_argument("--overwrite", action="store_true", help="regenerate existing stores")

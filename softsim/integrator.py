@@ -8,7 +8,7 @@ damping. With ``k = 2h/3``, ``x_r = (4 x_n - x_{n-1}) / 3`` and
         = f_el(x) + f_damp(x) + M g + f_ext - T dL/dx,   L(x) <= L_0 - delta, T >= 0,
 
 (``v = (x - x_r) / k``), solved by Newton iterations (at most
-``SimSettings.iterations_at`` a step, fewer once an update is below
+``SimConfig.iterations_at`` a step, fewer once an update is below
 ``newton_tolerance``). The system matrix is assembled per finger from the exact
 (PSD-projected) Hessian of the corotated energy, the corotated Rayleigh stiffness, the
 lumped mass and the cable's geometric stiffness ``T d2L/dx2``, and factored by a batched
@@ -184,7 +184,7 @@ class BDF2Newton:
 
     def early_stop(self, iterations: int) -> bool:
         """Iterations after a step's first run only the fingers still iterating
-        (``SimSettings.newton_tolerance``), counted in ``SimState.iterated``."""
+        (``SimConfig.newton_tolerance``), counted in ``SimState.iterated``."""
         return self.settings.newton_tolerance > 0.0 and iterations > 1
 
     # ------------------------------------------------------------------ states
@@ -469,13 +469,13 @@ class BDF2Newton:
         fewer = (
             ""
             if steps is None or steps >= cfg.substeps
-            else f", lower SimSettings.pull_per_step (now {cfg.pull_per_step:g})"
+            else f", lower SimConfig.pull_per_step (now {cfg.pull_per_step:g})"
         )
         raise FloatingPointError(
             f"finger {number} (youngs_modulus={q.youngs_modulus:g} Pa, "
             f"poisson_ratio={q.poisson_ratio:g}) became unstable {where}{at}: {kind}. "
-            f"Increase SimSettings.substeps (now {cfg.substeps}) or "
-            f"SimSettings.iterations (now {cfg.iterations}){fewer}, or slow the cable."
+            f"Increase SimConfig.substeps (now {cfg.substeps}) or "
+            f"SimConfig.iterations (now {cfg.iterations}){fewer}, or slow the cable."
         )
 
     def static_equilibrium(
@@ -509,6 +509,6 @@ class BDF2Newton:
         else:
             raise FloatingPointError(
                 f"static solve did not converge to {s.settle_tolerance:g} m in "
-                f"SimSettings.settle_iterations={s.settle_iterations} iterations"
+                f"SimConfig.settle_iterations={s.settle_iterations} iterations"
             )
         return st.u.numpy().reshape(batch, nv, 3).copy()

@@ -22,7 +22,7 @@ from softsim.kernels import mat33, real, vec3, vec4
 from softsim.material import Material
 from softsim.mesh import TetMesh
 from softsim.mirror import TET_WEIGHT, MirrorHalf, mirror_half
-from softsim.settings import SimSettings
+from softsim.settings import SimConfig
 
 __all__ = ["FingerModel", "MeshArrays"]
 
@@ -91,11 +91,11 @@ class FingerModel:
     the first column row p couples to: the factor keeps this envelope).
     """
 
-    def __init__(self, mesh: TetMesh, settings: SimSettings, device) -> None:
+    def __init__(self, mesh: TetMesh, settings: SimConfig, device) -> None:
         if not isinstance(mesh, TetMesh):
             raise TypeError(f"mesh must be a TetMesh, got {type(mesh)!r}")
-        if not isinstance(settings, SimSettings):
-            raise TypeError(f"settings must be SimSettings, got {type(settings)!r}")
+        if not isinstance(settings, SimConfig):
+            raise TypeError(f"settings must be SimConfig, got {type(settings)!r}")
         self.whole = mesh
         self.mirror: MirrorHalf | None = mirror_half(mesh) if settings.mirror else None
         if self.mirror is not None:

@@ -26,7 +26,7 @@ class Rollout:
 
     Frame k is the state after :meth:`advance` has run k + 1 times; each advance moves
     the cable linearly in time from the last command to the next. On CUDA the first
-    frame is captured as a graph and replayed (``SimSettings.cuda_graph``); on the CPU
+    frame is captured as a graph and replayed (``SimConfig.cuda_graph``); on the CPU
     its launches are recorded once and replayed. :meth:`reset` starts again from a
     settled state in the same arrays (so the graph and the recorded launches stay
     valid); the state's :data:`softsim.state.CARRIED` fields are all a trajectory needs

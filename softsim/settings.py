@@ -1,4 +1,4 @@
-"""Integrator settings of the finger simulator (:class:`SimSettings`).
+"""Integrator settings of the finger simulator (:class:`SimConfig`).
 
 The settings decide what is simulated: a store records them (``attrs["simulator"]``,
 all fields but :data:`EXECUTION_FIELDS`), and the same settings give the same data on
@@ -17,9 +17,9 @@ import numpy as np
 from softsim.cable import MAX_PULL, check_command
 from softsim.material import Material
 
-__all__ = ["EXECUTION_FIELDS", "PREDICTORS", "SimSettings", "available_cpus"]
+__all__ = ["EXECUTION_FIELDS", "PREDICTORS", "SimConfig", "available_cpus"]
 
-#: First Newton iterate of a BDF2 step (``SimSettings.predictor``).
+#: First Newton iterate of a BDF2 step (``SimConfig.predictor``).
 PREDICTORS = ("velocity", "linear", "quadratic", "taylor", "bdf2")
 
 
@@ -33,7 +33,7 @@ def available_cpus() -> int:
 
 
 @dataclass(frozen=True)
-class SimSettings:
+class SimConfig:
     """Integrator settings shared by every finger of a batch."""
 
     substeps: int = 4
@@ -89,29 +89,29 @@ class SimSettings:
         for name in ("substeps", "iterations", "min_substeps", "cpu_threads", "settle_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"SimSettings.{name} must be an integer >= 1, got {value!r}")
+                raise ValueError(f"SimConfig.{name} must be an integer >= 1, got {value!r}")
         if not (math.isfinite(self.newton_tolerance) and self.newton_tolerance >= 0):
             raise ValueError(
-                f"SimSettings.newton_tolerance must be finite and >= 0 m, "
+                f"SimConfig.newton_tolerance must be finite and >= 0 m, "
                 f"got {self.newton_tolerance!r}"
             )
         if not (math.isfinite(self.pull_per_step) and self.pull_per_step >= 0):
             raise ValueError(
-                f"SimSettings.pull_per_step must be finite and >= 0 (a fraction of MAX_PULL), "
+                f"SimConfig.pull_per_step must be finite and >= 0 (a fraction of MAX_PULL), "
                 f"got {self.pull_per_step!r}"
             )
         if not (math.isfinite(self.gravity) and self.gravity >= 0):
-            raise ValueError(f"SimSettings.gravity must be finite and >= 0, got {self.gravity!r}")
+            raise ValueError(f"SimConfig.gravity must be finite and >= 0, got {self.gravity!r}")
         if not (math.isfinite(self.settle_tolerance) and self.settle_tolerance > 0):
             raise ValueError(
-                f"SimSettings.settle_tolerance must be > 0 m, got {self.settle_tolerance!r}"
+                f"SimConfig.settle_tolerance must be > 0 m, got {self.settle_tolerance!r}"
             )
         for name in ("mirror", "fused_multiply_add"):
             if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"SimSettings.{name} must be a bool, got {getattr(self, name)!r}")
+                raise ValueError(f"SimConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.predictor not in PREDICTORS:
             raise ValueError(
-                f"SimSettings.predictor must be one of {PREDICTORS}, got {self.predictor!r}"
+                f"SimConfig.predictor must be one of {PREDICTORS}, got {self.predictor!r}"
             )
         # density and damping are validated by Material.
         self.material(6e5, 0.45)
@@ -153,5 +153,5 @@ class SimSettings:
         )
 
 
-#: :class:`SimSettings` fields that change how fast, not what, is simulated.
+#: :class:`SimConfig` fields that change how fast, not what, is simulated.
 EXECUTION_FIELDS = ("cpu_threads", "cuda_graph")

@@ -2,7 +2,7 @@
 
 A finger takes ``min_substeps`` to ``substeps`` BDF2 steps per frame (2 to 4 by
 default), as few as its command's largest change in a frame allows
-(``SimSettings.pull_per_step``). :class:`FingerSimulator` schedules a batch: it groups
+(``SimConfig.pull_per_step``). :class:`FingerSimulator` schedules a batch: it groups
 the fingers by step count, splits a CPU batch into chunks simulated in parallel threads,
 settles each material's rest state once (cached), and advances each part frame by frame
 (:class:`softsim.rollout.Rollout`) with the BDF2-Newton integrator
@@ -26,14 +26,14 @@ from softsim.material import Material
 from softsim.mesh import TetMesh
 from softsim.model import FingerModel
 from softsim.rollout import Rollout
-from softsim.settings import PREDICTORS, SimSettings, available_cpus
+from softsim.settings import PREDICTORS, SimConfig, available_cpus
 
 __all__ = [
     "KERNEL_CHOICES",
     "PREDICTORS",
     "FingerSimulator",
+    "SimConfig",
     "SimResult",
-    "SimSettings",
     "available_cpus",
 ]
 
@@ -58,9 +58,9 @@ class SimResult:
     """Output frame rate [Hz]; frame k is at time k / fps."""
     newton_iterations: np.ndarray
     """int64 [B]: Newton iterations each finger ran, at most T x steps x its iterations per
-    step (fewer where ``SimSettings.newton_tolerance`` ended a step's iterations early)."""
+    step (fewer where ``SimConfig.newton_tolerance`` ended a step's iterations early)."""
     substeps: np.ndarray
-    """int64 [B]: BDF2 steps per frame each finger took (``SimSettings.steps_per_frame``)."""
+    """int64 [B]: BDF2 steps per frame each finger took (``SimConfig.steps_per_frame``)."""
 
 
 class FingerSimulator:
@@ -78,7 +78,7 @@ class FingerSimulator:
     def __init__(
         self,
         mesh: TetMesh,
-        settings: SimSettings | None = None,
+        settings: SimConfig | None = None,
         device: str = "cpu",
         band_solver: str = "auto",
         element_kernel: str = "auto",
@@ -86,9 +86,9 @@ class FingerSimulator:
         if not isinstance(mesh, TetMesh):
             raise TypeError(f"mesh must be a TetMesh, got {type(mesh)!r}")
         self.mesh = mesh
-        self.settings = SimSettings() if settings is None else settings
-        if not isinstance(self.settings, SimSettings):
-            raise TypeError(f"settings must be SimSettings, got {type(self.settings)!r}")
+        self.settings = SimConfig() if settings is None else settings
+        if not isinstance(self.settings, SimConfig):
+            raise TypeError(f"settings must be SimConfig, got {type(self.settings)!r}")
         wp.init()
         self.device = wp.get_device(device)
         # load every module whose kernels run launches, now: a first launch from run's
@@ -127,7 +127,7 @@ class FingerSimulator:
         [B, V, 3] m. Raises ``FloatingPointError`` if the static solve does not
         reach ``settings.settle_tolerance`` in ``settings.settle_iterations``
         Newton iterations. With an external force the whole mesh is solved, also where
-        ``run`` simulates its mirror half (``SimSettings.mirror``).
+        ``run`` simulates its mirror half (``SimConfig.mirror``).
         """
         materials = self.materials(youngs_modulus, poisson_ratio)
         if external_force is not None and self.model.mirror is not None:
@@ -177,7 +177,7 @@ class FingerSimulator:
         Frame k is the state at time k / fps; the cable ramps from 0 to
         ``cable[:, 0]`` over one frame before frame 0 (a no-op when it is 0).
         Each finger takes the BDF2 steps per frame its command needs
-        (:meth:`SimSettings.steps_per_frame`); fingers of the same step count run
+        (:meth:`SimConfig.steps_per_frame`); fingers of the same step count run
         as one batch. A finger's result does not depend on the rest of the batch.
         Raises ``ValueError`` for bad inputs and ``FloatingPointError`` (naming the
         finger, its material and the settings to change) if a finger becomes

@@ -73,7 +73,7 @@ class SimState:
     tension: wp.array
     """float64 [B]: cable tension [N], >= 0."""
     tension_hist: wp.array
-    """float64 [B]: the last step's tension (``SimSettings.predict_tension``)."""
+    """float64 [B]: the last step's tension (``SimConfig.predict_tension``)."""
     cmd_from: wp.array
     """float64 [B]: the cable command [m] at the start of the frame."""
     rest_length: wp.array

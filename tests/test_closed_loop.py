@@ -7,10 +7,10 @@ import pytest
 from softsim.closed_loop import MAX_PULL_MM, ClosedLoop, Observation, Snapshot
 from softsim.hand import hand_nodes
 from softsim.mesh import finger_mesh
-from softsim.solver import FingerSimulator, SimSettings
+from softsim.solver import FingerSimulator, SimConfig
 
 MESH = finger_mesh()
-FIXED = SimSettings(pull_per_step=0.0)  # every frame at substeps, as run with any command
+FIXED = SimConfig(pull_per_step=0.0)  # every frame at substeps, as run with any command
 E = np.array([[4e5, 8e5], [6e5, 4e5], [8e5, 8e5]])  # 3 episodes x 2 fingers
 NU = np.array([[0.3, 0.45], [0.45, 0.45], [0.3, 0.3]])
 FRAMES = 6
@@ -140,7 +140,7 @@ def test_threads_and_chunks_do_not_change_the_trajectory(fingers):
     """One part in one thread, or two parts (or more) in two threads: the same bits."""
     _, cmd, obs, _ = fingers
     for threads in (1, 2):
-        with ClosedLoop(E, NU, settings=SimSettings(pull_per_step=0.0, cpu_threads=threads)) as sim:
+        with ClosedLoop(E, NU, settings=SimConfig(pull_per_step=0.0, cpu_threads=threads)) as sim:
             assert len(sim._parts) == threads
             last = _stepped(sim, cmd)[-1]
         np.testing.assert_array_equal(last.keypoints, obs[-1].keypoints)
@@ -173,7 +173,7 @@ def test_bad_input_is_named(fingers):
         sim.restore(snap, [0, 1, 3])
     with pytest.raises(ValueError, match=r"source must be int \[3\]"):
         sim.restore(snap, [0, 1])
-    other = ClosedLoop(E[:1], NU[:1], settings=SimSettings())
+    other = ClosedLoop(E[:1], NU[:1], settings=SimConfig())
     with pytest.raises(ValueError, match="snapshot comes from a loop with other"):
         other.restore(snap, [0])
     with pytest.raises(ValueError, match="give source"):
@@ -181,9 +181,9 @@ def test_bad_input_is_named(fingers):
 
 
 def test_an_unstable_finger_stops_the_loop_until_reset():
-    sim = ClosedLoop([[6e5]], [[0.45]], settings=SimSettings(substeps=1, iterations=1))
+    sim = ClosedLoop([[6e5]], [[0.45]], settings=SimConfig(substeps=1, iterations=1))
     sim.reset()
-    with pytest.raises(FloatingPointError, match=r"SimSettings\.substeps.*episode-major"):
+    with pytest.raises(FloatingPointError, match=r"SimConfig\.substeps.*episode-major"):
         for _ in range(3):
             sim.step([[MAX_PULL_MM]])
     with pytest.raises(RuntimeError, match="reset"):

@@ -119,11 +119,11 @@ def test_flags_with_another_default_check_the_same_four_forms(command, default, 
 def test_smgraph_configs_take_every_device_form():
     from smgraph.config import TrainConfig
     from smgraph.control.cli import ControlConfig
-    from smgraph.experiments import ExperimentSettings
+    from smgraph.experiments import ExperimentConfig
 
     for make in (
         lambda d: TrainConfig(device=d),
-        lambda d: ExperimentSettings(device=d),
+        lambda d: ExperimentConfig(device=d),
         lambda d: ControlConfig(runs=[], device=d),
     ):
         for name in ("cpu", "cuda", "cuda:1", "auto"):

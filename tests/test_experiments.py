@@ -114,22 +114,22 @@ def test_cell_spec_rejects_bad_metric_and_k():
 
 
 def test_cpu_models_train_on_the_cpu_beside_a_gpu():
-    settings = E.ExperimentSettings(device="cuda", cpu_models=("linear-paper", "mlp"))
+    settings = E.ExperimentConfig(device="cuda", cpu_models=("linear-paper", "mlp"))
     assert E.train_config(E.Variant("mlp"), 0, settings, Path("x")).device == "cpu"
     assert E.train_config(E.Variant("lstm"), 0, settings, Path("x")).device == "cuda"
     with pytest.raises(ValueError, match="cpu_models"):
-        E.ExperimentSettings(cpu_models=("gnn",))
+        E.ExperimentConfig(cpu_models=("gnn",))
 
 
 def test_settings_validate_and_choose_seeds_by_mode():
-    assert E.ExperimentSettings().seeds == 3
-    assert E.ExperimentSettings(quick=True).seeds == 1
+    assert E.ExperimentConfig().seeds == 3
+    assert E.ExperimentConfig(quick=True).seeds == 1
     with pytest.raises(ValueError, match="seeds"):
-        E.ExperimentSettings(seeds=0)
+        E.ExperimentConfig(seeds=0)
     with pytest.raises(ValueError, match="device"):
-        E.ExperimentSettings(device="tpu")
+        E.ExperimentConfig(device="tpu")
     with pytest.raises(ValueError, match="epochs"):
-        E.ExperimentSettings(epochs=-1)
+        E.ExperimentConfig(epochs=-1)
 
 
 # ------------------------------------------------------------------------ aggregation
@@ -360,13 +360,13 @@ def test_ensure_datasets_generates_only_when_missing(tmp_path: Path):
         for split in E.SPLITS:
             (data / f"{split}.zarr").mkdir(parents=True, exist_ok=True)
 
-    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True)
+    settings = E.ExperimentConfig(data=data, out=tmp_path / "out", quick=True)
     missing = E.ensure_datasets(settings, runner=fake_generate)
     assert missing == list(E.SPLITS)
     assert len(calls) == 1 and calls[0][1:3] == ["-m", "softsim.generate"]
     assert E.ensure_datasets(settings, runner=fake_generate) == []
     assert len(calls) == 1
-    no_gen = E.ExperimentSettings(data=tmp_path / "empty", generate=False)
+    no_gen = E.ExperimentConfig(data=tmp_path / "empty", generate=False)
     with pytest.raises(FileNotFoundError, match=r"train\.zarr"):
         E.ensure_datasets(no_gen)
 
@@ -374,7 +374,7 @@ def test_ensure_datasets_generates_only_when_missing(tmp_path: Path):
 def test_ensure_datasets_fails_when_the_generator_writes_nothing(tmp_path: Path):
     import subprocess
 
-    settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out")
+    settings = E.ExperimentConfig(data=tmp_path / "data", out=tmp_path / "out")
     with pytest.raises(RuntimeError, match="did not write"):
         E.ensure_datasets(settings, runner=lambda cmd: None)
 
@@ -386,7 +386,7 @@ def test_ensure_datasets_fails_when_the_generator_writes_nothing(tmp_path: Path)
 
 
 def test_train_config_of_quick_mode_is_tiny():
-    settings = E.ExperimentSettings(quick=True, epochs=2)
+    settings = E.ExperimentConfig(quick=True, epochs=2)
     cfg = E.train_config(
         E.Variant("nri-rnn", "unsupervised", prior=(0.9, 0.1), skip_first=True),
         1,
@@ -396,7 +396,7 @@ def test_train_config_of_quick_mode_is_tiny():
     assert cfg.epochs == 2 and cfg.encoder_hidden == E.QUICK["hidden"]
     assert cfg.prior == [0.9, 0.1] and cfg.skip_first and cfg.seed == 1
     assert cfg.edges == "unsupervised"
-    base = E.train_config(E.Variant("lstm"), 0, E.ExperimentSettings(), Path("runs/y"))
+    base = E.train_config(E.Variant("lstm"), 0, E.ExperimentConfig(), Path("runs/y"))
     assert base.model == "lstm" and base.encoder_hidden == 256 and base.extra == {}
 
 
@@ -495,7 +495,7 @@ def test_a_diverged_run_is_recorded_not_fatal(tmp_path: Path, monkeypatch):
     import smgraph.train as T
 
     monkeypatch.setattr(T, "train", _diverge)
-    settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out", quick=True)
+    settings = E.ExperimentConfig(data=tmp_path / "data", out=tmp_path / "out", quick=True)
     info = E.train_run(E.Variant("linear"), 0, settings)
     assert "non-finite" in info["diverged"] and info["has_checkpoint"] is False
     done = json.loads((E.run_dir(settings, E.Variant("linear"), 0) / E.DONE_FILE).read_text())
@@ -509,7 +509,7 @@ def test_a_cached_run_ignores_only_where_and_how_fast_it_ran(tmp_path: Path, mon
     import smgraph.train as T
 
     monkeypatch.setattr(T, "train", _diverge)
-    settings = E.ExperimentSettings(data=tmp_path / "data", out=tmp_path / "out", quick=True)
+    settings = E.ExperimentConfig(data=tmp_path / "data", out=tmp_path / "out", quick=True)
     E.train_run(E.Variant("linear"), 0, settings)
     done_path = E.run_dir(settings, E.Variant("linear"), 0) / E.DONE_FILE
     monkeypatch.setattr(T, "train", lambda *a, **k: pytest.fail("trained twice"))
@@ -550,14 +550,14 @@ def test_a_cached_run_or_evaluation_is_not_reused_for_other_data(tmp_path: Path,
 
     monkeypatch.setattr(T, "train", fake_train)
     monkeypatch.setattr(V, "evaluate", lambda *a, **k: {"mse": [1.0]})
-    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True)
+    settings = E.ExperimentConfig(data=data, out=tmp_path / "out", quick=True)
     v = E.Variant("linear")
     assert E.train_run(v, 0, settings)["data"]["train"]["samples"] == 4
     assert E.evaluate_run(v, 0, "test_base", 2, settings)["mse"] == [1.0]
     # same stores moved elsewhere: both caches are reused
     moved = tmp_path / "moved"
     data.rename(moved)
-    settings = E.ExperimentSettings(data=moved, out=tmp_path / "out", quick=True)
+    settings = E.ExperimentConfig(data=moved, out=tmp_path / "out", quick=True)
     monkeypatch.setattr(T, "train", lambda *a, **k: pytest.fail("trained twice"))
     monkeypatch.setattr(V, "evaluate", lambda *a, **k: pytest.fail("evaluated twice"))
     E.train_run(v, 0, settings)
@@ -572,7 +572,7 @@ def test_a_cached_run_or_evaluation_is_not_reused_for_other_data(tmp_path: Path,
 
 
 def test_run_bench_is_cached_and_feeds_table_6(tmp_path: Path):
-    settings = E.ExperimentSettings(out=tmp_path, bench_repeats=3)
+    settings = E.ExperimentConfig(out=tmp_path, bench_repeats=3)
     calls = []
 
     def fake_bench(cmd):
@@ -588,11 +588,11 @@ def test_run_bench_is_cached_and_feeds_table_6(tmp_path: Path):
     table = E.speed_table(bench)
     nri = next(r for r in table["rows"] if r["key"] == "nri-rnn")
     assert nri["cells"][0]["ours"]["mean"] == 4.0 and "cpu X" in table["caption"]
-    assert E.run_bench(E.ExperimentSettings(out=tmp_path / "new", bench=False)) is None
+    assert E.run_bench(E.ExperimentConfig(out=tmp_path / "new", bench=False)) is None
 
 
 def test_table_6_from_the_real_benchmark(tmp_path: Path):
-    settings = E.ExperimentSettings(out=tmp_path, bench_repeats=1)
+    settings = E.ExperimentConfig(out=tmp_path, bench_repeats=1)
     bench = E.run_bench(settings)
     assert (tmp_path / E.BENCH_FILE).is_file()
     table = E.speed_table(bench)
@@ -607,7 +607,7 @@ def test_an_interrupted_run_is_resumed(tmp_path: Path, one_thread):
 
     data = tmp_path / "data"
     write_split_stores(data, samples=4)
-    settings = E.ExperimentSettings(
+    settings = E.ExperimentConfig(
         data=data, out=tmp_path / "out", quick=True, epochs=2, max_train_batches=2, hidden=8
     )
     v = E.Variant("mlp")
@@ -639,8 +639,8 @@ def test_parallel_runs_equal_sequential_ones(tmp_path: Path, one_thread):
     data = tmp_path / "data"
     write_split_stores(data, samples=4)
     kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
-    par = E.ExperimentSettings(out=tmp_path / "par", jobs=2, **kw)
-    seq = E.ExperimentSettings(out=tmp_path / "seq", **kw)
+    par = E.ExperimentConfig(out=tmp_path / "par", jobs=2, **kw)
+    seq = E.ExperimentConfig(out=tmp_path / "seq", **kw)
     variants = [E.Variant("linear")]
     evaluations = {v: [("test_base", 10)] for v in variants}
     assert E.run_parallel(par, variants, evaluations, [0]) == 1
@@ -662,7 +662,7 @@ def test_a_paused_run_resumes_where_it_stopped(tmp_path: Path, one_thread):
 
     data = tmp_path / "data"
     write_split_stores(data, samples=4)
-    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True, hidden=8)
+    settings = E.ExperimentConfig(data=data, out=tmp_path / "out", quick=True, hidden=8)
     v = E.Variant("mlp")
     cfg = E.train_config(v, 0, settings, E.run_dir(settings, v, 0)).replace(epochs=1)
     train(cfg, progress=False)
@@ -701,7 +701,7 @@ def test_time_budget_reports_what_finished_and_the_same_command_continues(
 def test_matched_dense_runs_take_their_sources_budget(tmp_path: Path, one_thread):
     data = tmp_path / "data"
     write_split_stores(data, samples=4)
-    settings = E.ExperimentSettings(data=data, out=tmp_path / "out", quick=True, hidden=8)
+    settings = E.ExperimentConfig(data=data, out=tmp_path / "out", quick=True, hidden=8)
     source = E.Variant("nri-rnn", "supervised")
     steps = E.Variant("nri-rnn", "supervised", protocol="dense", match="steps")
     seconds = E.Variant("nri-rnn", "supervised", protocol="dense", match="seconds")
@@ -725,7 +725,7 @@ def test_parallel_runs_train_matched_runs_after_their_sources(tmp_path: Path, on
     data = tmp_path / "data"
     write_split_stores(data, samples=4)
     kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
-    par = E.ExperimentSettings(out=tmp_path / "par", jobs=2, **kw)
+    par = E.ExperimentConfig(out=tmp_path / "par", jobs=2, **kw)
     source = E.Variant("nri-rnn", "supervised")
     matched = E.Variant("nri-rnn", "supervised", protocol="dense", match="steps")
     evaluations = {source: [("test_base", 10)], matched: [("test_base", 10)]}
@@ -739,7 +739,7 @@ def test_skipped_models_are_neither_trained_nor_evaluated(tmp_path: Path, one_th
     data = tmp_path / "data"
     write_split_stores(data, samples=4)
     kw = {"data": data, "quick": True, "epochs": 1, "max_train_batches": 2, "hidden": 8}
-    settings = E.ExperimentSettings(out=tmp_path / "out", jobs=2, skip_models=("mlp",), **kw)
+    settings = E.ExperimentConfig(out=tmp_path / "out", jobs=2, skip_models=("mlp",), **kw)
     variants = [E.Variant("linear"), E.Variant("mlp")]
     evaluations = {v: [("test_base", 10)] for v in variants}
     assert E.run_parallel(settings, variants, evaluations, [0]) == 1
@@ -748,7 +748,7 @@ def test_skipped_models_are_neither_trained_nor_evaluated(tmp_path: Path, one_th
     args = E.build_parser().parse_args(["plan", "--skip-models", "lstm-paper,mlp"])
     assert E.settings_from_args(args).skip_models == ("lstm-paper", "mlp")
     with pytest.raises(ValueError, match="skip_models"):
-        E.ExperimentSettings(skip_models=("nope",))
+        E.ExperimentConfig(skip_models=("nope",))
 
 
 def test_a_plan_with_skipped_models_reports_them_pending(tmp_path: Path, one_thread):

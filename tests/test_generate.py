@@ -34,7 +34,7 @@ from softsim.hand import hand_edges
 from softsim.machine import cpu_model
 from softsim.mesh import FingerGeometry, finger_mesh
 from softsim.protocol import SPLITS, ProtocolConfig, split_plan
-from softsim.settings import EXECUTION_FIELDS, SimSettings
+from softsim.settings import EXECUTION_FIELDS, SimConfig
 from softsim.store import ARRAY_SPECS, completed, open_store, validate_store
 
 FRAMES = 6
@@ -60,7 +60,7 @@ def test_every_split_opens_and_validates(tiny):
     assert run.calls == sum(-(-r.samples // CHUNK) for r in run.splits)
     # babbling takes the fewest steps per frame, and the early stop skips some of their
     # Newton iterations
-    settings = SimSettings()
+    settings = SimConfig()
     assert run.substeps_per_frame == settings.min_substeps
     assert 1.0 <= run.newton_iterations_per_step < settings.iterations_at(settings.min_substeps)
     for r in run.splits:
@@ -223,7 +223,7 @@ def test_command_line_errors(tiny, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "43 configurations up to rotation" in err and "13 of them" in err
     assert main(["--out", str(tmp_path), "--sim", "substeps=0", *TINY_ARGS]) == 2
-    assert "SimSettings.substeps must be an integer >= 1" in capsys.readouterr().err
+    assert "SimConfig.substeps must be an integer >= 1" in capsys.readouterr().err
     cfg, _ = tiny
     # the existing tiny store was made with seed 5: seed 6 must be refused
     changed = [a if a != "5" else "6" for a in TINY_ARGS]
@@ -391,7 +391,7 @@ def test_an_unstable_finger_is_named_by_split_and_sample(tiny, tmp_path, monkeyp
 
 
 def test_the_device_does_not_change_the_data(tiny, tmp_path):
-    """The settings alone decide the physics: a run on CUDA takes the same SimSettings as one
+    """The settings alone decide the physics: a run on CUDA takes the same SimConfig as one
     on the CPU (none of them depends on the device), so its store records the same
     ``simulator`` attributes, the device only under ``execution`` (which a resume does not
     compare): a CPU-made store is resumed by a CUDA run without complaint."""
@@ -406,7 +406,7 @@ def test_the_device_does_not_change_the_data(tiny, tmp_path):
         )
         attrs[device] = split_attrs("train", cfg, sims)
     assert attrs["cpu"]["simulator"] == attrs["cuda"]["simulator"]
-    assert attrs["cpu"]["simulator"]["pull_per_step"] == SimSettings().pull_per_step
+    assert attrs["cpu"]["simulator"]["pull_per_step"] == SimConfig().pull_per_step
     assert attrs["cpu"]["execution"]["device"] == "cpu"
     assert attrs["cuda"]["execution"]["device"] == "cuda"
     explicit = dataclasses.replace(ref, device="cuda", sim_overrides={"pull_per_step": 0.0})

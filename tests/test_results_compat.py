@@ -52,7 +52,7 @@ def test_a_recorded_results_directory_trains_and_evaluates_nothing(
 
 
 def test_the_full_plan_asks_for_the_configs_recorded_runs_hold(recorded):
-    settings = E.ExperimentSettings(
+    settings = E.ExperimentConfig(
         device="cuda", jobs=12, tf32=True, cpu_models=("last", "linear", "mlp"), time_budget=420
     )
     expected = recorded["paper_configs"]

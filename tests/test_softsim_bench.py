@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from softsim.machine import cpu_model
-from softsim.solver import SimSettings
+from softsim.solver import SimConfig
 from softsim.tools import bench
 
 
@@ -58,7 +58,7 @@ def test_babbling_takes_fewer_steps_and_newton_iterations_than_fast_pulls(tmp_pa
         )
     # babbling is slow enough for the fewest steps per frame, the full pulls (0.2-1 Hz)
     # take more, the fastest all of them
-    settings = SimSettings()
+    settings = SimConfig()
     assert rows["babbling"]["substeps_per_frame"] == settings.min_substeps
     assert settings.min_substeps < rows["fast"]["substeps_per_frame"] <= settings.substeps
     per_frame = {
@@ -81,6 +81,6 @@ def test_sim_overrides_reach_the_simulator(tmp_path):
     bench.main(["--json", str(out), *args])
     d = json.loads(out.read_text())
     assert d["settings"]["pull_per_step"] == 0
-    assert d["results"][0]["substeps_per_frame"] == SimSettings().substeps  # babbling, fixed
+    assert d["results"][0]["substeps_per_frame"] == SimConfig().substeps  # babbling, fixed
     with pytest.raises(ValueError, match="unknown simulator settings"):
         bench.main(["--json", str(out), "--batches", "1", "--frames", "2", "--sim", "steps=2"])

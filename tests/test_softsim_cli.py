@@ -5,7 +5,7 @@ import argparse
 import pytest
 
 from softsim.cli import add_sim_argument, parse_override, settings_with
-from softsim.solver import SimSettings
+from softsim.solver import SimConfig
 
 
 def test_parse_override_casts_the_value():
@@ -24,13 +24,13 @@ def test_sim_argument_repeats_and_makes_settings():
     add_sim_argument(p)
     assert p.parse_args([]).sim == []
     a = p.parse_args(["--sim", "pull_per_step=0", "--sim", "iterations=3"])
-    assert settings_with(dict(a.sim)) == SimSettings(pull_per_step=0.0, iterations=3)
+    assert settings_with(dict(a.sim)) == SimConfig(pull_per_step=0.0, iterations=3)
     with pytest.raises(SystemExit):
         p.parse_args(["--sim", "iterations"])
 
 
 def test_settings_with_names_bad_keys_and_values():
-    assert settings_with({}) == SimSettings()
+    assert settings_with({}) == SimConfig()
     with pytest.raises(ValueError, match=r"unknown simulator settings \['substep'\]"):
         settings_with({"substep": 3})
     with pytest.raises(ValueError, match="substeps"):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from softsim.cable import MAX_PULL
-from softsim.solver import SimSettings
+from softsim.solver import SimConfig
 from softsim.tools import convergence
 from softsim.tools.convergence import (
     BOUND,
@@ -19,7 +19,7 @@ from softsim.tools.convergence import (
 
 
 def test_reference_settings_refine_steps_and_iterations_and_run_them_all():
-    s = SimSettings(substeps=3, iterations=2, cpu_threads=1)
+    s = SimConfig(substeps=3, iterations=2, cpu_threads=1)
     r = reference_settings(s, 4)
     assert (r.substeps, r.iterations, r.newton_tolerance, r.pull_per_step) == (12, 8, 0.0, 0.0)
     assert r.cpu_threads == 1 and r.density == s.density  # the rest is kept
@@ -44,12 +44,12 @@ def test_check_passes_production_and_catches_an_under_iterated_step():
     t = np.arange(6) / 8.0
     cable = np.stack([MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t))] * 2)
     e, nu = [6e5, 1.2e6], [0.45, 0.49]
-    good = check_convergence(e, nu, cable, SimSettings(cpu_threads=1), refine=2)
+    good = check_convergence(e, nu, cable, SimConfig(cpu_threads=1), refine=2)
     assert good.keypoints.shape == good.reference.shape == (2, 6, 3, 3)
     np.testing.assert_array_equal(good.substeps, 4)  # the 1 Hz pull needs every step
     assert np.all(good.travel > 0.02) and np.all(good.error < BOUND), good.error
     assert good.error_over_time.shape == (2, 6) and good.error_over_time[:, 0].max() < 1e-3
-    rough = check_convergence(e, nu, cable, SimSettings(substeps=1, iterations=1), refine=8)
+    rough = check_convergence(e, nu, cable, SimConfig(substeps=1, iterations=1), refine=8)
     assert np.all(rough.error > 2 * good.error), (rough.error, good.error)
     summary = json.loads(json.dumps(good.summary()))  # JSON-ready
     assert summary["reference_settings"]["substeps"] == 8

@@ -21,7 +21,7 @@ from reference_kernels import (
 from softsim import banded, elements, integrator, kernels
 from softsim.cable import MAX_PULL, cable_length
 from softsim.mesh import finger_mesh
-from softsim.solver import FingerSimulator, SimSettings
+from softsim.solver import FingerSimulator, SimConfig
 
 E = np.array([4e5, 1.2e6, 8e5])
 NU = np.array([0.3, 0.49, 0.45])
@@ -39,7 +39,7 @@ def _cpu_by_default():
 @pytest.fixture(scope="module")
 def sim():
     """The whole finger (the kernels' references number its dofs 3 f + axis)."""
-    return FingerSimulator(finger_mesh(resolution=1), SimSettings(mirror=False), device="cpu")
+    return FingerSimulator(finger_mesh(resolution=1), SimConfig(mirror=False), device="cpu")
 
 
 @pytest.fixture(scope="module")
@@ -290,7 +290,7 @@ def test_band_solvers_give_the_same_trajectories():
     t = np.arange(4) / 8.0
     cable = MAX_PULL * np.stack([np.sin(np.pi * t), 0.5 * t])
     runs = [
-        FingerSimulator(mesh, SimSettings(cpu_threads=1), band_solver=k).run(E[:2], NU[:2], cable)
+        FingerSimulator(mesh, SimConfig(cpu_threads=1), band_solver=k).run(E[:2], NU[:2], cable)
         for k in ("warp", "native")
     ]
     np.testing.assert_allclose(runs[1].keypoints, runs[0].keypoints, rtol=0, atol=1e-7)
@@ -406,7 +406,7 @@ def test_cuda_band_solvers_give_the_cpu_trajectories():
     mesh = finger_mesh(resolution=1)
     t = np.arange(4) / 8.0
     cable = MAX_PULL * np.stack([np.sin(np.pi * t), 0.5 * t])
-    cpu = FingerSimulator(mesh, SimSettings(cpu_threads=1)).run(E[:2], NU[:2], cable)
+    cpu = FingerSimulator(mesh, SimConfig(cpu_threads=1)).run(E[:2], NU[:2], cable)
     assert FingerSimulator(mesh, device="cuda").band_solver == "native"  # the default there
     for k in ("native", "warp"):
         gpu = FingerSimulator(mesh, device="cuda", band_solver=k)
@@ -597,7 +597,7 @@ def test_element_kernels_give_the_same_trajectories():
     t = np.arange(4) / 8.0
     cable = MAX_PULL * np.stack([np.sin(np.pi * t), 0.5 * t])
     sims = [
-        FingerSimulator(mesh, SimSettings(cpu_threads=1), element_kernel=k)
+        FingerSimulator(mesh, SimConfig(cpu_threads=1), element_kernel=k)
         for k in ("warp", "native")
     ]
     assert [s.element_kernel for s in sims] == ["warp", "native"]

@@ -1,4 +1,4 @@
-"""The mirror half (softsim.mirror, SimSettings.mirror): which meshes have one, the maps
+"""The mirror half (softsim.mirror, SimConfig.mirror): which meshes have one, the maps
 between it and the whole, and that simulating it gives the whole finger's motion."""
 
 import dataclasses
@@ -9,7 +9,7 @@ import pytest
 from softsim.cable import MAX_PULL
 from softsim.mesh import bar_mesh, embed_points, finger_mesh
 from softsim.mirror import mirror_half
-from softsim.solver import FingerSimulator, SimSettings
+from softsim.solver import FingerSimulator, SimConfig
 
 E = np.array([3e5, 6e5, 1.2e6, 1.2e6])
 NU = np.array([0.3, 0.45, 0.3, 0.49])
@@ -24,8 +24,8 @@ def mesh():
 def pair(mesh):
     """The same simulator on the mirror half (the default) and on the whole finger."""
     return (
-        FingerSimulator(mesh, SimSettings(), device="cpu"),
-        FingerSimulator(mesh, SimSettings(mirror=False), device="cpu"),
+        FingerSimulator(mesh, SimConfig(), device="cpu"),
+        FingerSimulator(mesh, SimConfig(mirror=False), device="cpu"),
     )
 
 
@@ -58,7 +58,7 @@ def test_meshes_without_the_symmetry_have_none(mesh):
         keypoint_bary=np.concatenate([mesh.keypoint_bary[:2], kb]),
     )
     assert mirror_half(off) is None
-    sim = FingerSimulator(off, SimSettings(), device="cpu")
+    sim = FingerSimulator(off, SimConfig(), device="cpu")
     assert sim.model.mirror is None and sim.model.mesh is off  # simulated whole
 
 

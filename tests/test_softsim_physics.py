@@ -7,11 +7,11 @@ import pytest
 
 from softsim.cable import MAX_PULL
 from softsim.mesh import bar_mesh, finger_mesh
-from softsim.solver import FingerSimulator, SimSettings
+from softsim.solver import FingerSimulator, SimConfig
 from softsim.tools.convergence import keypoint_gap, reference_settings, tip_travel
 
 # the reference: 4x the production steps and iterations, every step and iteration run
-FINE = reference_settings(SimSettings())
+FINE = reference_settings(SimConfig())
 assert (FINE.substeps, FINE.iterations, FINE.newton_tolerance, FINE.pull_per_step) == (16, 8, 0, 0)
 
 
@@ -30,7 +30,7 @@ def test_production_settings_are_converged():
     """Production (4 BDF2 steps x 2 Newton iterations per frame) vs 4x finer step and 4x
     iterations, on the fastest motion (a full 1 Hz pull) and the stiffest material corner."""
     mesh = finger_mesh(resolution=1)
-    prod = SimSettings()
+    prod = SimConfig()
     fine = FINE
     assert (fine.substeps, fine.iterations) == (4 * prod.substeps, 4 * prod.iterations)
     t = np.arange(8) / 8.0
@@ -44,7 +44,7 @@ def test_production_settings_are_converged():
     err = _gap(a, b)
     assert np.all(err < 0.02 * travel), err / travel
     # an under-iterated step is measurably off: the check can fail
-    one = FingerSimulator(mesh, SimSettings(iterations=1)).run(e, nu, cable)
+    one = FingerSimulator(mesh, SimConfig(iterations=1)).run(e, nu, cable)
     err1 = _gap(one, b)
     assert np.all(err1 > err)
 
@@ -53,7 +53,7 @@ def _tip_deflection_ratio(cells: tuple[int, int, int]) -> float:
     """Static tip deflection of a clamped 100 x 10 x 10 mm bar / Euler-Bernoulli F L^3 / 3EI."""
     length, side, e, nu, force = 0.1, 0.01, 1e6, 0.3, 2.5e-4
     mesh = bar_mesh(length, side, side, cells=cells)
-    sim = FingerSimulator(mesh, SimSettings(settle_iterations=20, settle_tolerance=1e-12))
+    sim = FingerSimulator(mesh, SimConfig(settle_iterations=20, settle_tolerance=1e-12))
     tip = np.isclose(mesh.vertices[:, 2], -length)
     load = np.zeros((1, mesh.num_vertices, 3))
     load[0, tip, 0] = force / tip.sum()
@@ -87,12 +87,12 @@ def test_production_settings_are_converged_at_every_material_corner():
     fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
     travel = _travel(fine)
 
-    def error(settings: SimSettings) -> np.ndarray:
+    def error(settings: SimConfig) -> np.ndarray:
         res = FingerSimulator(mesh, settings).run(e, nu, cable)
         return _gap(res, fine) / travel
 
-    assert np.all(error(SimSettings()) < 0.02)
-    assert error(SimSettings(substeps=3, iterations=8, pull_per_step=0.0))[0] > 0.015
+    assert np.all(error(SimConfig()) < 0.02)
+    assert error(SimConfig(substeps=3, iterations=8, pull_per_step=0.0))[0] > 0.015
 
 
 @pytest.mark.slow
@@ -108,7 +108,7 @@ def test_newton_tolerance_keeps_babbling_trials_converged():
     cable = protocol.sample_actions(sample, cfg)[:2] * 1e-3  # two fingers, 5 s
     mesh = finger_mesh(resolution=1)
     e, nu = [3e5, 1.2e6], [0.30, 0.49]
-    prod = SimSettings(pull_per_step=0.0)
+    prod = SimConfig(pull_per_step=0.0)
     assert prod.newton_tolerance > 0
     early = FingerSimulator(mesh, prod).run(e, nu, cable)
     every = FingerSimulator(mesh, replace(prod, newton_tolerance=0.0)).run(e, nu, cable)
@@ -144,7 +144,7 @@ def test_fewer_steps_for_babbling_stay_converged():
     cable = protocol.sample_actions(sample, cfg)[2:] * 1e-3  # two fingers, 5 s
     mesh = finger_mesh(resolution=1)
     e, nu = [3e5, 1.2e6], [0.30, 0.49]
-    prod = SimSettings()
+    prod = SimConfig()
     res = FingerSimulator(mesh, prod).run(e, nu, cable)
     np.testing.assert_array_equal(res.substeps, prod.min_substeps)
     fine = FingerSimulator(mesh, FINE).run(e, nu, cable)
@@ -165,7 +165,7 @@ def test_the_fastest_commands_at_fewer_steps_stay_converged(steps):
     the largest change per frame those steps allow, a sudden hold at 96 % of the pull and
     a release as fast, at every material corner: stable, and within the 2 % bound of the
     16 x 8 run (measured 0.57-0.91 % at 2 steps, 0.68-1.42 % at 3)."""
-    prod = SimSettings()
+    prod = SimConfig()
     rate = steps * prod.pull_per_step  # MAX_PULL per frame
     k = np.arange(24)
     level = np.minimum(np.minimum(k * rate, 0.96), np.maximum(0.96 - (k - 12) * rate, 0.0))

@@ -10,12 +10,12 @@ from hypothesis.extra import numpy as hnp
 import softsim.settings
 from softsim.cable import MAX_PULL
 from softsim.mesh import finger_mesh
-from softsim.solver import PREDICTORS, FingerSimulator, SimResult, SimSettings, available_cpus
+from softsim.solver import PREDICTORS, FingerSimulator, SimConfig, SimResult, available_cpus
 
 
 @pytest.fixture(scope="module")
 def sim():
-    return FingerSimulator(finger_mesh(resolution=1), SimSettings(), device="cpu")
+    return FingerSimulator(finger_mesh(resolution=1), SimConfig(), device="cpu")
 
 
 @pytest.fixture(scope="module")
@@ -45,15 +45,15 @@ def held_pulls(sim):
 )
 def test_settings_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):
-        SimSettings(**kwargs)
+        SimConfig(**kwargs)
 
 
 def test_cpu_threads_default_to_the_cpus_the_process_may_use(monkeypatch):
     monkeypatch.setattr(
         softsim.settings.os, "sched_getaffinity", lambda pid: {0, 3, 5}, raising=False
     )
-    assert available_cpus() == 3 and SimSettings().cpu_threads == 3
-    assert SimSettings(cpu_threads=1).cpu_threads == 1
+    assert available_cpus() == 3 and SimConfig().cpu_threads == 3
+    assert SimConfig(cpu_threads=1).cpu_threads == 1
     monkeypatch.delattr(softsim.settings.os, "sched_getaffinity", raising=False)
     monkeypatch.setattr(softsim.settings.os, "cpu_count", lambda: None)
     assert available_cpus() == 1
@@ -160,8 +160,8 @@ def test_square_wave_command_is_stable_at_every_corner(sim):
 
 
 def test_unstable_setting_names_the_parameter():
-    coarse = FingerSimulator(finger_mesh(), SimSettings(substeps=1, iterations=1))
-    with pytest.raises(FloatingPointError, match=r"SimSettings\.substeps"):
+    coarse = FingerSimulator(finger_mesh(), SimConfig(substeps=1, iterations=1))
+    with pytest.raises(FloatingPointError, match=r"SimConfig\.substeps"):
         coarse.run([6e5], [0.45], np.full((1, 3), 3 * MAX_PULL))
 
 
@@ -173,14 +173,14 @@ def smooth_trial(sim):
     cable = np.repeat((MAX_PULL * 0.5 * (1 - np.cos(2 * np.pi * t / 1.5)))[None], 2, axis=0)
     e, nu = np.array([3e5, 1.2e6]), np.array([0.3, 0.49])
     fine = FingerSimulator(
-        sim.mesh, SimSettings(substeps=16, iterations=8, newton_tolerance=0.0), device="cpu"
+        sim.mesh, SimConfig(substeps=16, iterations=8, newton_tolerance=0.0), device="cpu"
     )
     return e, nu, cable, fine.run(e, nu, cable)
 
 
 @pytest.mark.parametrize(
     "settings",
-    [SimSettings(predictor=p) for p in PREDICTORS] + [SimSettings(predict_tension=True)],
+    [SimConfig(predictor=p) for p in PREDICTORS] + [SimConfig(predict_tension=True)],
     ids=lambda s: f"{s.predictor}{'+T' if s.predict_tension else ''}",
 )
 def test_every_predictor_converges_on_a_smooth_pull(sim, smooth_trial, settings):
@@ -212,7 +212,7 @@ def test_steps_per_frame_are_the_fewest_that_keep_each_step_within_pull_per_step
     """The defining property on arbitrary commands: the count lies in [min_substeps,
     substeps]; below substeps every step's share of the largest frame change is within
     pull_per_step (to rounding), and one step fewer would not be (unless at the floor)."""
-    s = SimSettings(substeps=high, min_substeps=low, pull_per_step=pull_per_step)
+    s = SimConfig(substeps=high, min_substeps=low, pull_per_step=pull_per_step)
     steps = s.steps_per_frame(cable)
     change = np.abs(np.diff(cable, axis=1, prepend=0.0)).max(axis=1) / MAX_PULL
     assert steps.shape == (len(cable),)
@@ -224,7 +224,7 @@ def test_steps_per_frame_are_the_fewest_that_keep_each_step_within_pull_per_step
 
 
 def test_steps_per_frame_follow_the_largest_change_of_the_command():
-    s = SimSettings()  # 2 to 4 steps per frame, 0.06 MAX_PULL per step
+    s = SimConfig()  # 2 to 4 steps per frame, 0.06 MAX_PULL per step
     assert (s.min_substeps, s.substeps, s.pull_per_step) == (2, 4, 0.06)
     d = s.pull_per_step * MAX_PULL
     cable = np.array(
@@ -238,10 +238,10 @@ def test_steps_per_frame_follow_the_largest_change_of_the_command():
         ]
     )
     np.testing.assert_array_equal(s.steps_per_frame(cable), [2, 2, 3, 3, 4, 4])
-    np.testing.assert_array_equal(SimSettings(pull_per_step=0.0).steps_per_frame(cable), 4)
-    low = SimSettings(min_substeps=3).steps_per_frame(cable)
+    np.testing.assert_array_equal(SimConfig(pull_per_step=0.0).steps_per_frame(cable), 4)
+    low = SimConfig(min_substeps=3).steps_per_frame(cable)
     np.testing.assert_array_equal(low, [3, 3, 3, 3, 4, 4])
-    np.testing.assert_array_equal(SimSettings(substeps=1).steps_per_frame(cable), 1)
+    np.testing.assert_array_equal(SimConfig(substeps=1).steps_per_frame(cable), 1)
     # the same Newton iterations per frame at every step count
     assert [s.iterations_at(k) for k in (1, 2, 3, 4)] == [8, 4, 2, 2]
     with pytest.raises(ValueError, match="cable must be finite"):
@@ -263,10 +263,10 @@ def test_each_finger_runs_at_its_own_steps_per_frame():
     sim.cpu_chunk = 2  # several chunks per step count
     res = sim.run(e, nu, cable)
     np.testing.assert_array_equal(res.substeps, [4, 2, 3, 2, 4, 3] * 3)
-    settings = SimSettings()
+    settings = SimConfig()
     for steps in (2, 3, 4):
         k = res.substeps == steps
-        fixed = SimSettings(
+        fixed = SimConfig(
             substeps=steps, iterations=settings.iterations_at(steps), pull_per_step=0.0
         )
         alone = FingerSimulator(mesh, fixed).run(e[k], nu[k], cable[k])
@@ -280,7 +280,7 @@ def test_each_finger_runs_at_its_own_steps_per_frame():
 def test_unstable_at_fewer_steps_names_pull_per_step():
     """A 6x overpull taken in one step per frame inverts an element (4 steps would not
     take it in one): the error names the step count and pull_per_step."""
-    settings = SimSettings(substeps=4, min_substeps=1, iterations=1, pull_per_step=100.0)
+    settings = SimConfig(substeps=4, min_substeps=1, iterations=1, pull_per_step=100.0)
     coarse = FingerSimulator(finger_mesh(), settings)
     with pytest.raises(FloatingPointError, match=r"at 1 step per frame.*pull_per_step \(now 100\)"):
         coarse.run([6e5], [0.45], np.full((1, 3), 6 * MAX_PULL))

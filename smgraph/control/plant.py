@@ -192,7 +192,7 @@ class SoftsimPlant(_LoopPlant):
     hands: the E hands (slots and materials). fps: frame rate (Hz). rate: the command
     limit per frame (mm; the loop refuses faster commands and takes the BDF2 steps per
     frame the dataset's simulator takes for commands of that pace). device: a Warp
-    device ("cpu", "cuda"). settings: :class:`softsim.settings.SimSettings` (default
+    device ("cpu", "cuda"). settings: :class:`softsim.settings.SimConfig` (default
     the dataset's).
 
     :meth:`fork` branches every episode into copies in its current state (a second loop

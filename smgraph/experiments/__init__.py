@@ -71,7 +71,7 @@ from smgraph.experiments.plan import (
     plan_variants,
 )
 from smgraph.experiments.runner import RESULTS_FILE, run_paper, run_parallel, training_summary
-from smgraph.experiments.settings import QUICK, QUICK_DATA, ExperimentSettings, settings_plan
+from smgraph.experiments.settings import QUICK, QUICK_DATA, ExperimentConfig, settings_plan
 from smgraph.experiments.speed import (
     BENCH_FILE,
     SPEED_MODELS,
@@ -98,7 +98,7 @@ __all__ = [
     "CellSpec",
     "ColumnSpec",
     "EvalKey",
-    "ExperimentSettings",
+    "ExperimentConfig",
     "Pending",
     "RowSpec",
     "TableSpec",

@@ -25,7 +25,7 @@ from typing import Any
 from smgraph.experiments.datasets import check_identity, store_identity
 from smgraph.experiments.journal import log, machine, write_json
 from smgraph.experiments.plan import PAPER_NODE_SLOTS, Variant
-from smgraph.experiments.settings import QUICK, ExperimentSettings
+from smgraph.experiments.settings import QUICK, ExperimentConfig
 
 __all__ = [
     "DONE_FILE",
@@ -41,7 +41,7 @@ __all__ = [
 ]
 
 
-def run_dir(settings: ExperimentSettings, variant: Variant, seed: int) -> Path:
+def run_dir(settings: ExperimentConfig, variant: Variant, seed: int) -> Path:
     """Where the run of ``variant`` with ``seed`` lives."""
     return settings.out / "runs" / variant.key / f"seed{seed}"
 
@@ -65,7 +65,7 @@ def past(deadline: float | None) -> bool:
 
 
 def train_run(
-    variant: Variant, seed: int, settings: ExperimentSettings, deadline: float | None = None
+    variant: Variant, seed: int, settings: ExperimentConfig, deadline: float | None = None
 ) -> dict[str, Any]:
     """Train one run unless it is already done (resuming an interrupted one).
 
@@ -149,7 +149,7 @@ def _previous_seconds(metrics: Path) -> float:
 
 
 def eval_path(
-    settings: ExperimentSettings, variant: Variant, seed: int, split: str, steps: int
+    settings: ExperimentConfig, variant: Variant, seed: int, split: str, steps: int
 ) -> Path:
     """The cached evaluation file of one (run, split, steps)."""
     return run_dir(settings, variant, seed) / f"eval_{split}_{steps}.json"
@@ -160,7 +160,7 @@ def evaluate_run(
     seed: int,
     split: str,
     steps: int,
-    settings: ExperimentSettings,
+    settings: ExperimentConfig,
     deadline: float | None = None,
 ) -> dict[str, Any]:
     """Evaluate one trained run on ``split`` for ``steps`` predicted frames (cached),
@@ -208,7 +208,7 @@ def evaluate_run(
     return result
 
 
-def train_config(variant: Variant, seed: int, settings: ExperimentSettings, out: Path) -> Any:
+def train_config(variant: Variant, seed: int, settings: ExperimentConfig, out: Path) -> Any:
     """The :class:`smgraph.config.TrainConfig` of one run.
 
     A paper-protocol run starts from the model's paper budget

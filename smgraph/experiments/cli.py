@@ -17,7 +17,7 @@ from smgraph.config import PROTOCOLS
 from smgraph.experiments.cache import run_dir, train_config
 from smgraph.experiments.plan import plan_evaluations
 from smgraph.experiments.runner import RESULTS_FILE, run_paper
-from smgraph.experiments.settings import OVERRIDES, ExperimentSettings, settings_plan
+from smgraph.experiments.settings import OVERRIDES, ExperimentConfig, settings_plan
 from smgraph.report import write_report
 from softsim.device import add_device_argument
 
@@ -127,8 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def settings_from_args(args: argparse.Namespace) -> ExperimentSettings:
-    """The :class:`ExperimentSettings` of parsed ``paper`` / ``plan`` arguments."""
+def settings_from_args(args: argparse.Namespace) -> ExperimentConfig:
+    """The :class:`ExperimentConfig` of parsed ``paper`` / ``plan`` arguments."""
     kw: dict[str, Any] = {
         "data": args.data,
         "out": args.out,
@@ -153,10 +153,10 @@ def settings_from_args(args: argparse.Namespace) -> ExperimentSettings:
         kw["long_steps"] = args.long_steps
     if args.prediction_steps is not None:
         kw["prediction_steps"] = args.prediction_steps
-    return ExperimentSettings(**kw)
+    return ExperimentConfig(**kw)
 
 
-def print_plan(settings: ExperimentSettings) -> str:
+def print_plan(settings: ExperimentConfig) -> str:
     """Every configuration of the plan with its budget and evaluations, then the tables."""
     tables = settings_plan(settings)
     evaluations = plan_evaluations(tables)

@@ -11,7 +11,7 @@ from typing import Any
 
 from smgraph.experiments.journal import log
 from smgraph.experiments.plan import SPLITS
-from smgraph.experiments.settings import QUICK_DATA, ExperimentSettings
+from smgraph.experiments.settings import QUICK_DATA, ExperimentConfig
 
 __all__ = [
     "check_identity",
@@ -68,7 +68,7 @@ def dataset_sizes(data: Path) -> dict[str, int]:
     return {split: ident["samples"] for split, ident in store_identity(data, SPLITS).items()}
 
 
-def generate_command(settings: ExperimentSettings, splits: Sequence[str] = SPLITS) -> list[str]:
+def generate_command(settings: ExperimentConfig, splits: Sequence[str] = SPLITS) -> list[str]:
     """The ``python -m softsim.generate`` command line that writes ``splits``.
 
     Paper mode keeps the generator's defaults (the paper's protocol: 30 configurations,
@@ -93,7 +93,7 @@ def generate_command(settings: ExperimentSettings, splits: Sequence[str] = SPLIT
 
 
 def ensure_datasets(
-    settings: ExperimentSettings, runner: Callable[[list[str]], None] | None = None
+    settings: ExperimentConfig, runner: Callable[[list[str]], None] | None = None
 ) -> list[str]:
     """Generate the stores that are missing under ``settings.data``; return their splits.
 

@@ -30,7 +30,7 @@ from smgraph.experiments.cache import (
 from smgraph.experiments.datasets import dataset_sizes, ensure_datasets
 from smgraph.experiments.journal import log, machine, write_json
 from smgraph.experiments.plan import TableSpec, Variant, plan_evaluations, plan_variants
-from smgraph.experiments.settings import ExperimentSettings, settings_plan
+from smgraph.experiments.settings import ExperimentConfig, settings_plan
 from smgraph.experiments.speed import BENCH_FILE, run_bench, speed_table
 from smgraph.experiments.tables import EvalKey, build_curves, build_tables
 from smgraph.report import write_report
@@ -73,7 +73,7 @@ def _trained_on(runs: Mapping[str, Any], out: Path) -> str:
     return ", ".join(f"{n} runs on {w}" for w, n in where.most_common()) or "-"
 
 
-def training_summary(settings: ExperimentSettings) -> str:
+def training_summary(settings: ExperimentConfig) -> str:
     """The training settings of the plan's runs (from the NRI-rnn's and the authors'
     baselines' configs)."""
     cfg = train_config(
@@ -108,7 +108,7 @@ def training_summary(settings: ExperimentSettings) -> str:
     return text
 
 
-def run_paper(settings: ExperimentSettings) -> dict[str, Any]:
+def run_paper(settings: ExperimentConfig) -> dict[str, Any]:
     """Run (or resume) the whole plan and write ``REPORT.md``, figures and ``results.json``.
 
     With ``settings.time_budget`` no run or evaluation starts after that many seconds
@@ -145,7 +145,7 @@ def _train_and_evaluate(
     variant: Variant,
     seed: int,
     evaluations: list[tuple[str, int]],
-    settings: ExperimentSettings,
+    settings: ExperimentConfig,
     deadline: float | None,
 ) -> bool:
     """Worker of :func:`run_parallel`: one run and its evaluations, into the cache.
@@ -168,7 +168,7 @@ def _train_and_evaluate(
 
 
 def _incomplete(
-    settings: ExperimentSettings, v: Variant, seed: int, evaluations: list[tuple[str, int]]
+    settings: ExperimentConfig, v: Variant, seed: int, evaluations: list[tuple[str, int]]
 ) -> bool:
     if not (run_dir(settings, v, seed) / DONE_FILE).is_file():
         return True
@@ -176,7 +176,7 @@ def _incomplete(
 
 
 def run_parallel(
-    settings: ExperimentSettings,
+    settings: ExperimentConfig,
     variants: Sequence[Variant],
     evaluations: Mapping[Variant, list[tuple[str, int]]],
     seeds: Sequence[int],
@@ -235,7 +235,7 @@ def run_parallel(
 
 
 def _run_plan(
-    settings: ExperimentSettings,
+    settings: ExperimentConfig,
     tables: tuple[TableSpec, ...],
     started: datetime,
     tic: float,

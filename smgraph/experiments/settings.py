@@ -1,4 +1,4 @@
-"""How to run the plan: :class:`ExperimentSettings`, the quick mode's defaults, the plan
+"""How to run the plan: :class:`ExperimentConfig`, the quick mode's defaults, the plan
 of a set of settings."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from smgraph.config import MODEL_NAMES, PROTOCOLS
 from smgraph.experiments.plan import TableSpec, paper_plan
 from softsim.device import check_device
 
-__all__ = ["OVERRIDES", "QUICK", "QUICK_DATA", "ExperimentSettings", "settings_plan"]
+__all__ = ["OVERRIDES", "QUICK", "QUICK_DATA", "ExperimentConfig", "settings_plan"]
 
 
 #: Settings that override the mode's defaults (``None`` keeps them): run budgets and
@@ -28,7 +28,7 @@ OVERRIDES = (
 
 
 @dataclass
-class ExperimentSettings:
+class ExperimentConfig:
     """How to run the plan.
 
     data: directory of the zarr stores (generated there when missing). out: results
@@ -132,7 +132,7 @@ QUICK = {"epochs": 3, "max_train_batches": 20, "hidden": 32, "batch_size": 16}
 QUICK_DATA = {"configs": 2, "elasticities": 1, "draws": 1}
 
 
-def settings_plan(settings: ExperimentSettings) -> tuple[TableSpec, ...]:
+def settings_plan(settings: ExperimentConfig) -> tuple[TableSpec, ...]:
     """The plan for these settings (Table 5's training lengths, the long test length,
     the protocol)."""
     return paper_plan(settings.prediction_steps, settings.long_steps, settings.protocol)

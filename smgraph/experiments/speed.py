@@ -12,7 +12,7 @@ from typing import Any
 
 from smgraph import paper_numbers as P
 from smgraph.experiments.journal import log
-from smgraph.experiments.settings import ExperimentSettings
+from smgraph.experiments.settings import ExperimentConfig
 from smgraph.report import aggregate
 
 __all__ = ["BENCH_FILE", "SPEED_MODELS", "bench_command", "run_bench", "speed_rows", "speed_table"]
@@ -21,7 +21,7 @@ BENCH_FILE = "bench.json"
 SPEED_MODELS = ("mlp", "nri-mlp", "nri-rnn", "lstm")
 
 
-def bench_command(settings: ExperimentSettings, path: Path) -> list[str]:
+def bench_command(settings: ExperimentConfig, path: Path) -> list[str]:
     """The ``python -m smgraph.bench`` command line writing its JSON to ``path``
     (fewer repeats in quick mode)."""
     cmd = [sys.executable, "-m", "smgraph.bench", "--json", str(path)]
@@ -32,7 +32,7 @@ def bench_command(settings: ExperimentSettings, path: Path) -> list[str]:
 
 
 def run_bench(
-    settings: ExperimentSettings, runner: Callable[[list[str]], None] | None = None
+    settings: ExperimentConfig, runner: Callable[[list[str]], None] | None = None
 ) -> dict[str, Any] | None:
     """Time the models with ``smgraph.bench`` (cached in ``OUT/bench.json``)."""
     path = settings.out / BENCH_FILE

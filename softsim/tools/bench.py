@@ -13,14 +13,14 @@ default: the training families, amplitudes and frequencies of
 :class:`softsim.protocol.MotionRanges`, with the start ramp) or full pulls at
 0.2-1 Hz (``fast``, about five times faster). An element-iteration is one
 element visited by one Newton iteration (forces, Hessian, assembly) of one
-substep of one finger, counted as run (``SimSettings.newton_tolerance`` ends
+substep of one finger, counted as run (``SimConfig.newton_tolerance`` ends
 some steps' iterations early); ``newton_iterations_per_step`` is their mean and
 ``substeps_per_frame`` the fingers' mean BDF2 steps per frame
-(``SimSettings.pull_per_step``).
+(``SimConfig.pull_per_step``).
 Each row also has the run's process CPU time (``cpu_s``, all threads, the best of the
 repeats) and finger-seconds per CPU-second: on a host shared with other jobs the wall
 time includes the others' turns on the cores, the CPU time does not.
-``--sim KEY=VALUE`` overrides a ``SimSettings`` field (``pull_per_step=0``: every finger
+``--sim KEY=VALUE`` overrides a ``SimConfig`` field (``pull_per_step=0``: every finger
 at ``substeps`` steps per frame, one batch). ``--profile`` adds each kernel's share
 of the launch time (CPU launches are synchronous) and the launches' share of the
 wall time (per thread; the rest is Python and host work); on CUDA, from Warp's CUDA
@@ -146,7 +146,7 @@ def benchmark(
     sim_overrides: dict | None = None,
 ) -> dict:
     """Time ``run`` for each batch size; returns a JSON-ready dict. ``sim_overrides``
-    replace :class:`SimSettings` defaults (on every device alike)."""
+    replace :class:`SimConfig` defaults (on every device alike)."""
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     mesh = finger_mesh(resolution=resolution)
@@ -318,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--motion", default="babbling", choices=MOTIONS, help="cable signals")
     p.add_argument("--resolution", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None, help="SimSettings.cpu_threads")
+    p.add_argument("--threads", type=int, default=None, help="SimConfig.cpu_threads")
     p.add_argument("--band-solver", default="auto", choices=KERNEL_CHOICES)
     p.add_argument("--repeats", type=int, default=1, help="timed runs per batch (best kept)")
     p.add_argument("--profile", action="store_true", help="per-kernel wall-time fractions")

@@ -35,7 +35,7 @@ from softsim.cli import add_sim_argument, settings_with
 from softsim.device import add_device_argument, warp_device
 
 if TYPE_CHECKING:
-    from softsim.solver import SimSettings
+    from softsim.solver import SimConfig
 
 __all__ = [
     "BOUND",
@@ -59,7 +59,7 @@ MATERIAL_CORNERS = ((3e5, 0.30), (6e5, 0.45), (1.2e6, 0.30), (1.2e6, 0.49))
 MM = 1000.0  # metres -> millimetres for display
 
 
-def reference_settings(settings: SimSettings, refine: int = 4) -> SimSettings:
+def reference_settings(settings: SimConfig, refine: int = 4) -> SimConfig:
     """``settings`` with ``refine`` x the steps per frame and the Newton iterations, every
     iteration run (``newton_tolerance=0``) and every finger at the most steps
     (``pull_per_step=0``)."""
@@ -107,9 +107,9 @@ class ConvergenceResult:
     """[B]."""
     substeps: np.ndarray
     """[B] BDF2 steps per frame each finger took at the settings checked."""
-    settings: SimSettings
+    settings: SimConfig
     """The settings checked."""
-    reference_settings: SimSettings
+    reference_settings: SimConfig
     """The reference's settings (:func:`reference_settings`)."""
     seconds: tuple[float, float]
     """Wall time of the checked and the reference run, s."""
@@ -162,20 +162,20 @@ def check_convergence(
     youngs_modulus,
     poisson_ratio,
     cable,
-    settings: SimSettings | None = None,
+    settings: SimConfig | None = None,
     refine: int = 4,
     fps: float = 8.0,
     mesh=None,
     device: str = "cpu",
 ) -> ConvergenceResult:
     """Simulate ``cable`` [B, T] m on fingers of ``youngs_modulus`` [B] Pa and
-    ``poisson_ratio`` [B] at ``settings`` (default :class:`SimSettings`) and at
+    ``poisson_ratio`` [B] at ``settings`` (default :class:`SimConfig`) and at
     :func:`reference_settings` (``refine`` x finer), on ``mesh`` (default the finger at
     resolution 1). Raises the simulator's ``ValueError`` for bad input."""
     from softsim.mesh import finger_mesh
-    from softsim.solver import FingerSimulator, SimSettings
+    from softsim.solver import FingerSimulator, SimConfig
 
-    settings = SimSettings() if settings is None else settings
+    settings = SimConfig() if settings is None else settings
     fine = reference_settings(settings, refine)
     mesh = finger_mesh(resolution=1) if mesh is None else mesh
     runs, seconds = [], []

@@ -370,7 +370,7 @@ def simulate_full_pulls(
         dict describing the run.
     """
     from softsim.mesh import FingerGeometry, finger_mesh
-    from softsim.solver import FingerSimulator, SimSettings
+    from softsim.solver import FingerSimulator, SimConfig
 
     geometry = HandGeometry() if geometry is None else geometry
     from softsim.cable import MAX_PULL
@@ -382,7 +382,7 @@ def simulate_full_pulls(
     cable = full_pull_signal(n_frames, fps, np.array([g[2] for g in grid]), pull)
     mesh_kwargs = {} if resolution is None else {"resolution": resolution}
     mesh = finger_mesh(FingerGeometry(), **mesh_kwargs)
-    sim = FingerSimulator(mesh, SimSettings(), device=device)
+    sim = FingerSimulator(mesh, SimConfig(), device=device)
     start = time.perf_counter()
     res = sim.run(e_arr, nu_arr, cable, fps=fps, record_vertices=False)
     wall = time.perf_counter() - start

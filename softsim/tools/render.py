@@ -495,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from softsim.cable import MAX_PULL
     from softsim.mesh import FingerGeometry, finger_mesh
-    from softsim.solver import FingerSimulator, SimSettings
+    from softsim.solver import FingerSimulator, SimConfig
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -504,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
     cable = hand_trial_signals(len(slots), args.frames, args.fps, period, pull)
     mesh_kwargs = {} if args.resolution is None else {"resolution": args.resolution}
     mesh = finger_mesh(FingerGeometry(), **mesh_kwargs)
-    sim = FingerSimulator(mesh, SimSettings(), device=warp_device(args.device))
+    sim = FingerSimulator(mesh, SimConfig(), device=warp_device(args.device))
     start = time.perf_counter()
     res = sim.run(
         np.full(len(slots), args.youngs),
