@@ -451,6 +451,15 @@ def _is_real(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+def check_int_fields(obj: Any, lows: dict[str, int], prefix: str = "") -> None:
+    """Raise ``ValueError`` unless each field of ``obj`` named in ``lows`` is an int
+    (not a bool) at least its bound: ``"{prefix}{name} must be an int >= {low}"``."""
+    for name, low in lows.items():
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise ValueError(f"{prefix}{name} must be an int >= {low}, got {v!r}")
+
+
 def _check_int(name: str, value: Any, low: int) -> None:
     if not isinstance(value, int) or isinstance(value, bool):
         raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from smgraph.checkpoint import atomic_write_text
+from smgraph.config import check_int_fields
 from smgraph.control.dynamics import History, LearnedDynamics, load_dynamics
 from smgraph.control.episode import EpisodeResult, episode_metrics, run_episodes
 from smgraph.control.gradient import GradientConfig, GradientPlanner
@@ -110,10 +111,7 @@ class ControlConfig:
         for b in self.baselines:
             if b not in BASELINES:
                 raise ValueError(f"baselines must be among {BASELINES}, got {b!r}")
-        for name in ("episodes", "threads", "pid_tune_episodes"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        check_int_fields(self, {"episodes": 1, "threads": 1, "pid_tune_episodes": 1})
         if self.labels is not None and len(self.labels) != len(self.runs):
             raise ValueError(f"{len(self.labels)} labels for {len(self.runs)} runs")
         if self.timing_steps < 0:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from smgraph.config import check_int_fields
 from smgraph.control.limits import CommandLimits
 
 __all__ = ["GradientConfig", "GradientPlanner"]
@@ -39,10 +40,7 @@ class GradientConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "candidates"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"GradientConfig.{name} must be an int >= 1, got {v!r}")
+        check_int_fields(self, {"iterations": 1, "candidates": 1}, "GradientConfig.")
         if not self.lr > 0:
             raise ValueError(f"GradientConfig.lr must be > 0 mm, got {self.lr}")
         if not self.init_std >= 0:

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from smgraph.config import check_int_fields
 from smgraph.control.dynamics import Dynamics, History
 from smgraph.control.gradient import GradientPlanner
 from smgraph.control.limits import CommandLimits
@@ -60,10 +61,7 @@ class MPCConfig:
     integral_zone: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("horizon", "history"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"MPCConfig.{name} must be an int >= 1, got {v!r}")
+        check_int_fields(self, {"horizon": 1, "history": 1}, "MPCConfig.")
         if self.correction not in CORRECTIONS:
             raise ValueError(f"MPCConfig.correction must be one of {CORRECTIONS}")
         if not (isinstance(self.integral, int | float) and 0.0 <= self.integral < 10.0):

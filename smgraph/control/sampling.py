@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from smgraph.config import check_int_fields
 from smgraph.control.limits import CommandLimits
 
 __all__ = ["CEMConfig", "CEMPlanner"]
@@ -62,10 +63,7 @@ class CEMConfig:
     def __post_init__(self) -> None:
         if self.result not in ("mean", "best"):
             raise ValueError(f"CEMConfig.result must be 'mean' or 'best', got {self.result!r}")
-        for name, lo in (("samples", 2), ("elites", 1), ("iterations", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ValueError(f"CEMConfig.{name} must be an int >= {lo}, got {v!r}")
+        check_int_fields(self, {"samples": 2, "elites": 1, "iterations": 1}, "CEMConfig.")
         if self.elites > self.samples:
             raise ValueError(
                 f"CEMConfig.elites ({self.elites}) must be at most samples ({self.samples})"

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from smgraph.config import check_int_fields
 from smgraph.control.limits import CommandLimits
 from smgraph.control.objective import fingertips
 from smgraph.control.plant import HandBatch, simulate_hands
@@ -60,10 +61,7 @@ class TaskConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("frames", "history", "settle_frames"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"TaskConfig.{name} must be an int >= 1, got {v!r}")
+        check_int_fields(self, {"frames": 1, "history": 1, "settle_frames": 1}, "TaskConfig.")
         if not 0.0 <= self.low <= self.high <= 1.0:
             raise ValueError(f"TaskConfig needs 0 <= low <= high <= 1, got {self.low}, {self.high}")
         lo, hi = self.track_frequency
