@@ -790,7 +790,8 @@ def render_report(
             "trained_on",
         ):
             if key in meta:
-                out.append(f"- **{key}**: {meta[key]}")
+                label = f"{key} (of this call)" if key in ("device", "machine") else key
+                out.append(f"- **{label}**: {meta[key]}")
         if len(meta.get("invocations", [])) > 1:
             out.append("- **invocations** (this results directory was filled over several calls):")
             for inv in meta["invocations"]:
