@@ -77,19 +77,17 @@ def measure(
         for name, kw in FAMILIES:
             if families is not None and name not in families:
                 continue
+            defaults = paper_defaults(kw["model"])
             sizes: dict[str, Any] = {}
             if hidden is not None:
                 sizes = {
                     "encoder_hidden": hidden,
                     "decoder_hidden": hidden,
-                    "extra": {
-                        **paper_defaults(kw["model"])["extra"],
-                        "baseline_hidden": hidden,
-                    },
+                    "extra": {**defaults["extra"], "baseline_hidden": hidden},
                 }
             cfg = TrainConfig(
                 **{
-                    **paper_defaults(kw["model"]),
+                    **defaults,
                     **kw,
                     "data": str(data),
                     "out": str(Path(tmp) / name),

@@ -9,6 +9,7 @@ the figures and ``results.json`` from what the cache holds.
 from __future__ import annotations
 
 import dataclasses
+import json
 import subprocess
 import time
 from collections.abc import Mapping, Sequence
@@ -43,8 +44,6 @@ RESULTS_FILE = "results.json"
 def _past_invocations(out: Path) -> list[dict[str, Any]]:
     """The invocations recorded in ``out``'s previous ``results.json`` (a results
     directory filled over several calls, on several machines, keeps their history)."""
-    import json
-
     path = out / RESULTS_FILE
     try:
         meta = json.loads(path.read_text())["meta"]
@@ -56,20 +55,14 @@ def _past_invocations(out: Path) -> list[dict[str, Any]]:
     return [{**{k: meta.get(k) for k in keys}, "trained_now": meta.get("n_trained_now")}]
 
 
-def _trained_on(runs: Mapping[str, Any], out: Path) -> str:
-    """Where the runs trained, counted from their ``done.json`` (device and machine)."""
-    import json
+def _trained_on(runs: Mapping[str, Any]) -> str:
+    """Where the runs trained, counted from their records (device and machine)."""
     from collections import Counter
 
-    where: Counter[str] = Counter()
-    for key in runs:
-        variant, _, seed = key.rpartition("/seed")
-        try:
-            done = json.loads((out / "runs" / variant / f"seed{seed}" / DONE_FILE).read_text())
-        except (OSError, ValueError):
-            continue
-        device = done.get("config", {}).get("device", "?")
-        where[f"{device} ({done['machine']})" if done.get("machine") else device] += 1
+    where = Counter(
+        f"{r['device']} ({r['machine']})" if r.get("machine") else str(r.get("device", "?"))
+        for r in runs.values()
+    )
     return ", ".join(f"{n} runs on {w}" for w, n in where.most_common()) or "-"
 
 
@@ -302,6 +295,8 @@ def _run_plan(
                 "epochs_run": info.get("epochs_run"),
                 "stop": info.get("stop"),
                 "diverged": info.get("diverged"),
+                "device": info.get("config", {}).get("device", "?"),
+                "machine": info.get("machine"),
                 "evaluations": {},
             }
             if info.get("diverged"):
@@ -404,7 +399,7 @@ def _run_plan(
         f"{len(seeds)} seeds), {sum(len(e) for e in evaluations.values()) * len(seeds)} "
         "evaluations",
         "n_trained_now": trained_now,
-        "trained_on": _trained_on(runs, settings.out),
+        "trained_on": _trained_on(runs),
         "invocations": [*_past_invocations(settings.out), invocation],
         "complete": not pending,
         "pending": pending,
