@@ -20,19 +20,6 @@ from smgraph.models.base import ModelConfig, ModelInput
 from softsim.machine import cpu_model
 
 
-def frame_by_frame(model, inp: ModelInput, steps: int) -> torch.Tensor:
-    """The rollout one frame at a time (the reference the model equals)."""
-    bi = model.burn_in
-    truth = bi + 1 if model.smg_burn_in else bi
-    state, preds = None, []
-    for t in range(bi - 1 + steps):
-        x = inp.positions[:, :, t] if t < truth else preds[-1]
-        nxt, state = model._step(x, inp.actions[:, t + 1], state)
-        if t >= bi - 1:
-            preds.append(nxt)
-    return torch.stack(preds, dim=2)
-
-
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -58,7 +45,7 @@ def main() -> int:
     )
     target = torch.randn(a.batch, n, a.steps, 3, device=dev)
     ways = {"sequence": lambda: model(inp, a.steps).predictions,
-            "frame_by_frame": lambda: frame_by_frame(model, inp, a.steps)}  # fmt: skip
+            "frame_by_frame": lambda: model.rollout_frame_by_frame(inp, a.steps)}  # fmt: skip
     out: dict = {
         "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else cpu_model(),
         "torch": torch.__version__,

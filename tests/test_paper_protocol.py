@@ -401,19 +401,8 @@ def test_lstm_paper_runs_its_true_frames_as_one_sequence_like_frame_by_frame(smg
     gradients (to rounding)."""
     model = _paper_model("lstm-paper", lstm_burn_in=5, smg_burn_in=smg_burn_in)
     inp = _rand_input(model, 4)
-    truth = model.burn_in + 1 if smg_burn_in else model.burn_in
-
-    def frame_by_frame() -> torch.Tensor:
-        state, preds = None, []
-        for t in range(model.burn_in - 1 + 4):
-            x = inp.positions[:, :, t] if t < truth else preds[-1]
-            nxt, state = model._step(x, inp.actions[:, t + 1], state)
-            if t >= model.burn_in - 1:
-                preds.append(nxt)
-        return torch.stack(preds, dim=2)
-
     fast = model(inp, 4).predictions
-    ref = frame_by_frame()
+    ref = model.rollout_frame_by_frame(inp, 4)
     torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-6)
     g_fast = torch.autograd.grad(fast.square().sum(), list(model.parameters()))
     g_ref = torch.autograd.grad(ref.square().sum(), list(model.parameters()))

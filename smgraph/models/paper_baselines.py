@@ -143,6 +143,20 @@ class LSTMPaper(_FixedN):
         nxt, state = self._steps(x.unsqueeze(2), a.unsqueeze(1), state)
         return nxt[:, :, 0], state
 
+    def rollout_frame_by_frame(self, inp: ModelInput, steps: int) -> Tensor:
+        """The rollout one frame at a time, the truth fed as in :meth:`forward`
+        ([B, N, steps, D]): what :meth:`forward`'s one-sequence burn-in equals to
+        rounding (tested), and the baseline of ``scripts/bench_lstm_paper.py``."""
+        bi = self.burn_in
+        truth_until = bi + 1 if self.smg_burn_in else bi
+        state, preds = None, []
+        for t in range(bi - 1 + steps):
+            x = inp.positions[:, :, t] if t < truth_until else preds[-1]
+            nxt, state = self._step(x, inp.actions[:, t + 1], state)
+            if t >= bi - 1:
+                preds.append(nxt)
+        return torch.stack(preds, dim=2)
+
     def forward(self, inp: ModelInput, steps: int, edge_source: str = "inferred") -> ModelOutput:
         self.check_input(inp, steps, edge_source)
         bi = self.burn_in
